@@ -1,0 +1,122 @@
+"""Small shared helpers: the one place a seed becomes a Generator, the
+user-facing error type, and atomic writing of files and folders.
+
+Not tied to a paper section; it carries the project's conventions (DESIGN.md):
+randomness only through ``numpy.random.Generator``, outputs written atomically
+(temporary file or folder beside the target, then a rename) so that a failed
+command leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "HierlocError",
+    "as_generator",
+    "atomic_dir",
+    "atomic_file",
+    "write_json_atomic",
+    "parse_size",
+]
+
+
+class HierlocError(ValueError):
+    """An error caused by the user's input (a file, a row, an option).
+
+    The message names the problem and, where there is one, the file and row.
+    The command line prints it as one line and exits with status 2.
+    """
+
+
+def as_generator(seed: int | np.random.Generator | None = None) -> np.random.Generator:
+    """Normalize ``seed`` (int, Generator or None) into a ``numpy.random.Generator``.
+
+    A Generator passes through unchanged (so callers can share a stream); an
+    int gives a fresh PCG64 stream; None gives an OS-seeded one.
+    """
+    if isinstance(seed, np.random.Generator):
+        return seed
+    if seed is None or isinstance(seed, (int, np.integer)):
+        if seed is not None and int(seed) < 0:
+            raise HierlocError(f"seed must be a non-negative integer, got {seed}")
+        return np.random.default_rng(None if seed is None else int(seed))
+    raise TypeError(f"seed must be an int, a numpy Generator or None, got {type(seed).__name__}")
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike, mode: str = "wb") -> Iterator:
+    """Open a temporary file beside ``path``; rename it onto ``path`` on success.
+
+    On an exception the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_json_atomic(path: str | os.PathLike, obj) -> None:
+    """Write ``obj`` as indented JSON to ``path`` atomically."""
+    with atomic_file(path, "w") as fh:
+        json.dump(obj, fh, indent=2, sort_keys=False)
+        fh.write("\n")
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary folder beside ``path``; on success it replaces ``path``.
+
+    An existing ``path`` is replaced only after the new content is complete.
+    On an exception the temporary folder is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+    try:
+        yield tmp
+        if path.exists():
+            if not path.is_dir():
+                raise HierlocError(f"{path}: exists and is not a folder")
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=parent))
+            os.rmdir(old)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
+    """Parse ``"HxW"`` into ``(H, W)``; both at least 4 and at most 4096."""
+    parts = str(text).lower().split("x")
+    if len(parts) != 2:
+        raise HierlocError(f"{option}: expected HxW such as 48x192, got {text!r}")
+    try:
+        h, w = int(parts[0]), int(parts[1])
+    except ValueError:
+        raise HierlocError(f"{option}: expected HxW such as 48x192, got {text!r}") from None
+    if not (4 <= h <= 4096 and 4 <= w <= 4096):
+        raise HierlocError(f"{option}: height and width must be in [4, 4096], got {text!r}")
+    return h, w

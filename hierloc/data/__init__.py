@@ -1,0 +1,44 @@
+"""Dataset folders (``shared/DATASET.md``) and panorama preprocessing.
+
+Seed 000 Sec. 2 and seed 001 Sec. 2.1 start from sequences of omnidirectional
+images; this package reads and writes them in the project's folder format,
+unwraps catadioptric images, and imports video files.
+
+Recommended import: ``from hierloc.data import read_dataset, write_dataset``.
+"""
+
+from hierloc.data.dataset import (
+    ODOM_COLUMNS,
+    POSE_COLUMNS,
+    Dataset,
+    read_dataset,
+    read_frames,
+    write_dataset,
+)
+from hierloc.data.images import (
+    DEFAULT_SIZE,
+    Calibration,
+    polar_maps,
+    read_image,
+    resize_panorama,
+    to_grey_float,
+    unwrap,
+)
+from hierloc.data.video import import_video
+
+__all__ = [
+    "DEFAULT_SIZE",
+    "Calibration",
+    "Dataset",
+    "ODOM_COLUMNS",
+    "POSE_COLUMNS",
+    "polar_maps",
+    "read_dataset",
+    "read_frames",
+    "read_image",
+    "resize_panorama",
+    "to_grey_float",
+    "unwrap",
+    "write_dataset",
+    "import_video",
+]

@@ -1,0 +1,384 @@
+"""Reading and writing dataset folders (``shared/DATASET.md``).
+
+The folder format is the contract between hierloc and outside tools: ``frames.csv``
+(one row per frame in capture order; ``image`` required; ``t``, ``x``, ``y``,
+``theta``, ``odom_*``, ``split`` optional; unknown columns kept), optional
+``dataset.json`` (projection, calibration, units, name) and the image files.
+Frame ``i`` is the ``i``-th data row; every output refers to frames by that index.
+
+It feeds the pipeline of seed 000 (Sec. 2: a sequence of omnidirectional images
+with orientations) and the odometry-aided localization of seed 001 (Sec. 2, short
+range odometry).  Readers stop at the first problem with one message naming the
+file and the row; writers build the folder beside its target and rename it into
+place, so a failure leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from hierloc._util import HierlocError, atomic_dir
+from hierloc.data.images import DEFAULT_SIZE, Calibration, read_image, resize_panorama, unwrap
+
+__all__ = ["Dataset", "read_dataset", "read_frames", "write_dataset", "POSE_COLUMNS",
+           "ODOM_COLUMNS"]
+
+POSE_COLUMNS = ("x", "y", "theta")
+ODOM_COLUMNS = ("odom_x", "odom_y", "odom_theta")
+_NUMERIC = ("t",) + POSE_COLUMNS + ODOM_COLUMNS
+_SPLITS = ("train", "test")
+
+
+@dataclass
+class Dataset:
+    """One recorded run: frames (optionally a subset of them) and their images.
+
+    ``index[k]`` is the row of ``frames.csv`` that frame ``k`` of this object came
+    from, so a subset (one split) keeps referring to frames by their file rows.
+    """
+
+    root: Path
+    header: list[str]
+    columns: dict[str, list[str]]
+    meta: dict
+    index: np.ndarray
+    images: np.ndarray | None = None
+    t: np.ndarray | None = None
+    poses: np.ndarray | None = None
+    odometry: np.ndarray | None = None
+    split: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U5"))
+    raw_shape: tuple[int, int] | None = None
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    @property
+    def image_paths(self) -> list[str]:
+        return self.columns["image"]
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("name", self.root.name))
+
+    @property
+    def projection(self) -> str:
+        return str(self.meta.get("projection", "panoramic"))
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        return None if self.images is None else tuple(self.images.shape[1:])
+
+    @property
+    def kidnapped(self) -> np.ndarray | None:
+        col = self.columns.get("kidnapped")
+        if col is None:
+            return None
+        return np.array([v.strip().lower() in ("1", "true", "yes") for v in col], dtype=bool)
+
+    def column(self, name: str) -> list[str]:
+        if name not in self.columns:
+            raise HierlocError(f"{self.root / 'frames.csv'}: no column {name!r}")
+        return self.columns[name]
+
+    def select(self, which: str | np.ndarray) -> Dataset:
+        """A subset: a split name (``"train"``/``"test"``) or a boolean mask / row positions."""
+        if isinstance(which, str):
+            if which not in _SPLITS:
+                raise HierlocError(f"--split: expected one of {', '.join(_SPLITS)}, got {which!r}")
+            pos = np.flatnonzero(self.split == which)
+            if pos.size == 0:
+                raise HierlocError(f"{self.root}: no frames in split {which!r}")
+        else:
+            which = np.asarray(which)
+            pos = np.flatnonzero(which) if which.dtype == bool else which.astype(int)
+
+        def take(a):
+            return None if a is None else a[pos]
+
+        return replace(
+            self,
+            columns={k: [v[i] for i in pos] for k, v in self.columns.items()},
+            index=self.index[pos],
+            images=take(self.images),
+            t=take(self.t),
+            poses=take(self.poses),
+            odometry=take(self.odometry),
+            split=self.split[pos],
+        )
+
+    def splits(self) -> dict[str, int]:
+        names, counts = np.unique(self.split, return_counts=True)
+        return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+
+    def path_length(self) -> float | None:
+        """Length of the ground-truth path (metres), summed within each split."""
+        if self.poses is None:
+            return None
+        total = 0.0
+        for s in np.unique(self.split):
+            p = self.poses[self.split == s, :2]
+            total += float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+        return total
+
+
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    if not path.is_file():
+        raise HierlocError(f"{path}: not found (a dataset folder needs frames.csv)")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HierlocError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise HierlocError(f"{path}: malformed CSV ({exc})") from None
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        raise HierlocError(f"{path}: empty file (expected a header row and one row per frame)")
+    header = [h.strip() for h in rows[0]]
+    if "image" not in header:
+        raise HierlocError(f"{path}: no 'image' column in the header {header}")
+    if len(set(header)) != len(header):
+        raise HierlocError(f"{path}: duplicate column names in the header {header}")
+    body = rows[1:]
+    if not body:
+        raise HierlocError(f"{path}: no frames (only a header row)")
+    for i, r in enumerate(body):
+        if len(r) != len(header):
+            raise HierlocError(
+                f"{path}: row {i} (line {i + 2}) has {len(r)} fields, the header has {len(header)}"
+            )
+    return header, body
+
+
+def _numeric(path: Path, name: str, values: list[str]) -> np.ndarray:
+    out = np.empty(len(values), dtype=np.float64)
+    for i, v in enumerate(values):
+        try:
+            out[i] = float(v)
+        except ValueError:
+            raise HierlocError(
+                f"{path}: row {i} (line {i + 2}): column {name!r} is not a number: {v!r}"
+            ) from None
+        if not math.isfinite(out[i]):
+            raise HierlocError(f"{path}: row {i} (line {i + 2}): column {name!r} is {v!r}")
+    return out
+
+
+def _read_meta(root: Path) -> dict:
+    path = root / "dataset.json"
+    if not path.exists():
+        return {}
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise HierlocError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise HierlocError(f"{path}: expected a JSON object")
+    proj = meta.get("projection", "panoramic")
+    if proj not in ("panoramic", "catadioptric"):
+        raise HierlocError(f"{path}: projection must be panoramic or catadioptric, got {proj!r}")
+    if proj == "catadioptric":
+        if "calibration" not in meta:
+            raise HierlocError(f"{path}: projection catadioptric needs a 'calibration' object")
+        Calibration.from_dict(meta["calibration"], str(path))
+    if meta.get("units", "m") != "m":
+        raise HierlocError(f"{path}: units must be 'm', got {meta.get('units')!r}")
+    return meta
+
+
+def read_frames(root: str | Path) -> Dataset:
+    """Read ``frames.csv`` and ``dataset.json`` (no images): validated columns and poses."""
+    root = Path(root)
+    if not root.is_dir():
+        raise HierlocError(f"{root}: not a dataset folder")
+    meta = _read_meta(root)
+    path = root / "frames.csv"
+    header, body = _read_csv(path)
+    columns = {h: [r[j].strip() for r in body] for j, h in enumerate(header)}
+    for i, v in enumerate(columns["image"]):
+        if not v:
+            raise HierlocError(f"{path}: row {i} (line {i + 2}): empty 'image' field")
+    num = {c: _numeric(path, c, columns[c]) for c in _NUMERIC if c in columns}
+
+    def group(names):
+        present = [c for c in names if c in num]
+        if not present:
+            return None
+        if len(present) != 3:
+            missing = [c for c in names if c not in num]
+            raise HierlocError(f"{path}: has {present} but lacks {missing}")
+        return np.stack([num[c] for c in names], axis=1)
+
+    split = np.array(["train"] * len(body), dtype="<U5")
+    if "split" in columns:
+        for i, v in enumerate(columns["split"]):
+            v = v.lower()
+            if v and v not in _SPLITS:
+                raise HierlocError(
+                    f"{path}: row {i} (line {i + 2}): split must be train or test, got {v!r}"
+                )
+            split[i] = v or "train"
+    return Dataset(
+        root=root, header=header, columns=columns, meta=meta,
+        index=np.arange(len(body)), t=num.get("t"), poses=group(POSE_COLUMNS),
+        odometry=group(ODOM_COLUMNS), split=split,
+    )
+
+
+def read_dataset(
+    root: str | Path,
+    size: tuple[int, int] | None = DEFAULT_SIZE,
+    split: str | None = None,
+    *,
+    load_images: bool = True,
+    progress: bool = False,
+) -> Dataset:
+    """Read a dataset folder; images become grey float32 panoramas of ``size`` (H, W).
+
+    ``size=None`` keeps the panoramas at their file size (catadioptric images are then
+    unwrapped to ``DEFAULT_SIZE``).  ``split`` keeps only that split's frames (their
+    ``index`` still names the rows of ``frames.csv``).
+    """
+    ds = read_frames(root)
+    if split is not None:
+        ds = ds.select(split)
+    if not load_images:
+        return ds
+    path = ds.root / "frames.csv"
+    cal = None
+    if ds.projection == "catadioptric":
+        cal = Calibration.from_dict(ds.meta["calibration"])
+    images = None
+    raw_shape = None
+    it = zip(ds.index, ds.image_paths, strict=True)
+    if progress:
+        it = tqdm(it, total=len(ds), desc="reading images", unit="img", leave=False)
+    for k, (row, rel) in enumerate(it):
+        where = f"{path}: row {row} (line {row + 2})"
+        img = read_image(ds.root / rel, where)
+        if raw_shape is None:
+            raw_shape = img.shape
+        elif img.shape != raw_shape:
+            raise HierlocError(
+                f"{where}: image {rel} is {img.shape[1]}x{img.shape[0]}, "
+                f"the first image is {raw_shape[1]}x{raw_shape[0]} (all must have one size)"
+            )
+        if cal is not None:
+            img = unwrap(img, cal, size or DEFAULT_SIZE)
+        elif size is not None:
+            img = resize_panorama(img, size)
+        if images is None:
+            images = np.empty((len(ds),) + img.shape, dtype=np.float32)
+        images[k] = img
+    ds.images = images
+    ds.raw_shape = raw_shape
+    return ds
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return str(v)
+
+
+def _to_uint(img: np.ndarray, bits: int) -> np.ndarray:
+    img = np.asarray(img)
+    if img.dtype in (np.uint8, np.uint16):
+        return img
+    if not np.issubdtype(img.dtype, np.floating):
+        raise HierlocError(f"images must be float in [0, 1] or uint8/uint16, got {img.dtype}")
+    if not np.isfinite(img).all():
+        raise HierlocError("images hold NaN or infinite values")
+    top = 255 if bits == 8 else 65535
+    return np.round(np.clip(img, 0.0, 1.0) * top).astype(np.uint8 if bits == 8 else np.uint16)
+
+
+def write_dataset(
+    out: str | Path,
+    images: np.ndarray | Sequence[np.ndarray],
+    *,
+    poses: np.ndarray | None = None,
+    odometry: np.ndarray | None = None,
+    split: Sequence[str] | None = None,
+    t: Sequence[float] | None = None,
+    extra_columns: dict[str, Sequence] | None = None,
+    meta: dict | None = None,
+    image_format: str = "png",
+    bits: int = 8,
+    progress: bool = False,
+) -> Path:
+    """Write a dataset folder atomically (``out`` appears only when complete).
+
+    ``images`` are (n, H, W) or (n, H, W, 3) arrays: float in [0, 1] (written with
+    ``bits`` = 8 or 16 per pixel) or uint8/uint16 as they are.  Files go to
+    ``images/000000.png`` and so on; ``meta`` goes to ``dataset.json``.
+    """
+    n = len(images)
+    if n == 0:
+        raise HierlocError("write_dataset: no images to write")
+    if image_format not in ("png", "jpg"):
+        raise HierlocError(f"image_format must be png or jpg, got {image_format!r}")
+    if bits not in (8, 16):
+        raise HierlocError(f"bits must be 8 or 16, got {bits}")
+    cols: dict[str, list[str]] = {"image": [f"images/{i:06d}.{image_format}" for i in range(n)]}
+
+    def add(names, arr, what):
+        if arr is None:
+            return
+        arr = np.asarray(arr, dtype=np.float64).reshape(n, -1)
+        if arr.shape[1] != len(names):
+            raise HierlocError(f"{what}: expected shape ({n}, {len(names)}), got {arr.shape}")
+        for j, c in enumerate(names):
+            cols[c] = [_fmt(v) for v in arr[:, j]]
+
+    add(("t",), t, "t")
+    add(POSE_COLUMNS, poses, "poses")
+    add(ODOM_COLUMNS, odometry, "odometry")
+    if split is not None:
+        if len(split) != n:
+            raise HierlocError(f"split: expected {n} values, got {len(split)}")
+        bad = {s for s in split if s not in _SPLITS}
+        if bad:
+            raise HierlocError(f"split: values must be train or test, got {sorted(bad)}")
+        cols["split"] = [str(s) for s in split]
+    for k, v in (extra_columns or {}).items():
+        if k in cols:
+            raise HierlocError(f"extra column {k!r} clashes with a standard column")
+        if len(v) != n:
+            raise HierlocError(f"extra column {k!r}: expected {n} values, got {len(v)}")
+        cols[k] = [_fmt(x) for x in v]
+    out = Path(out)
+    with atomic_dir(out) as tmp:
+        (tmp / "images").mkdir()
+        it = range(n)
+        if progress:
+            it = tqdm(it, desc="writing images", unit="img", leave=False)
+        params = [cv2.IMWRITE_JPEG_QUALITY, 95] if image_format == "jpg" else []
+        for i in it:
+            img = _to_uint(images[i], bits)
+            ok, buf = cv2.imencode("." + image_format, img, params)
+            if not ok:
+                raise HierlocError(f"could not encode image {i} as {image_format}")
+            buf.tofile(str(tmp / cols["image"][i]))
+        names = list(cols)
+        with open(tmp / "frames.csv", "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(names)
+            w.writerows(zip(*(cols[c] for c in names), strict=True))
+        md = {"name": out.name, "projection": "panoramic", "units": "m"}
+        md.update(meta or {})
+        (tmp / "dataset.json").write_text(json.dumps(md, indent=2) + "\n", encoding="utf-8")
+    return out

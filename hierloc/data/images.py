@@ -1,0 +1,174 @@
+"""Panorama preprocessing: image files to grey float32 panoramas of a working size,
+and the unwrapping of catadioptric (mirror) images into cylindrical panoramas.
+
+Implements the image side of the dataset contract (``shared/DATASET.md``) that
+seed 000 (Sec. 3, omnidirectional images from a catadioptric camera) and seed 001
+(Sec. 2.1, the panoramic sensor) start from.  Unwrapping uses ``cv2.remap`` with a
+polar map built once per calibration and raw image size (bilinear), then an
+area-averaging resize to the working size.
+
+Mapping from panorama to mirror image (documented in README, "Dataset format"):
+row ``r`` (row 0 looks up) samples radius
+``rho = radius_outer - (r + 0.5) / H * (radius_outer - radius_inner)``; column ``j``
+(azimuth ``a = 2*pi*j/W`` counterclockwise from the robot's forward direction)
+samples the image angle ``phi = azimuth_zero + a`` (``- a`` when ``clockwise``),
+at pixel ``u = cx + rho*cos(phi)``, ``v = cy - rho*sin(phi)`` (``v`` points down).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hierloc._util import HierlocError
+
+__all__ = [
+    "DEFAULT_SIZE",
+    "Calibration",
+    "read_image",
+    "to_grey_float",
+    "resize_panorama",
+    "unwrap",
+    "polar_maps",
+]
+
+DEFAULT_SIZE: tuple[int, int] = (48, 192)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Catadioptric calibration (pixels and radians), as in DATASET.md."""
+
+    cx: float
+    cy: float
+    radius_inner: float
+    radius_outer: float
+    azimuth_zero: float = 0.0
+    clockwise: bool = False
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "dataset.json") -> Calibration:
+        if not isinstance(d, dict):
+            raise HierlocError(f"{where}: 'calibration' must be an object, got {type(d).__name__}")
+        try:
+            center = d["center"]
+            cx, cy = (float(v) for v in center)
+            r0 = float(d["radius_inner"])
+            r1 = float(d["radius_outer"])
+        except KeyError as exc:
+            raise HierlocError(f"{where}: calibration lacks the key {exc.args[0]!r}") from None
+        except (TypeError, ValueError):
+            raise HierlocError(
+                f"{where}: calibration needs center [cx, cy] and numeric radius_inner, "
+                "radius_outer"
+            ) from None
+        try:
+            a0 = float(d.get("azimuth_zero", 0.0))
+        except (TypeError, ValueError):
+            raise HierlocError(f"{where}: calibration azimuth_zero must be a number") from None
+        clockwise = d.get("clockwise", False)
+        if not isinstance(clockwise, bool):
+            raise HierlocError(f"{where}: calibration clockwise must be true or false")
+        if not (np.isfinite([cx, cy, r0, r1, a0]).all() and 0 <= r0 < r1):
+            raise HierlocError(
+                f"{where}: calibration needs finite values and 0 <= radius_inner < radius_outer, "
+                f"got radius_inner={r0}, radius_outer={r1}"
+            )
+        return cls(cx, cy, r0, r1, a0, clockwise)
+
+    def to_dict(self) -> dict:
+        return {
+            "center": [self.cx, self.cy],
+            "radius_inner": self.radius_inner,
+            "radius_outer": self.radius_outer,
+            "azimuth_zero": self.azimuth_zero,
+            "clockwise": self.clockwise,
+        }
+
+
+def read_image(path: str | Path, where: str = "") -> np.ndarray:
+    """Read an image file (PNG/JPEG, 8/16 bit, grey or colour) as grey float32 in [0, 1]."""
+    path = Path(path)
+    prefix = f"{where}: " if where else ""
+    if not path.is_file():
+        raise HierlocError(f"{prefix}image file not found: {path}")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise HierlocError(f"{prefix}cannot read image (corrupt or not PNG/JPEG): {path}")
+    return to_grey_float(img)
+
+
+def to_grey_float(img: np.ndarray) -> np.ndarray:
+    """Convert an 8/16-bit or float image, grey or BGR(A), to grey float32 in [0, 1]."""
+    img = np.asarray(img)
+    if img.dtype == np.uint8:
+        scale = 255.0
+    elif img.dtype == np.uint16:
+        scale = 65535.0
+    elif np.issubdtype(img.dtype, np.floating):
+        scale = 1.0
+    else:
+        raise HierlocError(f"unsupported image dtype {img.dtype}")
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+        elif img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        elif img.shape[2] == 1:
+            img = img[:, :, 0]
+        else:
+            raise HierlocError(f"unsupported number of image channels: {img.shape[2]}")
+    elif img.ndim != 2:
+        raise HierlocError(f"expected a 2-D or 3-D image array, got shape {img.shape}")
+    return (img.astype(np.float32) / np.float32(scale)).astype(np.float32)
+
+
+def resize_panorama(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize a panorama to ``size = (H, W)`` by area averaging (identity if equal)."""
+    h, w = size
+    if img.shape == (h, w):
+        return np.ascontiguousarray(img, dtype=np.float32)
+    interp = cv2.INTER_AREA if (img.shape[0] >= h and img.shape[1] >= w) else cv2.INTER_LINEAR
+    return cv2.resize(img, (w, h), interpolation=interp).astype(np.float32)
+
+
+def _intermediate_size(cal: Calibration, size: tuple[int, int]) -> tuple[int, int]:
+    """Unwrap at about the mirror's native resolution (at least the working size), then
+    area-average down: bilinear sampling alone would alias a large mirror image."""
+    h, w = size
+    hi = int(np.clip(np.ceil(cal.radius_outer - cal.radius_inner), h, 8 * h))
+    wi = int(np.clip(np.ceil(2 * np.pi * cal.radius_outer), w, 8 * w))
+    # integer multiples keep the area resize exact in azimuth
+    return (h * max(1, hi // h), w * max(1, wi // w))
+
+
+@lru_cache(maxsize=16)
+def polar_maps(cal: Calibration, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The ``cv2.remap`` maps (fixed-point, from ``cv2.convertMaps``) for one calibration.
+
+    Built once per calibration and panorama size and cached.
+    """
+    h, w = size
+    rows = (np.arange(h) + 0.5) / h
+    rho = cal.radius_outer - rows * (cal.radius_outer - cal.radius_inner)
+    az = 2.0 * np.pi * np.arange(w) / w
+    phi = cal.azimuth_zero + (-az if cal.clockwise else az)
+    mapx = (cal.cx + rho[:, None] * np.cos(phi)[None, :]).astype(np.float32)
+    mapy = (cal.cy - rho[:, None] * np.sin(phi)[None, :]).astype(np.float32)
+    return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
+
+
+def unwrap(raw: np.ndarray, cal: Calibration, size: tuple[int, int] = DEFAULT_SIZE) -> np.ndarray:
+    """Unwrap a grey float32 mirror image into a panorama of ``size`` (see module doc)."""
+    inter = _intermediate_size(cal, size)
+    m1, m2 = polar_maps(cal, inter)
+    pano = cv2.remap(
+        np.ascontiguousarray(raw, dtype=np.float32), m1, m2, cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
+    )
+    return resize_panorama(pano, size)

@@ -1,0 +1,39 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hierloc.data import write_dataset
+
+
+def smooth_panoramas(n: int, size=(48, 192), seed: int = 0) -> np.ndarray:
+    """Random smooth panoramas in [0, 1] (low-frequency content that wraps in azimuth)."""
+    rng = np.random.default_rng(seed)
+    h, w = size
+    out = np.empty((n, h, w), np.float32)
+    yy = np.linspace(0, 1, h)[:, None]
+    xx = np.arange(w)[None, :] * 2 * np.pi / w
+    for i in range(n):
+        img = np.zeros((h, w))
+        for _ in range(8):
+            k = rng.integers(1, 7)
+            img += rng.normal() * np.cos(k * xx + rng.uniform(0, 2 * np.pi)) * (
+                1 + rng.normal() * yy)
+        img = (img - img.min()) / (np.ptp(img) + 1e-9)
+        out[i] = img
+    return out
+
+
+@pytest.fixture
+def small_dataset(tmp_path):
+    """A 6-frame panoramic dataset (uint8 images, poses, odometry, splits, an extra column)."""
+    rng = np.random.default_rng(1)
+    imgs = (smooth_panoramas(6, (24, 96)) * 255).round().astype(np.uint8)
+    poses = rng.normal(size=(6, 3))
+    odom = rng.normal(size=(6, 3))
+    out = tmp_path / "ds"
+    write_dataset(out, imgs, poses=poses, odometry=odom, t=np.arange(6) * 0.5,
+                  split=["train"] * 4 + ["test"] * 2, extra_columns={"note": list("abcdef")})
+    return out, imgs, poses, odom
