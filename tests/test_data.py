@@ -60,7 +60,8 @@ def _corrupt(out, edit):
 @pytest.mark.parametrize(
     "edit, pattern",
     [
-        (lambda L: L[:2] + [L[2] + ",extra"] + L[3:], r"row 1 \(line 3\) has 11 fields, the header has 10"),
+        (lambda L: L[:2] + [L[2] + ",extra"] + L[3:],
+         r"row 1 \(line 3\) has 11 fields, the header has 10"),
         (lambda L: L[:3] + [L[3].replace("images/000002.png", "images/nope.png")] + L[4:],
          r"row 2 .*image file not found"),
         (lambda L: [L[0].replace("image", "img")] + L[1:], "no 'image' column"),
@@ -142,8 +143,8 @@ def _mirror_image(pano: np.ndarray, cal: Calibration, side: int) -> np.ndarray:
     col = np.mod(a, 2 * np.pi) / (2 * np.pi) * w - 0.5
     row = (cal.radius_outer - rho) / (cal.radius_outer - cal.radius_inner) * h - 0.5
     wrapped = np.concatenate([pano, pano[:, :1]], axis=1)
-    img = cv2.remap(wrapped, col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-    return img
+    return cv2.remap(wrapped, col.astype(np.float32), row.astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
 @pytest.mark.parametrize("clockwise", [False, True])

@@ -1,0 +1,317 @@
+"""The hierarchical map: the model a build produces, its file format, and the planner API.
+
+Seed 000 Sec. 2 (the two-level hierarchy: visual aspects with their eigenspaces at
+the top, capture locations inside each aspect at the bottom, both laid out by the
+force model of Sec. 2.3 with headings on the edges) and Sec. 4 (planning on it:
+*global route selection* over the top level, *local path planning* inside an
+aspect, after Miura & Shirai).
+
+File format (``models/README.md``): one uncompressed NumPy ``.npz`` archive holding
+only numeric arrays plus one entry ``__model__.json`` (UTF-8 JSON as a uint8 array)
+with the format name and version, the scalar metadata, the graphs and a SHA-256 of
+every array.  Loading never unpickles (``allow_pickle=False``), checks the format
+version and every checksum, and fails with one message naming the file.  Writing is
+atomic (temporary file, then rename).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import heapq
+import io
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hierloc._util import HierlocError, atomic_file
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "Aspect", "BottomLevel", "HierarchicalMap"]
+
+FORMAT = "hierloc-map"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Aspect:
+    """One visual aspect: its eigenspace and member frames (rows of the dataset)."""
+
+    id: int
+    members: np.ndarray          # (k,) frame indices (rows of frames.csv), capture order
+    mean: np.ndarray             # (D,)
+    basis: np.ndarray            # (D, p) orthonormal eigenimages
+    eigenvalues: np.ndarray      # (p,)
+    coeffs: np.ndarray           # (k, p) coefficients of the members
+
+    @property
+    def dim(self) -> int:
+        return int(self.basis.shape[1])
+
+
+@dataclass
+class BottomLevel:
+    """The bottom-level layout of one aspect: its frames as nodes."""
+
+    positions: np.ndarray        # (k, 2) layout of the members, in the aspect's frame
+    edges: np.ndarray            # (m, 2) indices into members (consecutive members)
+    headings: np.ndarray         # (m,) preferred edge directions (rad, map frame)
+    merged: np.ndarray           # (q, 2) indices into members merged by loop closing
+    loop_pairs: np.ndarray       # (r, 2) loop-closing candidates (indices into members)
+
+
+@dataclass
+class HierarchicalMap:
+    """A two-level topological map of one training run (seed 000 Sec. 2)."""
+
+    image_shape: tuple[int, int]
+    frames: np.ndarray                 # (n,) frame rows of the training frames, capture order
+    headings: np.ndarray               # (n,) compass heading per training frame (rad)
+    aspect_of_frame: np.ndarray        # (n,) aspect id, -1 for transitional
+    aspects: list[Aspect]
+    top_edges: np.ndarray              # (e, 2) aspect ids
+    top_headings: np.ndarray           # (e,) heading from aspect a to b (rad)
+    top_positions: np.ndarray          # (A, 2) top-level layout (row = aspect id)
+    bottom: list[BottomLevel]          # one per aspect (same order as aspects)
+    global_mean: np.ndarray            # (D,) eigenspace of all training images (baselines)
+    global_basis: np.ndarray           # (D, P)
+    global_coeffs: np.ndarray          # (n, P)
+    odometry: np.ndarray | None = None  # (n, 3) training odometry, if the dataset had it
+    params: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)   # dataset name, split, seed, ...
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def n_aspects(self) -> int:
+        return len(self.aspects)
+
+    @property
+    def transitional(self) -> np.ndarray:
+        return self.frames[self.aspect_of_frame < 0]
+
+    def aspect(self, aspect_id: int) -> Aspect:
+        if not 0 <= int(aspect_id) < len(self.aspects):
+            raise HierlocError(f"no aspect {aspect_id}; the map has {len(self.aspects)}")
+        return self.aspects[int(aspect_id)]
+
+    def _pos(self, frame: int) -> int:
+        pos = np.flatnonzero(self.frames == int(frame))
+        if pos.size == 0:
+            raise HierlocError(f"frame {frame} is not a training frame of this map")
+        return int(pos[0])
+
+    def aspect_of(self, frame: int) -> int | None:
+        """The aspect of a training frame (row of frames.csv), None if transitional."""
+        a = int(self.aspect_of_frame[self._pos(frame)])
+        return None if a < 0 else a
+
+    def heading_of(self, frame: int) -> float:
+        return float(self.headings[self._pos(frame)])
+
+    def neighbors(self, aspect_id: int) -> list[dict]:
+        """Neighbouring aspects with the heading (rad) to travel from this one to each."""
+        self.aspect(aspect_id)
+        out = []
+        for (a, b), h in zip(self.top_edges, self.top_headings, strict=True):
+            if a == aspect_id:
+                out.append({"id": int(b), "heading": float(h)})
+            elif b == aspect_id:
+                out.append({"id": int(a), "heading": float(_wrap(h + np.pi))})
+        seen, uniq = set(), []
+        for d in out:
+            if d["id"] not in seen:
+                seen.add(d["id"])
+                uniq.append(d)
+        return uniq
+
+    def route(self, a: int, b: int) -> list[int]:
+        """Global route selection: the shortest aspect sequence from ``a`` to ``b``
+        over the top-level graph (edge cost = top-level layout distance)."""
+        self.aspect(a), self.aspect(b)
+        adj: dict[int, list[tuple[int, float]]] = {i: [] for i in range(self.n_aspects)}
+        for u, v in self.top_edges:
+            w = float(np.linalg.norm(self.top_positions[u] - self.top_positions[v])) or 1.0
+            adj[int(u)].append((int(v), w))
+            adj[int(v)].append((int(u), w))
+        return _dijkstra(adj, int(a), int(b), what=f"aspect {a} to aspect {b}")
+
+    def route_headings(self, route: list[int]) -> list[float]:
+        """The heading (rad, map frame) to follow on each step of a route."""
+        out = []
+        for u, v in zip(route[:-1], route[1:], strict=True):
+            hs = [n["heading"] for n in self.neighbors(u) if n["id"] == v]
+            if not hs:
+                raise HierlocError(f"aspects {u} and {v} are not neighbours")
+            out.append(hs[0])
+        return out
+
+    def local_path(self, aspect_id: int, i: int, j: int) -> list[int]:
+        """Local path planning inside an aspect: frames (rows) from frame ``i`` to ``j``
+        over the aspect's bottom-level graph (consecutive and merged nodes)."""
+        asp = self.aspect(aspect_id)
+        bl = self.bottom[int(aspect_id)]
+        idx = {int(f): k for k, f in enumerate(asp.members)}
+        if int(i) not in idx or int(j) not in idx:
+            raise HierlocError(f"frames {i} and {j} must both belong to aspect {aspect_id}")
+        adj: dict[int, list[tuple[int, float]]] = {k: [] for k in range(asp.members.size)}
+        pairs = [bl.edges, bl.merged]
+        for arr in pairs:
+            for u, v in np.asarray(arr, dtype=int).reshape(-1, 2):
+                w = float(np.linalg.norm(bl.positions[u] - bl.positions[v]))
+                adj[u].append((v, w))
+                adj[v].append((u, w))
+        path = _dijkstra(adj, idx[int(i)], idx[int(j)], what=f"frame {i} to frame {j}")
+        return [int(asp.members[k]) for k in path]
+
+    # ------------------------------------------------------------------ summary
+    def to_info(self) -> dict:
+        """The JSON document of ``hierloc info --json``."""
+        return {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "image_shape": list(self.image_shape),
+            "aspects": [
+                {"id": a.id, "members": [int(m) for m in a.members], "dim": a.dim,
+                 "neighbors": self.neighbors(a.id)}
+                for a in self.aspects
+            ],
+            "transitional": [int(f) for f in self.transitional],
+            "frames": [
+                {"index": int(f), "aspect": (None if a < 0 else int(a)), "heading": float(h)}
+                for f, a, h in zip(self.frames, self.aspect_of_frame, self.headings, strict=True)
+            ],
+            "merged": [[int(u), int(v)] for u, v in self.merged_frames()],
+            "params": self.params,
+            "timings": self.timings,
+            "info": self.info,
+        }
+
+    def merged_frames(self) -> np.ndarray:
+        """Merged (loop-closed) bottom-level node pairs as frame rows, (q, 2)."""
+        out = [a.members[np.asarray(bl.merged, dtype=int).reshape(-1, 2)]
+               for a, bl in zip(self.aspects, self.bottom, strict=True)]
+        return np.concatenate(out, axis=0) if out else np.zeros((0, 2), int)
+
+    # ------------------------------------------------------------------ file
+    def _arrays(self) -> dict[str, np.ndarray]:
+        arr = {
+            "frames": self.frames, "headings": self.headings,
+            "aspect_of_frame": self.aspect_of_frame, "top_edges": self.top_edges,
+            "top_headings": self.top_headings, "top_positions": self.top_positions,
+            "global_mean": self.global_mean, "global_basis": self.global_basis,
+            "global_coeffs": self.global_coeffs,
+        }
+        if self.odometry is not None:
+            arr["odometry"] = self.odometry
+        for a, bl in zip(self.aspects, self.bottom, strict=True):
+            p = f"aspect{a.id:04d}/"
+            for k in ("members", "mean", "basis", "eigenvalues", "coeffs"):
+                arr[p + k] = getattr(a, k)
+            for k in ("positions", "edges", "headings", "merged", "loop_pairs"):
+                arr[p + "bottom_" + k] = getattr(bl, k)
+        return {k: np.ascontiguousarray(v) for k, v in arr.items()}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the map atomically; the same map gives the same bytes."""
+        path = Path(path)
+        arrays = self._arrays()
+        for k, v in arrays.items():
+            if v.dtype == object:
+                raise HierlocError(f"model array {k} has dtype object (not storable)")
+        doc = {
+            "format": FORMAT, "version": FORMAT_VERSION,
+            "image_shape": list(self.image_shape), "n_aspects": self.n_aspects,
+            "params": self.params, "timings": self.timings, "info": self.info,
+            "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape),
+                           "sha256": hashlib.sha256(v.tobytes()).hexdigest()}
+                       for k, v in arrays.items()},
+        }
+        with atomic_file(path, "wb") as fh:
+            with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_STORED) as zf:
+                for name, v in [("__model__.json", np.frombuffer(
+                        json.dumps(doc, indent=1, sort_keys=True).encode(), np.uint8))] + sorted(
+                        arrays.items()):
+                    buf = io.BytesIO()
+                    np.lib.format.write_array(buf, v, allow_pickle=False)
+                    info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                    zf.writestr(info, buf.getvalue())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> HierarchicalMap:
+        path = Path(path)
+        if not path.is_file():
+            raise HierlocError(f"{path}: model file not found")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "__model__.json" not in z.files:
+                    raise HierlocError(f"{path}: not a hierloc model (no __model__.json)")
+                doc = json.loads(bytes(z["__model__.json"]).decode())
+                if doc.get("format") != FORMAT:
+                    raise HierlocError(
+                        f"{path}: not a hierloc model (format {doc.get('format')!r})")
+                if doc.get("version") != FORMAT_VERSION:
+                    raise HierlocError(
+                        f"{path}: model format version {doc.get('version')}, this hierloc reads "
+                        f"version {FORMAT_VERSION}; rebuild the model with `hierloc build`")
+                arrays = {}
+                for k, spec in doc["arrays"].items():
+                    if k not in z.files:
+                        raise HierlocError(f"{path}: truncated model: array {k} is missing")
+                    v = z[k]
+                    if hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest() != spec[
+                            "sha256"]:
+                        raise HierlocError(f"{path}: corrupt model: array {k} fails its checksum")
+                    arrays[k] = v
+        except HierlocError:
+            raise
+        except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError,
+                json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise HierlocError(f"{path}: unreadable or truncated model file ({exc})") from None
+        aspects, bottom = [], []
+        for i in range(int(doc["n_aspects"])):
+            p = f"aspect{i:04d}/"
+            aspects.append(Aspect(i, *(arrays[p + k] for k in
+                                       ("members", "mean", "basis", "eigenvalues", "coeffs"))))
+            bottom.append(BottomLevel(*(arrays[p + "bottom_" + k] for k in
+                                        ("positions", "edges", "headings", "merged",
+                                         "loop_pairs"))))
+        return cls(
+            image_shape=tuple(doc["image_shape"]), frames=arrays["frames"],
+            headings=arrays["headings"], aspect_of_frame=arrays["aspect_of_frame"],
+            aspects=aspects, top_edges=arrays["top_edges"], top_headings=arrays["top_headings"],
+            top_positions=arrays["top_positions"], bottom=bottom,
+            global_mean=arrays["global_mean"], global_basis=arrays["global_basis"],
+            global_coeffs=arrays["global_coeffs"], odometry=arrays.get("odometry"),
+            params=doc["params"], timings=doc["timings"], info=doc["info"],
+        )
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _dijkstra(adj: dict[int, list[tuple[int, float]]], s: int, t: int, what: str) -> list[int]:
+    dist = {s: 0.0}
+    prev: dict[int, int] = {}
+    heap = [(0.0, s)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if u == t:
+            break
+        if d > dist.get(u, np.inf):
+            continue
+        for v, w in adj[u]:
+            nd = d + w
+            if nd < dist.get(v, np.inf):
+                dist[v] = nd
+                prev[v] = u
+                heapq.heappush(heap, (nd, v))
+    if t not in dist:
+        raise HierlocError(f"no path from {what}")
+    path = [t]
+    while path[-1] != s:
+        path.append(prev[path[-1]])
+    return path[::-1]
