@@ -1,0 +1,76 @@
+"""Simulated panoramic worlds, paths, odometry and image perturbations.
+
+Synthetic stand-ins, with exact ground truth, for the experiments of seed 000
+Sec. 3 (office, outdoor and campus paths with loops; localization under
+occlusion, Sec. 3.2) and seed 001 Sec. 4 (an indoor environment of rooms).
+
+    from hierloc.sim import simulate, render_panorama, occlude
+    run = simulate("office", seed=0)          # train rows first, then test rows
+    run.images, run.poses, run.odometry, run.split, run.kidnapped
+    run.write("data/office")                  # a dataset folder (shared/DATASET.md)
+    simulate("campus", kidnaps=3, catadioptric=True)
+    img, mask = occlude(run.images[0], 0.3, rng=0, fill="noise")
+
+Worlds: ``office``, ``outdoor``, ``campus``, ``rooms`` (``get_world``), or your own
+``World(walls=[Wall(...)], objects=[Box(...), Cylinder(...)], route=[...])``.
+"""
+
+from hierloc.sim.paths import (
+    OdometryNoise,
+    PathParams,
+    SimRun,
+    dead_reckon,
+    route_poses,
+    simulate,
+    wrap_angle,
+)
+from hierloc.sim.perturb import illuminate, occlude
+from hierloc.sim.render import (
+    LAYERS,
+    Catadioptric,
+    render_batch,
+    render_catadioptric,
+    render_catadioptric_batch,
+    render_panorama,
+)
+from hierloc.sim.textures import TEXTURE_KINDS, make_texture
+from hierloc.sim.world import (
+    WORLD_NAMES,
+    Box,
+    Camera,
+    Cylinder,
+    Polygon,
+    Wall,
+    World,
+    get_world,
+    world_names,
+)
+
+__all__ = [
+    "OdometryNoise",
+    "PathParams",
+    "SimRun",
+    "dead_reckon",
+    "route_poses",
+    "simulate",
+    "world_names",
+    "wrap_angle",
+    "LAYERS",
+    "TEXTURE_KINDS",
+    "WORLD_NAMES",
+    "Box",
+    "Camera",
+    "Catadioptric",
+    "Cylinder",
+    "Polygon",
+    "Wall",
+    "World",
+    "get_world",
+    "illuminate",
+    "make_texture",
+    "occlude",
+    "render_batch",
+    "render_catadioptric",
+    "render_catadioptric_batch",
+    "render_panorama",
+]

@@ -1,0 +1,68 @@
+"""hierloc.subspace: the eigenspace toolkit.
+
+* :mod:`.eigenspace` batch eigenspace, energy / MDL dimension (seed 000 Sect. 2.1, 3.2;
+  seed 001 Sect. 2.2)
+* :mod:`.incremental` incremental eigenspace with coefficient update (Artac, Jogan &
+  Leonardis 2002; seed 001 Sect. 3.3)
+* :mod:`.robust` robust coefficients by hypothesize-and-select (Leonardis & Bischof 2000;
+  seed 001 Sect. 3.2, seed 000 Sect. 3.2)
+* :mod:`.empca` EM-PCA with missing pixels, robust PCA (Roweis 1998; seed 001 Sect. 3.1)
+* :mod:`.filtered` filtered eigenspaces for illumination (Jogan et al. 2002; seed 001
+  Sect. 3.2)
+* :mod:`.spinning` eigenspace of spinning images (Jogan & Leonardis; seed 001 Sect. 3.1)
+"""
+
+from hierloc.subspace.eigenspace import (
+    Eigenspace,
+    as_image_matrix,
+    as_image_vector,
+    fit_eigenspace,
+    fix_signs,
+    mdl_description_length,
+)
+from hierloc.subspace.empca import em_pca, robust_em_pca
+from hierloc.subspace.filtered import (
+    FilterBank,
+    filter_images,
+    filtered_basis,
+    filtered_coefficients,
+)
+from hierloc.subspace.incremental import IncrementalEigenspace
+from hierloc.subspace.robust import (
+    EigenspaceStack,
+    RobustMultiResult,
+    RobustParams,
+    RobustResult,
+    pad_bases,
+    project,
+    residual_scale,
+    robust_coefficients,
+    robust_coefficients_multi,
+)
+from hierloc.subspace.spinning import SpinningEigenspace
+
+__all__ = [
+    "Eigenspace",
+    "EigenspaceStack",
+    "FilterBank",
+    "IncrementalEigenspace",
+    "RobustMultiResult",
+    "RobustParams",
+    "RobustResult",
+    "SpinningEigenspace",
+    "as_image_matrix",
+    "as_image_vector",
+    "em_pca",
+    "filter_images",
+    "filtered_basis",
+    "filtered_coefficients",
+    "fit_eigenspace",
+    "fix_signs",
+    "mdl_description_length",
+    "pad_bases",
+    "project",
+    "residual_scale",
+    "robust_coefficients",
+    "robust_coefficients_multi",
+    "robust_em_pca",
+]
