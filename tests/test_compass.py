@@ -1,0 +1,439 @@
+"""Tests of the visual compass (hierloc.compass; seed 000, Appendix A)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from hierloc._util import HierlocError
+from hierloc.compass import (
+    CompassParams,
+    RotationScorer,
+    align_sequence,
+    align_to,
+    heading_from_shift,
+    refine_shifts,
+    rotation_residuals,
+    rotation_residuals_batch,
+    shift_from_heading,
+    wrap_angle,
+    write_headings_csv,
+)
+
+H, W = 24, 96
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def smooth(rng, h=H, w=W, sig=(1.5, 3.0)):
+    """A random smooth panorama (wraps in azimuth), zero mean, unit variance."""
+    z = gaussian_filter(rng.standard_normal((h, w)), sig, mode=("nearest", "wrap"))
+    return (z - z.mean()) / z.std()
+
+
+def fourier_roll(img, c):
+    """Band-limited np.roll by a real number of columns ``c``."""
+    f = np.fft.rfft(img, axis=1)
+    k = np.arange(f.shape[1])
+    return np.fft.irfft(f * np.exp(-2j * np.pi * k * c / img.shape[1]), n=img.shape[1], axis=1)
+
+
+def oracle(image, mean, basis):
+    """Rotate and project W times: the slow, obviously right residuals."""
+    out = []
+    for s in range(image.shape[1]):
+        d = np.roll(image, s, axis=1).ravel() - mean
+        c = basis.T @ d
+        out.append(d @ d - c @ c)
+    return np.array(out)
+
+
+def planted_sequence(rng, n, h=H, w=W):
+    """A path-like sequence from a 3-parameter family of smooth panoramas (aligned)."""
+    base = [smooth(rng, h, w) for _ in range(4)]
+    t = np.linspace(0.0, 3.0, n)
+    return np.stack(
+        [
+            0.5
+            + 0.15 * base[0]
+            + 0.1 * np.sin(ti) * base[1]
+            + 0.1 * np.cos(2 * ti) * base[2]
+            + 0.05 * ti * base[3]
+            for ti in t
+        ]
+    )
+
+
+def eigenspace_of(vectors, p):
+    mean = vectors.mean(axis=0)
+    u, _, _ = np.linalg.svd((vectors - mean).T, full_matrices=False)
+    return mean, u[:, :p]
+
+
+def circ_diff(a, b, w):
+    """Signed circular difference a - b of shifts, in (-w/2, w/2]."""
+    return (np.asarray(a) - np.asarray(b) + w / 2) % w - w / 2
+
+
+# ----------------------------------------------------------------------------- FFT core
+
+
+@pytest.mark.parametrize("p", [0, 1, 6])
+@pytest.mark.parametrize("shape", [(5, 17), (H, W)])
+def test_fft_residuals_equal_rotate_and_project_oracle(p, shape):
+    rng = np.random.default_rng(p + shape[1])
+    h, w = shape
+    mean = rng.random(h * w)
+    basis = np.linalg.qr(rng.standard_normal((h * w, max(p, 1))))[0][:, :p]
+    image = rng.random((h, w))
+    fast = rotation_residuals(image, mean, basis)
+    slow = oracle(image, mean, basis)
+    assert fast.shape == (w,)
+    np.testing.assert_allclose(fast, slow, rtol=1e-10, atol=1e-9)
+
+
+def test_batch_equals_single_and_oracle():
+    rng = np.random.default_rng(3)
+    mean = rng.random(H * W)
+    basis = np.linalg.qr(rng.standard_normal((H * W, 4)))[0]
+    images = rng.random((7, H, W))
+    batch = rotation_residuals_batch(images, mean, basis)
+    assert batch.shape == (7, W)
+    scorer = RotationScorer(mean, basis, (H, W))
+    for k in range(7):
+        np.testing.assert_allclose(batch[k], scorer.residuals(images[k]), rtol=1e-12)
+        np.testing.assert_allclose(batch[k], oracle(images[k], mean, basis), rtol=1e-10)
+    # chunking does not change the answer
+    np.testing.assert_allclose(scorer.residuals_batch(images, chunk=2), batch, rtol=1e-12)
+
+
+def test_refine_shifts_parabola_vertex():
+    s = np.arange(W, dtype=float)
+    r = (s - 40.3) ** 2 + 2.0
+    np.testing.assert_allclose(refine_shifts(r), [0.3], atol=1e-12)
+    # around the wrap-around: minimum at -0.25 == W - 0.25
+    d = (s + 0.25 + W / 2) % W - W / 2
+    np.testing.assert_allclose(refine_shifts(d**2), [-0.25], atol=1e-12)
+    # a flat triple gives no offset; batch form
+    flat = np.ones((2, W))
+    np.testing.assert_array_equal(refine_shifts(flat, [3, 5]), [0.0, 0.0])
+
+
+# ----------------------------------------------------------------------------- conventions
+
+
+def test_heading_convention_turn_by_plus_a():
+    """Turning by +a shifts content by -a*W/(2 pi) columns; the compass says heading +a."""
+    rng = np.random.default_rng(5)
+    ref = 0.5 + 0.1 * smooth(rng)
+    mean, basis = ref.ravel(), np.zeros((H * W, 0))
+    for a_cols in (-30, -7, 1, 12, 47):
+        a = 2 * np.pi * a_cols / W
+        image = np.roll(ref, -a_cols, axis=1)  # content shifted by -a W / (2 pi)
+        shift, heading, residual = align_to(image, (mean, basis))
+        assert round(shift) == a_cols
+        assert abs(wrap_angle(heading - a)) < 0.02 * 2 * np.pi / W  # parabola, weighted
+        uni = align_to(image, (mean, basis), params=CompassParams(weighting="uniform"))
+        assert uni[1] == pytest.approx(wrap_angle(a), abs=1e-9)
+        assert uni[0] == pytest.approx(a_cols, abs=1e-9)
+        np.testing.assert_allclose(np.roll(image, round(shift), axis=1), ref)
+        assert residual == pytest.approx(0.0, abs=1e-8)
+    # fractional turn (band-limited shift): refined below one column
+    for a in (0.3, -1.1, 2.9):
+        image = fourier_roll(ref, -a * W / (2 * np.pi))
+        _, heading, _ = align_to(image, (mean, basis))
+        assert abs(wrap_angle(heading - a)) < 0.15 * 2 * np.pi / W
+
+
+def test_heading_shift_round_trip_and_wrap():
+    s = np.array([0.0, 10.5, -20.25, W / 2, -W / 2 + 0.5])
+    h = heading_from_shift(s, W)
+    assert np.all(h > -np.pi) and np.all(h <= np.pi)
+    np.testing.assert_allclose(shift_from_heading(h, W), s, atol=1e-12)
+    assert wrap_angle(-np.pi) == pytest.approx(np.pi)
+    assert wrap_angle(3 * np.pi) == pytest.approx(np.pi)
+
+
+# ----------------------------------------------------------------------------- planted rotations
+
+
+def test_planted_rotations_recovered_exactly_against_eigenspace():
+    rng = np.random.default_rng(7)
+    train = planted_sequence(rng, 30).reshape(30, -1)
+    mean, basis = eigenspace_of(train, 3)
+    for k in range(12):
+        true = int(rng.integers(W))
+        image = np.roll(train[2 * k].reshape(H, W), -true, axis=1)
+        shift, heading, residual = align_to(image, (mean, basis))
+        assert circ_diff(round(shift), true, W) == 0  # exact integer rotation
+        assert abs(circ_diff(shift, true, W)) < 0.05  # the parabola barely moves it
+        assert abs(wrap_angle(heading - heading_from_shift(true, W))) < 0.05 * 2 * np.pi / W
+        assert residual == pytest.approx(0.0, abs=1e-8)
+
+
+@pytest.mark.parametrize("init", ["sequential", "zero"])
+def test_procedure1_converges_on_planted_rotations(init):
+    rng = np.random.default_rng(11)
+    aligned = planted_sequence(rng, 15)
+    true = rng.integers(0, W, 15)
+    images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(15)])
+    res = align_sequence(images, CompassParams(m_initial=15, init=init))
+    assert res.converged
+    assert 1 <= res.n_iter_initial <= 30
+    # shifts relative to frame 0 are the planted ones, exactly (integers)
+    rel = circ_diff(np.round(res.shifts), np.round(res.shifts[0]) + true - true[0], W)
+    np.testing.assert_array_equal(rel, 0)
+    # the aligned images agree with the planted aligned set up to one common roll
+    np.testing.assert_allclose(
+        res.aligned, np.roll(aligned, int(np.round(res.shifts[0])) - true[0], axis=2), atol=1e-6
+    )
+
+
+def test_align_sequence_planted_long_run_and_outputs():
+    rng = np.random.default_rng(13)
+    n = 40
+    aligned = planted_sequence(rng, n)
+    true = rng.integers(0, W, n)
+    images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(n)])
+    params = CompassParams(m_initial=10, max_dim=5)
+    res = align_sequence(images.astype(np.float32), params)
+    rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
+    np.testing.assert_array_equal(rel, 0)
+    assert res.shifts.shape == res.headings.shape == res.residuals.shape == (n,)
+    assert res.aligned.shape == (n, H, W) and res.aligned.dtype == np.float32
+    np.testing.assert_allclose(res.headings, heading_from_shift(res.shifts, W))
+    assert np.all(res.headings > -np.pi) and np.all(res.headings <= np.pi)
+    assert abs(res.shifts[0]) <= 0.5  # frame 0 is the reference
+    assert res.eigenspace.dim <= 5 and res.eigenspace.n_seen_ == n
+    assert np.all(res.residuals >= -1e-9)
+    for i in (0, 17, n - 1):
+        np.testing.assert_allclose(
+            res.aligned[i], np.roll(images[i], int(np.round(res.shifts[i])), axis=1), rtol=1e-6
+        )
+
+
+def test_subcolumn_headings_on_fractional_rotations():
+    rng = np.random.default_rng(17)
+    n = 25
+    aligned = planted_sequence(rng, n)
+    true_h = rng.uniform(-np.pi, np.pi, n)
+    images = np.stack([fourier_roll(aligned[i], -true_h[i] * W / (2 * np.pi)) for i in range(n)])
+    res = align_sequence(images, CompassParams(m_initial=10))
+    d = wrap_angle(res.headings - true_h)
+    err = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
+    col = 2 * np.pi / W
+    assert np.median(err) < 0.5 * col
+    coarse = align_sequence(images, CompassParams(m_initial=10, refine=False))
+    d0 = wrap_angle(coarse.headings - true_h)
+    err0 = np.abs(wrap_angle(d0 - np.angle(np.mean(np.exp(1j * d0)))))
+    assert np.mean(err) < np.mean(err0)
+
+
+# ----------------------------------------------------------------------------- robust variant
+
+
+def _occluded_queries(seed, n, frac=0.4):
+    rng = np.random.default_rng(seed)
+    train = np.stack([0.5 + 0.15 * smooth(rng) for _ in range(20)]).reshape(20, -1)
+    mean, basis = eigenspace_of(train, 6)
+    spread = ((train - mean) @ basis).std(axis=0)
+    queries, truth = [], []
+    for _ in range(n):
+        clean = (mean + basis @ (rng.standard_normal(6) * spread)).reshape(H, W)
+        true = int(rng.integers(W))
+        q = np.roll(clean, -true, axis=1) + 0.01 * rng.standard_normal((H, W))
+        cols = (int(rng.integers(W)) + np.arange(int(frac * W))) % W
+        q[:, cols] = (0.5 + 0.3 * smooth(rng, sig=(2.0, 4.0)))[:, cols]  # an occluding object
+        queries.append(q)
+        truth.append(true)
+    return mean, basis, queries, np.array(truth)
+
+
+def test_robust_finds_rotation_under_40_percent_occlusion():
+    mean, basis, queries, truth = _occluded_queries(19, 12)
+    plain = np.array([align_to(q, (mean, basis))[0] for q in queries])
+    robust = np.array(
+        [align_to(q, (mean, basis), robust=True, rng=k)[0] for k, q in enumerate(queries)]
+    )
+    ok_plain = np.abs(circ_diff(plain, truth, W)) < 1.0
+    ok_robust = np.abs(circ_diff(robust, truth, W)) < 1.0
+    # measured: plain 5 of 12, robust 11 of 12 (other seeds: plain 2-6, robust 10-11)
+    assert ok_plain.sum() <= 7  # plain projection is misled by the occluder
+    assert ok_robust.sum() >= 10
+    assert np.any(ok_robust & ~ok_plain)
+
+
+def test_robust_is_deterministic_given_seed_and_sequence_robust_runs():
+    mean, basis, queries, _ = _occluded_queries(23, 2)
+    a = align_to(queries[0], (mean, basis), robust=True, rng=5)
+    b = align_to(queries[0], (mean, basis), robust=True, rng=5)
+    assert a == b
+    rng = np.random.default_rng(29)
+    aligned = planted_sequence(rng, 8)
+    true = rng.integers(0, W, 8)
+    images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(8)])
+    params = CompassParams(m_initial=4, robust=True, n_candidates=3)
+    r1 = align_sequence(images, params, rng=3)
+    r2 = align_sequence(images, params, rng=3)
+    np.testing.assert_array_equal(r1.shifts, r2.shifts)
+    rel = circ_diff(np.round(r1.shifts) - np.round(r1.shifts[0]), true - true[0], W)
+    np.testing.assert_array_equal(rel, 0)
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def test_write_headings_csv(tmp_path):
+    path = tmp_path / "out" / "headings.csv"
+    write_headings_csv(path, np.array([0, 1, 5]), np.array([0.0, 0.5, -3.0]), [1.0, 2.5, 0.0])
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == ["frame", "heading", "residual"]
+    assert [int(r[0]) for r in rows[1:]] == [0, 1, 5]
+    np.testing.assert_allclose([float(r[1]) for r in rows[1:]], [0.0, 0.5, -3.0])
+    np.testing.assert_allclose([float(r[2]) for r in rows[1:]], [1.0, 2.5, 0.0])
+    with pytest.raises(HierlocError):
+        write_headings_csv(path, [0, 1], [0.0], [1.0])
+    with pytest.raises(HierlocError):
+        write_headings_csv(path, [0], [np.nan], [1.0])
+    with pytest.raises(HierlocError):
+        write_headings_csv(path, [0.5], [0.0], [1.0])
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def test_bad_input_raises_hierloc_error():
+    rng = np.random.default_rng(0)
+    mean = rng.random(H * W)
+    basis = np.linalg.qr(rng.standard_normal((H * W, 2)))[0]
+    img = rng.random((H, W))
+    with pytest.raises(HierlocError, match="2-D"):
+        rotation_residuals(img.ravel(), mean, basis)
+    with pytest.raises(HierlocError, match="NaN"):
+        rotation_residuals(np.where(img > 0.5, np.nan, img), mean, basis)
+    with pytest.raises(HierlocError, match="mean"):
+        rotation_residuals(img, mean[:-1], basis)
+    with pytest.raises(HierlocError, match="basis"):
+        rotation_residuals(img, mean, basis[:-1])
+    with pytest.raises(HierlocError, match="orthonormal"):
+        rotation_residuals(img, mean, 2 * basis)
+    with pytest.raises(HierlocError, match="NaN"):
+        rotation_residuals(img, np.full(H * W, np.inf), basis)
+    with pytest.raises(HierlocError, match="empty"):
+        rotation_residuals_batch(np.zeros((0, H, W)), mean, basis)
+    with pytest.raises(HierlocError, match="shape"):
+        RotationScorer(mean, basis, (H, W)).residuals(rng.random((H, W + 1)))
+    with pytest.raises(HierlocError):
+        align_sequence(np.zeros((0, H, W)))
+    with pytest.raises(HierlocError):
+        align_sequence(rng.random((H, W)))
+    with pytest.raises(HierlocError, match="NaN"):
+        align_sequence(np.full((3, H, W), np.nan))
+    with pytest.raises(HierlocError):
+        align_sequence(rng.random((3, H, W)), params={"m_initial": 3})
+    with pytest.raises(HierlocError):
+        align_to(img, object())
+    with pytest.raises(HierlocError):
+        align_to(rng.random((H, 2)), (mean, basis))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"m_initial": 0},
+        {"m_initial": 2.5},
+        {"max_dim": 0},
+        {"max_iter": 0},
+        {"init": "random"},
+        {"robust": "yes"},
+        {"n_candidates": 0},
+        {"initial_dim": -1},
+        {"robust_params": {"theta": 1.0}},
+    ],
+)
+def test_bad_params_raise(kwargs):
+    with pytest.raises(HierlocError):
+        CompassParams(**kwargs)
+
+
+def test_single_image_and_short_sequences():
+    rng = np.random.default_rng(31)
+    img = 0.5 + 0.1 * smooth(rng)
+    one = align_sequence(img[None])
+    assert one.shifts.tolist() == [0.0] and one.n_iter_initial == 0
+    two = align_sequence(np.stack([img, np.roll(img, -9, axis=1)]))
+    assert circ_diff(np.round(two.shifts[1]) - np.round(two.shifts[0]), 9, W) == 0
+
+
+# ----------------------------------------------------------------------------- weighted residual
+
+
+@pytest.mark.parametrize("p", [0, 4])
+def test_weighted_fft_residuals_equal_weighted_least_squares_oracle(p):
+    rng = np.random.default_rng(41 + p)
+    h, w = 6, 21
+    mean = rng.random(h * w)
+    basis = np.linalg.qr(rng.standard_normal((h * w, max(p, 1))))[0][:, :p]
+    image = rng.random((h, w))
+    wt = rng.uniform(0.05, 1.0, w)  # one weight per column of the input image
+    fast = RotationScorer(mean, basis, (h, w), weights=wt).residuals(image)
+    slow = []
+    for s in range(w):
+        d = np.roll(image, s, axis=1).ravel() - mean
+        ws = np.roll(np.tile(wt, (h, 1)), s, axis=1).ravel()  # pixels keep their weight
+        c = np.linalg.lstsq(basis * np.sqrt(ws)[:, None], d * np.sqrt(ws), rcond=None)[0]
+        e = d - basis @ c
+        slow.append(np.sum(ws * e * e))
+    np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-10)
+    # all-ones weights reproduce eq. A.1
+    np.testing.assert_allclose(
+        RotationScorer(mean, basis, (h, w), weights=np.ones(w)).residuals(image),
+        rotation_residuals(image, mean, basis),
+        rtol=1e-9,
+    )
+
+
+def test_column_weights():
+    from hierloc.compass import column_weights
+
+    assert column_weights(W, "uniform") is None
+    wt = column_weights(W, "travel", floor=0.1)
+    assert wt.shape == (W,)
+    assert wt[0] == pytest.approx(1.0) and wt[W // 2] == pytest.approx(1.0)
+    assert wt[W // 4] == pytest.approx(0.1)
+    with pytest.raises(HierlocError):
+        column_weights(W, "sideways")
+    with pytest.raises(HierlocError):
+        RotationScorer(np.zeros(H * W), np.zeros((H * W, 0)), (H, W), weights=-np.ones(W))
+
+
+def test_uniform_weighting_is_plain_eq_a1():
+    rng = np.random.default_rng(43)
+    aligned = planted_sequence(rng, 12)
+    true = rng.integers(0, W, 12)
+    images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(12)])
+    for weighting in ("uniform", "travel"):
+        res = align_sequence(images, CompassParams(m_initial=6, weighting=weighting))
+        rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
+        np.testing.assert_array_equal(rel, 0)
+
+
+# ----------------------------------------------------------------------------- simulated run
+
+
+def test_short_simulated_run_heading_error():
+    sim = pytest.importorskip("hierloc.sim")
+    if not hasattr(sim, "simulate"):
+        pytest.skip("hierloc.sim.simulate not available")
+    run = sim.simulate("outdoor", seed=0)
+    train = np.asarray(run.split) == "train"
+    images, theta = run.images[train][:50], run.poses[train][:50, 2]
+    res = align_sequence(images)
+    d = wrap_angle(res.headings - theta)
+    err = np.degrees(np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d))))))
+    assert np.median(err) <= 3.0  # measured 0.2 deg on the first 60 frames
