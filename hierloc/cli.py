@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from hierloc._util import HierlocError, parse_size
 
 __all__ = ["main", "build_parser"]
@@ -115,6 +117,100 @@ def cmd_import_video(args) -> int:
     return 0
 
 
+def _load_map(path):
+    from hierloc.hmap import HierarchicalMap
+
+    return HierarchicalMap.load(path)
+
+
+def cmd_compass(args) -> int:
+    from hierloc.compass import CompassParams, align_sequence, write_headings_csv
+    from hierloc.data import read_dataset, write_dataset
+
+    ds = read_dataset(args.dataset, size=args.size, split=args.split,
+                      progress=sys.stderr.isatty())
+    res = align_sequence(ds.images, CompassParams(robust=args.robust), args.seed)
+    if args.aligned is not None:
+        keep = {k: v for k, v in ds.columns.items() if k not in (
+            "image", "t", "x", "y", "theta", "odom_x", "odom_y", "odom_theta", "split")}
+        keep["source_frame"] = [int(i) for i in ds.index]
+        keep["compass_heading"] = [float(h) for h in res.headings]
+        write_dataset(args.aligned, res.aligned, poses=ds.poses, odometry=ds.odometry,
+                      split=list(ds.split), t=ds.t, extra_columns=keep,
+                      meta={"name": f"{ds.name}-aligned", "aligned_by": "hierloc compass"},
+                      bits=16)
+    write_headings_csv(args.output, ds.index, res.headings, res.residuals)
+    print(f"wrote {args.output}: headings of {len(ds)} frames "
+          f"(Procedure 1: {res.n_iter_initial} sweeps)"
+          + (f"; aligned images in {args.aligned}" if args.aligned else ""))
+    return 0
+
+
+def cmd_build(args) -> int:
+    from hierloc.build import BuildParams, build_map
+    from hierloc.data import read_dataset
+
+    if args.output.suffix != ".hmap":
+        raise HierlocError(f"-o: a model file name ends in .hmap, got {args.output}")
+    ds = read_dataset(args.dataset, size=args.size, split=args.split,
+                      progress=sys.stderr.isatty())
+    params = BuildParams(flat=args.flat)
+    m = build_map(ds, params, seed=args.seed, workers=args.workers,
+                  progress=sys.stderr.isatty())
+    m.info["dataset_path"] = str(Path(args.dataset).resolve())
+    m.info["split"] = args.split
+    m.save(args.output)
+    print(summarize_map(m))
+    print(f"wrote {args.output}")
+    return 0
+
+
+def summarize_map(m) -> str:
+    n = m.frames.size
+    trans = int((m.aspect_of_frame < 0).sum())
+    dims = [a.dim for a in m.aspects]
+    t = m.timings
+    stages = ", ".join(f"{k} {t[k]:.1f}s" for k in
+                       ("compass", "aspects", "layout", "global eigenspace", "calibration",
+                        "total") if k in t)
+    return "\n".join([
+        f"frames       {n} (dataset {m.info.get('dataset', '?')}, "
+        f"split {m.info.get('split', 'train')})",
+        f"aspects      {m.n_aspects}, mean eigenspace dimension {np.mean(dims):.2f} "
+        f"(total {int(np.sum(dims))})",
+        f"transitional {trans} frames ({100.0 * trans / max(n, 1):.1f}%)",
+        f"top level    {len(m.top_edges)} edges; merged node pairs {len(m.merged_frames())}",
+        f"layout       {m.info.get('layout', 'hierarchical')}",
+        f"time         {stages}",
+    ])
+
+
+def cmd_info(args) -> int:
+    import json
+
+    m = _load_map(args.model)
+    if args.json:
+        print(json.dumps(m.to_info(), indent=1))
+    else:
+        print(summarize_map(m))
+        for a in m.aspects:
+            nb = ", ".join(f"{d['id']} ({np.degrees(d['heading']):.0f} deg)"
+                           for d in m.neighbors(a.id))
+            print(f"  aspect {a.id:3d}: {a.members.size:4d} frames, dim {a.dim}, "
+                  f"neighbours {nb}")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from hierloc.plots import plot_map
+
+    m = _load_map(args.model)
+    paths = plot_map(m, args.output, truth_xy=None if m.truth is None else m.truth[:, :2])
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from hierloc.data import read_dataset
     from hierloc.sim import simulate
@@ -164,6 +260,40 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--calibration", type=Path, default=None,
                    help="JSON with the catadioptric calibration (DATASET.md keys)")
     c.set_defaults(func=cmd_import_video)
+
+    c = sub.add_parser("compass", help="visual compass: heading of every frame")
+    c.add_argument("dataset", type=Path)
+    c.add_argument("--split", choices=("train", "test"), default=None,
+                   help="only this split (default: all frames)")
+    c.add_argument("-o", "--output", type=Path, required=True, help="headings.csv to write")
+    c.add_argument("--aligned", type=Path, default=None,
+                   help="also write the aligned panoramas as a dataset folder")
+    c.add_argument("--robust", action="store_true", help="robust re-scoring (occlusions)")
+    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
+    c.set_defaults(func=cmd_compass)
+
+    c = sub.add_parser("build", help="learn the hierarchical map of a dataset")
+    c.add_argument("dataset", type=Path)
+    c.add_argument("-o", "--output", type=Path, required=True, help="MODEL.hmap to write")
+    c.add_argument("--split", choices=("train", "test"), default="train")
+    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--flat", action="store_true",
+                   help="one flat layout of all frames instead of the hierarchy")
+    c.add_argument("--workers", type=_pos_int("--workers"), default=1,
+                   help="processes for the bottom-level layouts")
+    c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
+    c.set_defaults(func=cmd_build)
+
+    c = sub.add_parser("info", help="summary of a model file")
+    c.add_argument("model", type=Path)
+    c.add_argument("--json", action="store_true", help="the full JSON description")
+    c.set_defaults(func=cmd_info)
+
+    c = sub.add_parser("plot", help="figures of a model (membership, hierarchy, path)")
+    c.add_argument("model", type=Path)
+    c.add_argument("-o", "--output", type=Path, required=True, help="folder for the PNGs")
+    c.set_defaults(func=cmd_plot)
 
     c = sub.add_parser("demo", help="the main job: simulate, build, evaluate, report")
     c.add_argument("-o", "--output", type=Path, default=Path("demo-out"))

@@ -78,6 +78,8 @@ class HierarchicalMap:
     global_basis: np.ndarray           # (D, P)
     global_coeffs: np.ndarray          # (n, P)
     odometry: np.ndarray | None = None  # (n, 3) training odometry, if the dataset had it
+    aspect_errors: np.ndarray | None = None  # (n, A) robust error of every frame in every aspect
+    truth: np.ndarray | None = None     # (n, 3) ground-truth poses: display/evaluation only
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)   # dataset name, split, seed, ...
@@ -205,6 +207,10 @@ class HierarchicalMap:
         }
         if self.odometry is not None:
             arr["odometry"] = self.odometry
+        if self.aspect_errors is not None:
+            arr["aspect_errors"] = self.aspect_errors
+        if self.truth is not None:
+            arr["truth"] = self.truth
         for a, bl in zip(self.aspects, self.bottom, strict=True):
             p = f"aspect{a.id:04d}/"
             for k in ("members", "mean", "basis", "eigenvalues", "coeffs"):
@@ -285,6 +291,7 @@ class HierarchicalMap:
             top_positions=arrays["top_positions"], bottom=bottom,
             global_mean=arrays["global_mean"], global_basis=arrays["global_basis"],
             global_coeffs=arrays["global_coeffs"], odometry=arrays.get("odometry"),
+            aspect_errors=arrays.get("aspect_errors"), truth=arrays.get("truth"),
             params=doc["params"], timings=doc["timings"], info=doc["info"],
         )
 

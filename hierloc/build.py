@@ -1,0 +1,216 @@
+"""Building the hierarchical map from a training run (seed 000, Sec. 2 and Appendix A).
+
+The stages in order, each in its own module:
+
+1. visual compass (Appendix A, :mod:`hierloc.compass`): every panorama's heading and its
+   aligned image;
+2. edge headings (Sec. 2.3): the heading of the edge between consecutive frames is the
+   robot's motion direction there, the compass heading plus the direction of the odometry
+   step in the robot frame (straight ahead when the dataset has no odometry);
+3. multiple eigenspaces and transitional fields (Sec. 2.1, 2.2, :mod:`hierloc.aspects`);
+4. the force-model layouts (Sec. 2.3, :mod:`hierloc.topology`): top level over aspects,
+   then one bottom-level layout per aspect (in parallel), or one flat layout for comparison;
+5. the global eigenspace of all training images with the total dimension of the aspects'
+   eigenspaces (the baseline of Sec. 3.2), and the robust reconstruction errors of every
+   training image in every aspect (the calibration data of the Bayesian layer).
+
+Ground truth is never read here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, is_dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from hierloc._util import HierlocError, as_generator
+from hierloc.aspects import AspectParams, build_aspects
+from hierloc.compass import CompassParams, align_sequence, wrap_angle
+from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
+from hierloc.subspace import fit_eigenspace
+from hierloc.subspace.robust import EigenspaceStack, RobustParams
+from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout
+from hierloc.topology import hierarchical_layout as _hier_layout
+
+__all__ = ["BuildParams", "build_map", "motion_headings", "aspect_errors"]
+
+
+@dataclass(frozen=True)
+class BuildParams:
+    """Parameters of every stage; the map stores them (``params`` in ``hierloc info``)."""
+
+    compass: CompassParams = field(default_factory=CompassParams)
+    aspects: AspectParams = field(default_factory=AspectParams)
+    force: ForceParams = field(default_factory=ForceParams)
+    loop: LoopParams = field(default_factory=LoopParams)
+    robust: RobustParams = field(default_factory=RobustParams)
+    max_gap: int = 3
+    flat: bool = False
+    flat_time_limit: float = 60.0
+
+    def to_dict(self) -> dict:
+        def plain(v):
+            if is_dataclass(v):
+                return {k: plain(x) for k, x in asdict(v).items()}
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [plain(x) for x in v]
+            if isinstance(v, np.generic):
+                return v.item()
+            return v
+
+        return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}
+
+
+def motion_headings(headings: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
+    """Direction of motion (map frame) from frame i to i+1, (n-1,) radians.
+
+    The compass gives the robot's heading in the map frame; the odometry step, rotated into
+    the robot's frame at frame i, gives the direction of motion relative to the robot.
+    Without odometry (or for a zero step) the robot is taken to move straight ahead.
+    """
+    h = np.asarray(headings, dtype=np.float64)
+    if odometry is None:
+        return h[:-1].copy()
+    od = np.asarray(odometry, dtype=np.float64)
+    d = np.diff(od[:, :2], axis=0)
+    rel = np.arctan2(d[:, 1], d[:, 0]) - od[:-1, 2]
+    moved = np.hypot(d[:, 0], d[:, 1]) > 1e-9
+    return wrap_angle(h[:-1] + np.where(moved, rel, 0.0))
+
+
+def aspect_errors(X: np.ndarray, spaces, params: RobustParams, rng) -> np.ndarray:
+    """Robust reconstruction error (mean squared residual over inliers) of every image
+    (rows of ``X`` (n, D)) in every aspect eigenspace: (n, A)."""
+    stack = EigenspaceStack.from_eigenspaces(spaces)
+    out = np.empty((X.shape[0], len(spaces)))
+    for i in range(X.shape[0]):
+        out[i] = stack.robust(X[i], rng, params).errors
+    return out
+
+
+def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers: int = 1,
+              progress: bool = True) -> HierarchicalMap:
+    """Build the hierarchical map of a dataset's frames (one split, capture order)."""
+    params = BuildParams() if params is None else params
+    if dataset.images is None or len(dataset) == 0:
+        raise HierlocError(f"{dataset.root}: no images to build a map from")
+    if len(dataset) < 10:
+        raise HierlocError(f"{dataset.root}: {len(dataset)} frames are too few to build a map "
+                           "(need at least 10)")
+    rng = as_generator(seed)
+    r_compass, r_aspects, r_layout, r_calib = rng.spawn(4)
+    images = dataset.images
+    n, h, w = images.shape
+    timings: dict[str, float] = {}
+    stages = ["compass", "aspects", "layout", "global eigenspace", "calibration"]
+    bar = tqdm(total=len(stages), desc="building map", unit="stage", disable=not progress,
+               leave=False)
+
+    def stage(name):
+        bar.set_postfix_str(name)
+        return time.perf_counter()
+
+    def done(name, t0):
+        timings[name] = time.perf_counter() - t0
+        bar.update(1)
+
+    t_all = time.perf_counter()
+    t0 = stage("compass")
+    comp = align_sequence(images, params.compass, r_compass)
+    done("compass", t0)
+
+    t0 = stage("aspects")
+    asp = build_aspects(comp.aligned, params.aspects, r_aspects)
+    if asp.n_aspects == 0:
+        raise HierlocError("no visual aspect emerged from the images")
+    done("aspects", t0)
+
+    t0 = stage("layout")
+    motion = motion_headings(comp.headings, dataset.odometry)
+    X = comp.aligned.reshape(n, -1)
+    aof = asp.aspect_of_frame
+    appearance = {a: np.asarray(asp.eigenspaces[a].coeffs).T for a in range(asp.n_aspects)}
+    A = asp.n_aspects
+    top_pos = np.zeros((A, 2))
+    bottoms: list[BottomLevel] = []
+    layout_info: dict = {}
+    if not params.flat:
+        hl = _hier_layout(aof, motion, appearance, params.force, r_layout, workers=workers,
+                          loop=params.loop, max_gap=params.max_gap)
+        top_pos[hl.graph.nodes] = hl.top.positions
+        top_edges, top_head = hl.graph.edges, hl.graph.headings
+        for a in range(A):
+            mem = np.flatnonzero(aof == a)
+            e, hd = bottom_graph(mem, motion, params.max_gap)
+            lay = hl.bottom[a]
+            bottoms.append(BottomLevel(lay.positions, e, hd, lay.merged, hl.loops[a]))
+        layout_info = {"top_converged": bool(hl.top.converged),
+                       "bottom_converged": int(sum(b.converged for b in hl.bottom.values())),
+                       **{f"layout_{k}": float(v) for k, v in hl.timings.items()}}
+        top_graph = hl.graph
+    else:
+        from hierloc.topology import top_level_graph
+
+        glob_app = fit_eigenspace(X, dim=min(10, n - 1)).coeffs.T
+        fl = flat_layout(motion, glob_app, params.force, r_layout,
+                         time_limit=params.flat_time_limit, loop=params.loop)
+        top_graph = top_level_graph(aof, motion)
+        top_edges, top_head = top_graph.edges, top_graph.headings
+        for a in range(A):
+            mem = np.flatnonzero(aof == a)
+            e, hd = bottom_graph(mem, motion, params.max_gap)
+            local = {int(f): k for k, f in enumerate(mem)}
+            merged = np.array([[local[i], local[j]] for i, j in fl.merged
+                               if i in local and j in local], dtype=np.int64).reshape(-1, 2)
+            bottoms.append(BottomLevel(fl.positions[mem], e, hd, merged,
+                                       np.zeros((0, 2), np.int64)))
+            top_pos[a] = fl.positions[mem].mean(axis=0)
+        layout_info = {"flat_converged": bool(fl.converged), "flat_stopped": fl.stopped,
+                       "flat_seconds": float(fl.seconds)}
+    done("layout", t0)
+
+    t0 = stage("global eigenspace")
+    total_dim = int(min(max(1, int(asp.dims.sum())), n - 1))
+    glob = fit_eigenspace(X, dim=total_dim)
+    done("global eigenspace", t0)
+
+    t0 = stage("calibration")
+    errors = aspect_errors(X, asp.eigenspaces, params.robust, r_calib)
+    done("calibration", t0)
+    bar.close()
+    timings["total"] = time.perf_counter() - t_all
+    for k, v in asp.timings.items():
+        timings[f"aspects_{k}"] = float(v)
+    timings.update({k: v for k, v in layout_info.items() if isinstance(v, float)})
+
+    aspects = [
+        Aspect(a, dataset.index[asp.members[a]], np.asarray(es.mean, np.float64),
+               np.asarray(es.basis, np.float64), np.asarray(es.eigenvalues, np.float64),
+               np.asarray(es.coeffs, np.float64).T)
+        for a, es in enumerate(asp.eigenspaces)
+    ]
+    info = {
+        "dataset": str(dataset.name), "n_frames": int(n), "seed": int(seed),
+        "layout": "flat" if params.flat else "hierarchical",
+        "compass_iterations": int(comp.n_iter_initial), "compass_converged": bool(
+            comp.converged),
+        "eta": float(asp.eta), "n_top_edges": int(len(top_graph.edges)),
+        **{k: v for k, v in layout_info.items() if not isinstance(v, float)},
+    }
+    return HierarchicalMap(
+        image_shape=(h, w), frames=dataset.index.astype(np.int64),
+        headings=np.asarray(comp.headings, np.float64), aspect_of_frame=aof.astype(np.int64),
+        aspects=aspects, top_edges=np.asarray(top_edges, np.int64).reshape(-1, 2),
+        top_headings=np.asarray(top_head, np.float64), top_positions=top_pos, bottom=bottoms,
+        global_mean=np.asarray(glob.mean, np.float64),
+        global_basis=np.asarray(glob.basis, np.float64),
+        global_coeffs=np.asarray(glob.coeffs, np.float64).T,
+        odometry=None if dataset.odometry is None else np.asarray(dataset.odometry, float),
+        aspect_errors=errors, params=params.to_dict(), timings=timings, info=info,
+        # kept for figures and evaluation only; nothing above read it
+        truth=None if dataset.poses is None else np.asarray(dataset.poses, float),
+    )
