@@ -211,6 +211,57 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_check_loops(args) -> int:
+    import importlib.util
+    import json
+
+    from hierloc.data import read_dataset
+    from hierloc.loops import check_map_loops
+
+    m = _load_map(args.model)
+    if importlib.util.find_spec("gtsam") is None:
+        raise HierlocError("the pose-graph check needs gtsam: pip install hierloc[posegraph]")
+    ds = read_dataset(args.dataset, load_images=False)
+    rep = check_map_loops(m, ds, inject_false=args.inject_false, seed=args.seed)
+    doc = rep.document
+    if args.output is not None:
+        from hierloc._util import atomic_dir
+        from hierloc.loops import plot_layout_comparison
+
+        with atomic_dir(args.output) as tmp:
+            (tmp / "report.json").write_text(json.dumps(doc, indent=1) + "\n")
+            plot_layout_comparison(m, rep, tmp / "posegraph.png")
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        s = doc["summary"]
+        acc = sum(c["accepted"] for c in doc["closures"])
+        print(f"closures     {len(doc['closures'])} checked, {acc} accepted")
+        by = {}
+        for c in doc["closures"]:
+            t = by.setdefault(c["source"], [0, 0])
+            t[0] += 1
+            t[1] += c["accepted"]
+        for k, (n, a) in by.items():
+            print(f"  {k:12s} {a}/{n} accepted")
+        lay = s["layout"]["mean_rmse_m"]
+        if lay is not None:
+            print(f"layout       force-model layouts vs optimized trajectory: RMSE {lay:.3f} m "
+                  "(mean over aspects, after similarity alignment)")
+        gt = s.get("ground_truth")
+        if gt:
+            def pct(v):
+                return "n/a" if v is None else f"{100 * v:.1f}%"
+
+            print(f"ground truth true closures accepted {pct(gt['true_accepted_rate'])} "
+                  f"(of {gt['true_candidates']}), injected rejected "
+                  f"{pct(gt['injected_rejected_rate'])} (of {gt['injected']}), precision "
+                  f"{pct(gt['precision'])}")
+        if args.output is not None:
+            print(f"wrote {args.output}/report.json and posegraph.png")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from hierloc.data import read_dataset
     from hierloc.sim import simulate
@@ -294,6 +345,17 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("model", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="folder for the PNGs")
     c.set_defaults(func=cmd_plot)
+
+    c = sub.add_parser("check-loops", help="check the map's loop closures in a gtsam pose graph")
+    c.add_argument("model", type=Path)
+    c.add_argument("dataset", type=Path, help="the dataset the model was built from")
+    c.add_argument("--inject-false", type=_nonneg_int("--inject-false"), default=0,
+                   help="add N false closures to measure how well they are rejected")
+    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--json", action="store_true", help="print the JSON document")
+    c.add_argument("-o", "--output", type=Path, default=None,
+                   help="folder for report.json and the figure")
+    c.set_defaults(func=cmd_check_loops)
 
     c = sub.add_parser("demo", help="the main job: simulate, build, evaluate, report")
     c.add_argument("-o", "--output", type=Path, default=Path("demo-out"))
