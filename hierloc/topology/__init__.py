@@ -1,0 +1,58 @@
+"""Topological maps by a physical force model (seed 000, Section 2.3 and Fig. 6-9).
+
+``forces``: the forces of eqs. (2)-(7); ``anneal``: the annealed layout, merging and
+loop-closure candidates; ``hierarchy``: the top-level graph of aspects, the hierarchical
+(top level, then one layout per aspect, in parallel) and the flat layouts.
+"""
+
+from hierloc.topology.anneal import (
+    Layout,
+    initial_layout,
+    layout,
+    loop_candidates,
+    merge_groups,
+    merge_pairs,
+)
+from hierloc.topology.forces import (
+    ForceModel,
+    ForceParams,
+    attractive_forces,
+    loop_closing_forces,
+    repulsion_exclusions,
+    repulsive_forces,
+    rotational_forces,
+    total_forces,
+)
+from hierloc.topology.hierarchy import (
+    HierLayout,
+    LoopParams,
+    TopGraph,
+    bottom_graph,
+    flat_layout,
+    hierarchical_layout,
+    top_level_graph,
+)
+
+__all__ = [
+    "ForceModel",
+    "ForceParams",
+    "Layout",
+    "LoopParams",
+    "TopGraph",
+    "HierLayout",
+    "attractive_forces",
+    "repulsive_forces",
+    "rotational_forces",
+    "loop_closing_forces",
+    "repulsion_exclusions",
+    "total_forces",
+    "initial_layout",
+    "layout",
+    "merge_pairs",
+    "merge_groups",
+    "loop_candidates",
+    "top_level_graph",
+    "bottom_graph",
+    "hierarchical_layout",
+    "flat_layout",
+]

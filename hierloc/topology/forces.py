@@ -1,0 +1,554 @@
+"""The physical force model of a topological map (seed 000, Section 2.3, eqs. 2-7).
+
+Implements the forces of "Physical force model" and "Loop closing" in Section 2.3 of
+seed 000 (after Hafner's model and Fruchterman & Reingold 1991):
+
+* repulsion between ALL node pairs, eq. (3) ``F_rep(v, w) = -kappa nu / d``;
+* springs on the edges, eq. (3) ``F_attr(v, w) = d nu / kappa``;
+* the rotational force, eq. (4) ``F_rot(v, w) = nu_perp d dtau`` that turns every edge
+  toward its preferred orientation (the compass heading);
+* the loop-closing force, eq. (6) ``F_lc(v, w) = gamma d nu / kappa`` between nodes whose
+  images look alike (``0 < gamma < 1``).
+
+Here ``nu(v, w) = p_w - p_v`` and ``d = |nu|``; a force "on v" is what moves node v.
+
+Reading of eqs. (3) and (6) (``force_law``).  With ``nu`` the full vector, eq. (3) as
+printed gives a repulsion of magnitude ``kappa`` whatever the distance (a far node pushes
+as hard as a neighbour; the middle edges of a long path stretch like ``sqrt(n)``) and
+springs of magnitude ``d**2 / kappa``.  The default ``force_law="unit"`` reads ``nu`` in
+eqs. (3) and (6) as the unit direction, as eq. (4) does for ``nu_perp``: springs
+``d / kappa`` (Hooke), repulsion ``kappa / d`` (the Fruchterman-Reingold form), loop closing
+``gamma d / kappa``.  Then springs, loop closing and rotation (``d dtau``) are all linear in
+the length, so the shape of the solution does not depend on how far repulsion stretches
+the map, and a loop pair is a stable zero-length spring that merges (with the printed
+reading the loop force ``gamma d**2`` vanishes faster than the repulsion of the partner's
+neighbours grows, and revisits stay apart).  Also available: ``"printed"`` (eq. 3 and 6
+with the full vector) and ``"fr"`` (Fruchterman & Reingold 1991: springs ``d**2 / kappa``,
+repulsion ``kappa**2 / d``).  All three give the two-node equilibrium ``d = kappa``.
+
+Loop-closure pairs do not repel each other: they are the model's hypothesis that the two
+images were taken at the same place, and eq. (6) is their interaction (with the repulsion
+kept, a pair could never come closer than about ``kappa / sqrt(gamma)`` and never merge).
+With ``shield`` (default) a node of a loop pair is not repelled by the edge neighbours of
+its partner either (they are consecutive to the same place); without it, where three
+passes meet, the partners' neighbours push the pair apart by about one edge length.
+
+Rotation: ``dtau`` is the wrapped difference (preferred heading - current edge angle) in
+``(-pi, pi]``; the head node of the edge is pushed along the unit normal ``nu_perp`` (``nu``
+turned by +90 degrees) by ``rot_weight * d * dtau`` and the tail node by the opposite
+force, so the pair is antisymmetric, ``F_rot(v, w) = -F_rot(w, v)``, and the edge turns
+toward the preferred direction.  ``rot_weight`` scales eq. (4) (the paper gives no weight).
+
+All pairwise terms are numpy arrays over node pairs (``n x n`` blocks of at most
+``block`` rows), or, with ``rep_cutoff`` set, over the pairs closer than the cutoff found
+with a k-d tree (repulsion beyond the cutoff is dropped: faster for large maps, not the
+paper's all-pairs model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hierloc._util import HierlocError
+
+__all__ = [
+    "ForceParams",
+    "attractive_forces",
+    "repulsive_forces",
+    "rotational_forces",
+    "loop_closing_forces",
+    "total_forces",
+    "check_graph",
+    "repulsion_exclusions",
+    "ForceModel",
+]
+
+_EPS = 1e-9
+# force law -> (spring power: F = d**p nu_hat / kappa, repulsion (a, b): kappa**a / d**b)
+_LAWS = {"unit": (1, (1, 1)), "printed": (2, (1, 0)), "fr": (2, (2, 1))}
+
+
+@dataclass(frozen=True)
+class ForceParams:
+    """Parameters of the force model and of its annealing (all lengths in units of kappa).
+
+    kappa: preferred edge length (the paper uses 1; there is no distance information).
+    gamma: loop-closing force factor, eq. (6), strictly between 0 and 1.
+    rot_weight: weight of the rotational force, eq. (4).
+    rep_weight: weight of the repulsion (1 = eq. 3; 0 switches it off).
+    force_law: "unit" (default: springs d/kappa, repulsion kappa/d, loop gamma d/kappa),
+        "printed" (d^2/kappa, kappa, gamma d^2/kappa) or "fr" (d^2/kappa, kappa^2/d, ...);
+        see the module docstring.
+    rep_cutoff: if set, repulsion only between pairs closer than this many kappa.
+    shield: no repulsion between a node of a loop pair and the edge neighbours of its
+        partner (besides none within the pair); see ``repulsion_exclusions``.
+    gravity: pull of constant magnitude gravity*kappa toward the centroid, applied only
+        when the graph (edges plus loop pairs) has several components, which would otherwise
+        drift apart for ever.
+    t0: initial temperature, the largest displacement of a node in one step, in units of
+        the current mean edge length (at least kappa).
+    cooling: the temperature is multiplied by this every iteration ("quench") ...
+    t_min: ... until it reaches this floor, where it stays ("simmer").
+    step: damping of the preconditioned step (displacement = step * F / stiffness).
+    momentum: heavy-ball factor in [0, 1) of the annealing moves (0 = plain F&R moves).
+    max_iter: iteration cap.
+    tol: stable when the largest (uncapped) displacement is below tol*kappa ...
+    patience: ... for this many consecutive iterations.
+    time_limit: wall-clock cap in seconds (None = no cap).
+    jitter: standard deviation of the seeded noise added to the initial layout (times kappa).
+    merge_ratio: a candidate pair is merged if its distance is below merge_ratio times the
+        reference consecutive-edge length ...
+    merge_ref: ... "median" (robust, default) or "min" (the paper's "any two consecutive").
+    merge_rounds: how often merged pairs are fused and the contracted map re-annealed
+        (0 = merge test on the first stable solution only; see ``anneal.layout``).
+    block: largest number of rows of a pairwise block (memory ~ 40 * block * n bytes).
+    """
+
+    kappa: float = 1.0
+    gamma: float = 0.5
+    rot_weight: float = 20.0
+    rep_weight: float = 1.0
+    force_law: str = "unit"
+    rep_cutoff: float | None = None
+    shield: bool = True
+    gravity: float = 0.05
+    t0: float = 0.5
+    cooling: float = 0.97
+    t_min: float = 0.05
+    step: float = 0.5
+    momentum: float = 0.8
+    max_iter: int = 3000
+    tol: float = 1e-3
+    patience: int = 10
+    time_limit: float | None = None
+    jitter: float = 0.01
+    merge_ratio: float = 0.25
+    merge_ref: str = "median"
+    merge_rounds: int = 5
+    block: int = 1024
+
+    def __post_init__(self):
+        def pos(name, value, allow_zero=False):
+            v = float(value)
+            ok = np.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+            if not ok:
+                what = "non-negative" if allow_zero else "positive"
+                raise HierlocError(f"ForceParams.{name} must be a finite {what} number, "
+                                   f"got {value!r}")
+
+        pos("kappa", self.kappa)
+        g = float(self.gamma)
+        if not (np.isfinite(g) and 0.0 < g < 1.0):
+            raise HierlocError(f"ForceParams.gamma must lie strictly between 0 and 1 "
+                               f"(seed 000, eq. 6), got {self.gamma!r}")
+        pos("rot_weight", self.rot_weight, allow_zero=True)
+        pos("rep_weight", self.rep_weight, allow_zero=True)
+        if self.force_law not in _LAWS:
+            raise HierlocError(f"ForceParams.force_law must be one of {sorted(_LAWS)}, "
+                               f"got {self.force_law!r}")
+        if self.rep_cutoff is not None:
+            pos("rep_cutoff", self.rep_cutoff)
+        pos("gravity", self.gravity, allow_zero=True)
+        pos("t0", self.t0)
+        pos("t_min", self.t_min)
+        if self.t_min > self.t0:
+            raise HierlocError(f"ForceParams.t_min ({self.t_min}) must not exceed t0 ({self.t0})")
+        c = float(self.cooling)
+        if not (np.isfinite(c) and 0.0 < c <= 1.0):
+            raise HierlocError(f"ForceParams.cooling must lie in (0, 1], got {self.cooling!r}")
+        s = float(self.step)
+        if not (np.isfinite(s) and 0.0 < s <= 1.0):
+            raise HierlocError(f"ForceParams.step must lie in (0, 1], got {self.step!r}")
+        mo = float(self.momentum)
+        if not (np.isfinite(mo) and 0.0 <= mo < 1.0):
+            raise HierlocError(f"ForceParams.momentum must lie in [0, 1), got {self.momentum!r}")
+        for name in ("max_iter", "patience", "block"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise HierlocError(f"ForceParams.{name} must be a positive integer, got {v!r}")
+        pos("tol", self.tol)
+        if self.time_limit is not None:
+            pos("time_limit", self.time_limit)
+        pos("jitter", self.jitter, allow_zero=True)
+        pos("merge_ratio", self.merge_ratio)
+        mr = self.merge_rounds
+        if isinstance(mr, bool) or not isinstance(mr, (int, np.integer)) or mr < 0:
+            raise HierlocError(f"ForceParams.merge_rounds must be an integer >= 0, got {mr!r}")
+        if self.merge_ref not in ("median", "min"):
+            raise HierlocError(f"ForceParams.merge_ref must be 'median' or 'min', "
+                               f"got {self.merge_ref!r}")
+
+
+def check_graph(n_nodes, edges, headings=None, loop_pairs=None):
+    """Validate and normalize a graph; return (n, edges (m,2) int64, headings (m,), loops).
+
+    Raises HierlocError on a bad node count, edges out of range or self-loops, headings of
+    the wrong length or not finite, loop pairs out of range.
+    """
+    if isinstance(n_nodes, bool) or not isinstance(n_nodes, (int, np.integer)) or n_nodes < 1:
+        raise HierlocError(f"n_nodes must be a positive integer, got {n_nodes!r}")
+    n = int(n_nodes)
+
+    def pairs(arr, name):
+        a = np.asarray([] if arr is None else arr)
+        if a.size == 0:
+            return np.zeros((0, 2), dtype=np.int64)
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise HierlocError(f"{name} must have shape (m, 2), got {a.shape}")
+        if not np.issubdtype(a.dtype, np.integer):
+            if not np.all(np.isfinite(a)) or not np.all(a == np.round(a)):
+                raise HierlocError(f"{name} must hold integer node indices, got dtype {a.dtype}")
+        a = a.astype(np.int64)
+        if a.min() < 0 or a.max() >= n:
+            raise HierlocError(f"{name} refer to nodes outside 0..{n - 1}: "
+                               f"range {a.min()}..{a.max()}")
+        if np.any(a[:, 0] == a[:, 1]):
+            i = int(np.flatnonzero(a[:, 0] == a[:, 1])[0])
+            raise HierlocError(f"{name} row {i} joins node {a[i, 0]} to itself")
+        return a
+
+    e = pairs(edges, "edges")
+    lc = pairs(loop_pairs, "loop_pairs")
+    if headings is None:
+        h = np.zeros(len(e))
+    else:
+        h = np.asarray(headings, dtype=np.float64).reshape(-1)
+        if h.shape[0] != e.shape[0]:
+            raise HierlocError(f"headings must have one entry per edge ({e.shape[0]}), "
+                               f"got {h.shape[0]}")
+        if not np.all(np.isfinite(h)):
+            i = int(np.flatnonzero(~np.isfinite(h))[0])
+            raise HierlocError(f"headings must be finite radians, got {h[i]} at edge {i}")
+    return n, e, h, lc
+
+
+def _edge_vectors(pos, pairs):
+    nu = pos[pairs[:, 1]] - pos[pairs[:, 0]]
+    d = np.sqrt(np.einsum("ij,ij->i", nu, nu))
+    return nu, d
+
+
+def _scatter(n, pairs, f_head):
+    """Sum forces f_head (on node pairs[:,1]) and -f_head (on pairs[:,0]) per node."""
+    out = np.empty((n, 2))
+    for c in range(2):
+        out[:, c] = (np.bincount(pairs[:, 1], f_head[:, c], minlength=n)
+                     - np.bincount(pairs[:, 0], f_head[:, c], minlength=n))
+    return out
+
+
+def attractive_forces(pos, edges, kappa=1.0, weight=1.0, law="unit"):
+    """Spring forces of eq. (3) on every edge, summed per node.
+
+    ``law="unit"``: ``weight * nu / kappa`` on the tail (magnitude d/kappa, energy
+    ``weight d**2 / (2 kappa)``); ``"printed"``/``"fr"``: ``weight * d nu / kappa``
+    (magnitude d**2/kappa, energy ``weight d**3 / (3 kappa)``).  Returns (forces (n,2), energy).
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    nu, d = _edge_vectors(pos, edges)
+    if _LAWS[law][0] == 1:
+        f_tail = weight * nu / kappa                    # on edges[:,0], toward the head
+        energy = float(weight * np.sum(d ** 2) / (2.0 * kappa))
+    else:
+        f_tail = weight * d[:, None] * nu / kappa
+        energy = float(weight * np.sum(d ** 3) / (3.0 * kappa))
+    return _scatter(len(pos), edges, -f_tail), energy
+
+
+def loop_closing_forces(pos, loop_pairs, kappa=1.0, gamma=0.5, law="unit"):
+    """Loop-closing forces of eq. (6): gamma times the spring; returns (forces, energy)."""
+    return attractive_forces(pos, loop_pairs, kappa=kappa, weight=gamma, law=law)
+
+
+def rotational_forces(pos, edges, headings, weight=1.0):
+    """Rotational forces of eq. (4) that turn edge i->j toward ``headings``.
+
+    The head j gets ``weight * d * dtau * nu_perp`` and the tail i its negative, with
+    ``dtau = wrap(heading - angle(nu))``.  Returns (forces (n,2), energy) with energy
+    ``sum weight * d**2 * dtau**2 / 2``; eq. (4) is the tangential part of its negative
+    gradient (the radial part, ``-weight d dtau**2``, would let a reversed edge shrink to
+    nothing instead of turning, so it is left out as in the paper).
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    nu, d = _edge_vectors(pos, edges)
+    angle = np.arctan2(nu[:, 1], nu[:, 0])
+    dtau = np.angle(np.exp(1j * (np.asarray(headings, dtype=np.float64) - angle)))
+    safe = np.maximum(d, _EPS)
+    perp = np.stack([-nu[:, 1], nu[:, 0]], axis=1) / safe[:, None]
+    f_head = (weight * d * dtau)[:, None] * perp
+    energy = float(0.5 * weight * np.sum((d * dtau) ** 2))
+    return _scatter(len(pos), edges, f_head), energy
+
+
+def _exclusion_codes(n, exclude):
+    if exclude is None or len(exclude) == 0:
+        return None
+    ex = np.asarray(exclude, dtype=np.int64).reshape(-1, 2)
+    return np.unique(np.concatenate([ex[:, 0] * n + ex[:, 1], ex[:, 1] * n + ex[:, 0]]))
+
+
+def repulsive_forces(pos, kappa=1.0, law="unit", weight=1.0, exclude=None, cutoff=None,
+                     block=1024, want_stiffness=False):
+    """Repulsion of eq. (3) between all node pairs except those in ``exclude``.
+
+    Force on v from w: ``-kappa**a nu / d**(b+1)`` (magnitude ``kappa**a / d**b``) with
+    (a, b) = (1, 1) for ``law="unit"`` (energy ``-kappa ln d`` per pair), (2, 1) for
+    ``"fr"`` (``-kappa**2 ln d``), (1, 0) for ``"printed"`` (``-kappa d``).  With
+    ``cutoff`` only pairs closer than ``cutoff`` (absolute length) interact.  Returns
+    (forces (n,2), energy) and, with ``want_stiffness``, the per-node sum of the pair
+    stiffness ``kappa**a / d**(b+1)`` (used to precondition the annealing step).
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    n = len(pos)
+    forces = np.zeros((n, 2))
+    stiff = np.zeros(n)
+    energy = 0.0
+    if n < 2 or weight == 0:
+        return (forces, energy, stiff) if want_stiffness else (forces, energy)
+    codes = _exclusion_codes(n, exclude)
+    pa, pb = _LAWS[law][1]
+    ka = kappa ** pa
+
+    def pair_terms(d2):
+        """(force coefficient on nu, energy terms, stiffness) from squared distances."""
+        if pb == 1:
+            coef = ka / d2
+            return coef, -0.5 * ka * np.log(d2), coef
+        dd = np.sqrt(d2)
+        coef = ka / dd
+        return coef, -ka * dd, coef
+
+    if cutoff is not None:
+        from scipy.spatial import cKDTree
+
+        pr = cKDTree(pos).query_pairs(float(cutoff), output_type="ndarray").astype(np.int64)
+        if codes is not None and len(pr):
+            pr = pr[~np.isin(pr[:, 0] * n + pr[:, 1], codes)]
+        if len(pr) == 0:
+            return (forces, energy, stiff) if want_stiffness else (forces, energy)
+        nu, d = _edge_vectors(pos, pr)
+        coef, en, kk = pair_terms(np.maximum(d * d, _EPS * _EPS))
+        # force on the head (pr[:,1]) points away from the tail: +coef * nu
+        forces = weight * _scatter(n, pr, coef[:, None] * nu)
+        stiff = weight * (np.bincount(pr[:, 0], kk, minlength=n)
+                          + np.bincount(pr[:, 1], kk, minlength=n))
+        energy = float(weight * np.sum(en))
+        return (forces, energy, stiff) if want_stiffness else (forces, energy)
+
+    x, y = pos[:, 0], pos[:, 1]
+    rows = np.arange(n)
+    for start in range(0, n, int(block)):
+        stop = min(n, start + int(block))
+        dx = x[None, :] - x[start:stop, None]          # nu(v, w) for v in block, all w
+        dy = y[None, :] - y[start:stop, None]
+        d2 = dx * dx + dy * dy
+        r = rows[start:stop]
+        ex_r = ex_c = None
+        if codes is not None:
+            c = codes[(codes >= start * n) & (codes < stop * n)]
+            ex_r, ex_c = c // n - start, c % n
+        np.maximum(d2, _EPS * _EPS, out=d2)
+        coef, en, kk = pair_terms(d2)
+        coef[r - start, r] = 0.0                        # no self-interaction
+        en[r - start, r] = 0.0
+        if ex_r is not None:                            # nor between loop pairs
+            coef[ex_r, ex_c] = 0.0
+            en[ex_r, ex_c] = 0.0
+        energy += 0.5 * float(en.sum())                 # every pair is seen twice
+        forces[start:stop, 0] = -(dx * coef).sum(axis=1)
+        forces[start:stop, 1] = -(dy * coef).sum(axis=1)
+        if want_stiffness:
+            stiff[start:stop] = kk.sum(axis=1)          # kk is coef (zeroed alike)
+    forces *= weight
+    energy *= weight
+    stiff *= weight
+    return (forces, energy, stiff) if want_stiffness else (forces, energy)
+
+
+def repulsion_exclusions(n, edges, loop_pairs, shield=True):
+    """Node pairs that do not repel: the loop pairs and, with ``shield``, each node of a loop
+    pair with the edge neighbours of its partner (they are consecutive to the same place).
+
+    Returns (k, 2) int64 pairs i < j.
+    """
+    from scipy.sparse import coo_matrix
+
+    lc = np.asarray(loop_pairs, dtype=np.int64).reshape(-1, 2)
+    if len(lc) == 0:
+        return lc
+
+    def sym(p):
+        r = np.concatenate([p[:, 0], p[:, 1]])
+        c = np.concatenate([p[:, 1], p[:, 0]])
+        return coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)).tocsr()
+
+    ex = sym(lc)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if shield and len(e):
+        adj = sym(e)
+        ex = ex + ex @ adj + adj @ ex
+    ex = ex.tocoo()
+    pr = np.stack([ex.row, ex.col], axis=1).astype(np.int64)
+    pr = pr[pr[:, 0] < pr[:, 1]]
+    return np.unique(pr, axis=0)
+
+
+def total_forces(pos, edges, headings, loop_pairs, params: ForceParams, gravity=False,
+                 want_stiffness=False, exclude=None):
+    """Net force on every node, eq. (7): repulsion + springs + rotation + loop closing.
+
+    ``exclude``: node pairs without repulsion (default: ``repulsion_exclusions`` of the
+    graph with ``params.shield``).
+
+    Returns (forces (n,2), energy) and with ``want_stiffness`` also a per-node stiffness
+    estimate (roughly the diagonal of the Hessian) used as the annealing preconditioner.
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    n = len(pos)
+    k = params.kappa
+    law = params.force_law
+    f, energy, stiff = repulsive_forces(
+        pos, kappa=k, law=law, weight=params.rep_weight,
+        exclude=(repulsion_exclusions(n, edges, loop_pairs, params.shield)
+                 if exclude is None else exclude),
+        cutoff=None if params.rep_cutoff is None else params.rep_cutoff * k,
+        block=params.block, want_stiffness=True)
+    f_att, e_att = attractive_forces(pos, edges, kappa=k, law=law)
+    f_rot, e_rot = rotational_forces(pos, edges, headings, weight=params.rot_weight)
+    f += f_att + f_rot
+    energy += e_att + e_rot
+    if len(loop_pairs):
+        f_lc, e_lc = loop_closing_forces(pos, loop_pairs, kappa=k, gamma=params.gamma, law=law)
+        f += f_lc
+        energy += e_lc
+    if gravity and params.gravity > 0:
+        g = pos.mean(axis=0) - pos
+        dist = np.sqrt(np.einsum("ij,ij->i", g, g))
+        f += params.gravity * k * g / np.maximum(dist, _EPS)[:, None]
+        energy += float(params.gravity * k * dist.sum())
+    if not want_stiffness:
+        return f, energy
+    # Diagonal stiffness per node: springs 1/kappa ("unit") or 2d/kappa (d**2 laws),
+    # rotation rot_weight, loop closing gamma times the spring, repulsion sum kappa^a/d^(b+1).
+    linear = _LAWS[law][0] == 1
+
+    def spring_stiffness(pairs, w):
+        if linear:
+            return np.full(len(pairs), w / k)
+        _, d = _edge_vectors(pos, pairs)
+        return w * (2.0 * d / k + 1e-2)
+
+    if len(edges):
+        ke = spring_stiffness(edges, 1.0) + params.rot_weight
+        stiff += np.bincount(edges[:, 0], ke, minlength=n) + np.bincount(edges[:, 1], ke,
+                                                                          minlength=n)
+    if len(loop_pairs):
+        kl = spring_stiffness(loop_pairs, params.gamma)
+        stiff += np.bincount(loop_pairs[:, 0], kl, minlength=n) + np.bincount(
+            loop_pairs[:, 1], kl, minlength=n)
+    return f, energy, stiff
+
+
+class ForceModel:
+    """The forces of eq. (7) on one graph, with everything that does not move precomputed.
+
+    Same physics as ``total_forces`` (tests check they agree) but fused for the annealing
+    loop: all springs (edges and loop pairs) in one pass, the per-node sums by one sparse
+    incidence product, the repulsion mask (self, loop pairs, shield) built once for graphs
+    of at most ``params.block`` nodes.  ``model(pos)`` returns (forces, energy, stiffness).
+    """
+
+    def __init__(self, n, edges, headings, loop_pairs, params: ForceParams, gravity=False):
+        from scipy.sparse import csr_matrix
+
+        self.n, self.params, self.gravity = int(n), params, bool(gravity)
+        e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        lc = np.asarray(loop_pairs, dtype=np.int64).reshape(-1, 2)
+        self.edges, self.loops = e, lc
+        self.pairs = np.concatenate([e, lc])
+        m_e, m = len(e), len(e) + len(lc)
+        self.m_e = m_e
+        self.w_spring = np.concatenate([np.ones(m_e), np.full(len(lc), params.gamma)])
+        self.headings = np.asarray(headings, dtype=np.float64).reshape(-1)
+        self.linear = _LAWS[params.force_law][0] == 1
+        rows = np.concatenate([self.pairs[:, 1], self.pairs[:, 0]])
+        cols = np.concatenate([np.arange(m), np.arange(m)])
+        vals = np.concatenate([np.ones(m), -np.ones(m)])
+        self.incidence = csr_matrix((vals, (rows, cols)), shape=(self.n, m))
+        self.abs_incidence = abs(self.incidence)
+        self.exclude = repulsion_exclusions(self.n, e, lc, params.shield)
+        self.mask = None
+        if params.rep_cutoff is None and self.n <= params.block and params.rep_weight > 0:
+            mask = np.ones((self.n, self.n))
+            np.fill_diagonal(mask, 0.0)
+            if len(self.exclude):
+                mask[self.exclude[:, 0], self.exclude[:, 1]] = 0.0
+                mask[self.exclude[:, 1], self.exclude[:, 0]] = 0.0
+            self.mask = mask
+        pa, pb = _LAWS[params.force_law][1]
+        self.ka, self.pb = params.rep_weight * params.kappa ** pa, pb
+
+    def _repulsion(self, pos):
+        p = self.params
+        if p.rep_weight == 0 or self.n < 2:
+            return np.zeros((self.n, 2)), 0.0, np.zeros(self.n)
+        if self.mask is None:
+            return repulsive_forces(
+                pos, kappa=p.kappa, law=p.force_law, weight=p.rep_weight, exclude=self.exclude,
+                cutoff=None if p.rep_cutoff is None else p.rep_cutoff * p.kappa, block=p.block,
+                want_stiffness=True)
+        x, y = pos[:, 0], pos[:, 1]
+        dx = x[None, :] - x[:, None]
+        dy = y[None, :] - y[:, None]
+        d2 = dx * dx + dy * dy
+        np.maximum(d2, _EPS * _EPS, out=d2)
+        if self.pb == 1:
+            coef = self.mask * (self.ka / d2)
+            energy = -0.25 * self.ka * float(np.sum(self.mask * np.log(d2)))
+        else:
+            dd = np.sqrt(d2)
+            coef = self.mask * (self.ka / dd)
+            energy = -0.5 * self.ka * float(np.sum(self.mask * dd))
+        f = np.stack([-(dx * coef).sum(axis=1), -(dy * coef).sum(axis=1)], axis=1)
+        return f, energy, coef.sum(axis=1)
+
+    def __call__(self, pos):
+        p = self.params
+        k = p.kappa
+        f, energy, stiff = self._repulsion(pos)
+        if len(self.pairs):
+            nu = pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]]
+            d2 = np.einsum("ij,ij->i", nu, nu)
+            w = self.w_spring
+            if self.linear:
+                f_head = -(w / k)[:, None] * nu
+                energy += float(np.sum(w * d2)) / (2.0 * k)
+                ks = w / k
+            else:
+                d = np.sqrt(d2)
+                f_head = -(w * d / k)[:, None] * nu
+                energy += float(np.sum(w * d2 * d)) / (3.0 * k)
+                ks = w * (2.0 * d / k + 1e-2)
+            ne = self.m_e
+            if ne and p.rot_weight > 0:
+                ne_nu = nu[:ne]
+                ang = np.arctan2(ne_nu[:, 1], ne_nu[:, 0])
+                dtau = np.remainder(self.headings - ang + np.pi, 2 * np.pi) - np.pi
+                wd = p.rot_weight * dtau                  # d * nu_perp_hat = (-nu_y, nu_x)
+                f_head[:ne, 0] -= wd * ne_nu[:, 1]
+                f_head[:ne, 1] += wd * ne_nu[:, 0]
+                energy += 0.5 * p.rot_weight * float(np.sum(d2[:ne] * dtau * dtau))
+                ks = ks.copy()
+                ks[:ne] += p.rot_weight
+            f += self.incidence @ f_head
+            stiff = stiff + self.abs_incidence @ ks
+        if self.gravity and p.gravity > 0:
+            g = pos.mean(axis=0) - pos
+            dist = np.sqrt(np.einsum("ij,ij->i", g, g))
+            f += p.gravity * k * g / np.maximum(dist, _EPS)[:, None]
+            energy += float(p.gravity * k * dist.sum())
+        return f, energy, stiff

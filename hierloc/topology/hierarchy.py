@@ -1,0 +1,294 @@
+"""Hierarchical and flat topological layouts (seed 000, Section 2.3 "Hierarchical map building",
+Fig. 7 and Fig. 9; Section 3.1).
+
+The top level is a graph of visual aspects: two aspects are joined when the robot went
+from one to the other (transitional frames in between are skipped), and the edge heading
+comes "from the orientation information of images that were captured during robot's
+transitions between visual aspects": the circular mean of the motion directions from the
+last frame of aspect a to the first frame of aspect b (a transition b -> a counts reversed).
+The bottom level is one layout per aspect over its member frames, with edges between
+consecutive members (at most ``max_gap`` frames apart, heading the circular mean of the
+motion in between) and loop-closure pairs from appearance.  The bottom layouts are
+independent and run on a process pool; each is seeded from the caller's generator and its
+aspect id (``SeedSequence(root, spawn_key=(1, aspect))``), so the result does not depend on
+the number of workers or the order they finish in.
+
+``flat_layout`` lays out all frames at once with the same force model, the
+non-hierarchical approach of Fig. 9, for comparison (with a time limit).
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hierloc._util import HierlocError, as_generator
+from hierloc.topology.anneal import Layout, layout, loop_candidates
+from hierloc.topology.forces import ForceParams
+
+__all__ = [
+    "LoopParams",
+    "TopGraph",
+    "HierLayout",
+    "top_level_graph",
+    "bottom_graph",
+    "hierarchical_layout",
+    "flat_layout",
+]
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """How loop-closure candidates are found from appearance (see ``loop_candidates``).
+
+    factor: below this fraction (0 < factor < 1) of the ``percentile``-th percentile of the
+    consecutive distances; min_separation: more than this many frames apart in time;
+    best_only: one (most similar) partner per node; enabled: False gives no loop pairs.
+    """
+
+    factor: float = 0.5
+    percentile: float = 10.0
+    min_separation: int = 3
+    best_only: bool = True
+    enabled: bool = True
+
+    def __post_init__(self):
+        if not (np.isfinite(self.factor) and 0 < self.factor < 1):
+            raise HierlocError(f"LoopParams.factor must lie in (0, 1), got {self.factor!r}")
+        if not (0 <= self.percentile <= 100):
+            raise HierlocError(f"LoopParams.percentile must lie in [0, 100], "
+                               f"got {self.percentile!r}")
+        if not isinstance(self.min_separation, (int, np.integer)) or self.min_separation < 0:
+            raise HierlocError(f"LoopParams.min_separation must be an integer >= 0, "
+                               f"got {self.min_separation!r}")
+
+
+@dataclass(frozen=True)
+class TopGraph:
+    """Top-level graph: nodes (a,) aspect ids (sorted), edges (m, 2) aspect ids a -> b,
+    edge_index (m, 2) the same as indices into ``nodes``, headings (m,) radians,
+    n_transitions (m,) how often the robot went between the two aspects."""
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    edge_index: np.ndarray
+    headings: np.ndarray
+    n_transitions: np.ndarray
+
+
+@dataclass(frozen=True)
+class HierLayout:
+    """Two-level layout: the top level over aspects, one bottom layout per aspect.
+
+    top: Layout over ``graph.nodes`` (row i is aspect graph.nodes[i]); graph: TopGraph;
+    bottom: aspect id -> Layout over that aspect's member frames; members: aspect id ->
+    (n_a,) frame indices (row i of the bottom layout is frame members[a][i]); loops: aspect
+    id -> (k, 2) loop pairs (member indices) used; timings: seconds per stage ("top",
+    "loop_candidates", "bottom_wall", "bottom_sum", "total").
+    """
+
+    top: Layout
+    graph: TopGraph
+    bottom: dict
+    members: dict
+    loops: dict = field(repr=False)
+    timings: dict = field(default_factory=dict)
+
+
+def _circular_mean(angles, weights=None):
+    c = np.average(np.cos(angles), weights=weights)
+    s = np.average(np.sin(angles), weights=weights)
+    return float(np.arctan2(s, c))
+
+
+def _check_sequence(aspect_of_frame, motion_headings):
+    lab = np.asarray(aspect_of_frame)
+    if lab.ndim != 1 or lab.shape[0] < 1:
+        raise HierlocError(f"aspect_of_frame must be a 1-D array of aspect ids, got shape "
+                           f"{lab.shape}")
+    if not np.issubdtype(lab.dtype, np.integer):
+        if not (np.all(np.isfinite(lab)) and np.all(lab == np.round(lab))):
+            raise HierlocError(f"aspect_of_frame must hold integers (-1 = transitional), "
+                               f"got dtype {lab.dtype}")
+    lab = lab.astype(np.int64)
+    if lab.min() < -1:
+        raise HierlocError(f"aspect_of_frame must be >= -1 (-1 = transitional), got {lab.min()}")
+    hd = np.asarray(motion_headings, dtype=np.float64).reshape(-1)
+    if hd.shape[0] != lab.shape[0] - 1:
+        raise HierlocError(f"motion_headings must have n_frames - 1 = {lab.shape[0] - 1} "
+                           f"entries (motion from frame i to i+1), got {hd.shape[0]}")
+    if not np.all(np.isfinite(hd)):
+        i = int(np.flatnonzero(~np.isfinite(hd))[0])
+        raise HierlocError(f"motion_headings must be finite radians, got {hd[i]} at {i}")
+    return lab, hd
+
+
+def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
+    """Graph of aspects visited consecutively in time, with transition headings.
+
+    aspect_of_frame (n,): aspect id per frame, -1 for transitional frames (skipped);
+    motion_headings (n-1,): direction of motion from frame i to i+1 (common reference).
+    Edge a -> b (a < b by id) heading: direction of the summed unit motion vectors of all
+    transitions a -> b (from the last frame of a to the first frame of b) and, reversed, of
+    all transitions b -> a.
+    """
+    lab, hd = _check_sequence(aspect_of_frame, motion_headings)
+    nodes = np.unique(lab[lab >= 0])
+    if len(nodes) == 0:
+        raise HierlocError("aspect_of_frame has no frame in an aspect (all are -1)")
+    idx = np.flatnonzero(lab >= 0)                      # labelled frames in time order
+    a, b = lab[idx[:-1]], lab[idx[1:]]
+    change = np.flatnonzero(a != b)
+    if len(change) == 0:
+        z = np.zeros((0, 2), np.int64)
+        return TopGraph(nodes, z, z.copy(), np.zeros(0), np.zeros(0, np.int64))
+    src, dst = a[change], b[change]
+    start, stop = idx[change], idx[change + 1]          # last frame of a, first frame of b
+    # summed unit motion vectors of every transition (cumulative sums: vectorized)
+    cs = np.concatenate([[0.0], np.cumsum(np.cos(hd))])
+    sn = np.concatenate([[0.0], np.cumsum(np.sin(hd))])
+    vx, vy = cs[stop] - cs[start], sn[stop] - sn[start]
+    flip = src > dst
+    lo, hi = np.where(flip, dst, src), np.where(flip, src, dst)
+    sign = np.where(flip, -1.0, 1.0)
+    key = lo * (int(nodes.max()) + 1) + hi
+    uniq, inv = np.unique(key, return_inverse=True)
+    sx = np.bincount(inv, sign * vx, minlength=len(uniq))
+    sy = np.bincount(inv, sign * vy, minlength=len(uniq))
+    count = np.bincount(inv, minlength=len(uniq))
+    first = np.zeros(len(uniq), np.int64)
+    first[inv[::-1]] = np.arange(len(inv))[::-1]        # first occurrence of each edge
+    edges = np.stack([lo[first], hi[first]], axis=1)
+    return TopGraph(nodes=nodes, edges=edges, edge_index=np.searchsorted(nodes, edges),
+                    headings=np.arctan2(sy, sx), n_transitions=count.astype(np.int64))
+
+
+def bottom_graph(members, motion_headings, max_gap=3):
+    """Edges between consecutive member frames of one aspect.
+
+    members (n_a,) sorted frame indices; consecutive members at most ``max_gap`` frames
+    apart are joined (local indices k -> k+1), with the circular mean of the motion
+    directions between them as heading.  Returns (edges (m, 2), headings (m,)).
+    """
+    m = np.asarray(members, dtype=np.int64)
+    hd = np.asarray(motion_headings, dtype=np.float64)
+    if len(m) < 2:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    gap = np.diff(m)
+    k = np.flatnonzero(gap <= max_gap)
+    cs = np.concatenate([[0.0], np.cumsum(np.cos(hd))])
+    sn = np.concatenate([[0.0], np.cumsum(np.sin(hd))])
+    s, t = m[k], m[k + 1]
+    heads = np.arctan2(sn[t] - sn[s], cs[t] - cs[s])
+    return np.stack([k, k + 1], axis=1).astype(np.int64), heads
+
+
+def _bottom_task(task):
+    """Lay out one aspect (module level so a process pool can pickle it)."""
+    aspect, n, edges, heads, loops, params, root = task
+    rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(1, int(aspect))))
+    return aspect, layout(n, edges, heads, loops, params, rng)
+
+
+def _appearance_rows(appearance, aspect, members, n_frames):
+    if appearance is None:
+        return None
+    if isinstance(appearance, dict):
+        if aspect not in appearance:
+            return None
+        a = np.asarray(appearance[aspect], dtype=np.float64)
+        if a.ndim != 2 or a.shape[0] != len(members):
+            raise HierlocError(f"appearance[{aspect}] must have one row per member frame "
+                               f"({len(members)}), got shape {a.shape}")
+        return a
+    a = np.asarray(appearance, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] != n_frames:
+        raise HierlocError(f"appearance must be (n_frames={n_frames}, p) or a dict of "
+                           f"per-aspect arrays, got shape {a.shape}")
+    return a[members]
+
+
+def _loops_for(app, edges, order, loop: LoopParams):
+    if app is None or not loop.enabled or len(edges) == 0 or len(order) < 3:
+        return np.zeros((0, 2), np.int64)
+    return loop_candidates(app, edges, factor=loop.factor, min_separation=loop.min_separation,
+                           percentile=loop.percentile, order=order, best_only=loop.best_only)
+
+
+def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
+                        params: ForceParams | None = None, rng=None, workers=1, executor=None,
+                        loop: LoopParams | None = None, max_gap=3) -> HierLayout:
+    """Top-level layout of aspects, then one bottom-level layout per aspect (in parallel).
+
+    aspect_of_frame (n,) int (-1 = transitional), motion_headings (n-1,) radians;
+    appearance: None, an (n, p) array of per-frame coefficients, or a dict aspect -> (n_a, p)
+    rows in member order (for loop candidates); params: ForceParams for both levels;
+    rng: seed or Generator; workers: processes for the bottom level (1 = in this process);
+    executor: any object with ``.map`` (e.g. a concurrent.futures executor) used instead;
+    loop: LoopParams; max_gap: largest frame gap joined by a bottom-level edge.
+    """
+    t_all = time.perf_counter()
+    params = ForceParams() if params is None else params
+    loop = LoopParams() if loop is None else loop
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise HierlocError(f"workers must be a positive integer, got {workers!r}")
+    lab, hd = _check_sequence(aspect_of_frame, motion_headings)
+    rng = as_generator(rng)
+    root = int(rng.integers(0, 2**63 - 1))
+    graph = top_level_graph(lab, hd)
+    t0 = time.perf_counter()
+    top_rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
+    top = layout(len(graph.nodes), graph.edge_index, graph.headings, None, params, top_rng)
+    t_top = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tasks, members, loops = [], {}, {}
+    for aspect in graph.nodes.tolist():
+        mem = np.flatnonzero(lab == aspect)
+        e, h = bottom_graph(mem, hd, max_gap)
+        lp = _loops_for(_appearance_rows(appearance, aspect, mem, len(lab)), e, mem, loop)
+        members[aspect], loops[aspect] = mem, lp
+        tasks.append((aspect, len(mem), e, h, lp, params, root))
+    t_loops = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if executor is not None:
+        results = list(executor.map(_bottom_task, tasks))
+    elif workers > 1 and len(tasks) > 1:
+        with ProcessPoolExecutor(max_workers=int(workers)) as pool:
+            results = list(pool.map(_bottom_task, tasks))
+    else:
+        results = [_bottom_task(t) for t in tasks]
+    t_bottom = time.perf_counter() - t0
+    bottom = dict(results)
+    timings = {"top": t_top, "loop_candidates": t_loops, "bottom_wall": t_bottom,
+               "bottom_sum": float(sum(b.seconds for b in bottom.values())),
+               "total": time.perf_counter() - t_all}
+    return HierLayout(top=top, graph=graph, bottom=bottom, members=members, loops=loops,
+                      timings=timings)
+
+
+def flat_layout(motion_headings, appearance=None, params: ForceParams | None = None, rng=None,
+                time_limit=None, loop: LoopParams | None = None) -> Layout:
+    """Non-hierarchical layout of all frames at once with the same force model (Fig. 9).
+
+    motion_headings (n-1,) radians: frame i -> i+1 edges; appearance (n, p) or None for loop
+    candidates; time_limit (seconds) overrides ``params.time_limit``; a layout stopped by it
+    has ``capped`` True.
+    """
+    params = ForceParams() if params is None else params
+    loop = LoopParams() if loop is None else loop
+    hd = np.asarray(motion_headings, dtype=np.float64).reshape(-1)
+    n = hd.shape[0] + 1
+    _check_sequence(np.zeros(n, np.int64), hd)
+    if time_limit is not None:
+        from dataclasses import replace
+
+        params = replace(params, time_limit=float(time_limit))
+    edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
+    app = None if appearance is None else _appearance_rows(appearance, 0, np.arange(n), n)
+    lp = _loops_for(app, edges, np.arange(n), loop)
+    return layout(n, edges, hd, lp, params, as_generator(rng))
