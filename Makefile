@@ -30,6 +30,13 @@ test: $(VENV)/.all
 bench: $(VENV)/.all
 	$(BIN)/python evaluation/bench.py
 
+# the shipped demo map (models/README.md): simulate office with seed 0, build with seed 0
+models: $(VENV)/.core
+	rm -rf .models-build && mkdir -p .models-build
+	$(BIN)/hierloc simulate office .models-build/office --seed 0
+	$(BIN)/hierloc build .models-build/office -o models/office.hmap --seed 0
+	rm -rf .models-build
+
 lint: $(VENV)/.all
 	$(BIN)/ruff check hierloc tests evaluation
 

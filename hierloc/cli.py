@@ -157,7 +157,6 @@ def cmd_build(args) -> int:
     params = BuildParams(flat=args.flat)
     m = build_map(ds, params, seed=args.seed, workers=args.workers,
                   progress=sys.stderr.isatty())
-    m.info["dataset_path"] = str(Path(args.dataset).resolve())
     m.info["split"] = args.split
     m.save(args.output)
     print(summarize_map(m))
