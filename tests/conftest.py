@@ -37,3 +37,24 @@ def small_dataset(tmp_path):
     write_dataset(out, imgs, poses=poses, odometry=odom, t=np.arange(6) * 0.5,
                   split=["train"] * 4 + ["test"] * 2, extra_columns={"note": list("abcdef")})
     return out, imgs, poses, odom
+
+
+@pytest.fixture(scope="session")
+def rooms_run(tmp_path_factory):
+    """A short simulated run of the three-room world, written as a dataset folder."""
+    from hierloc.sim import simulate
+
+    out = tmp_path_factory.mktemp("rooms") / "rooms"
+    run = simulate("rooms", seed=0, n_train=120, n_test=30)
+    run.write(out)
+    return out, run
+
+
+@pytest.fixture(scope="session")
+def rooms_map(rooms_run, tmp_path_factory):
+    """The map of ``rooms_run`` built through the CLI (``hierloc build``)."""
+    from hierloc.cli import main
+
+    path = tmp_path_factory.mktemp("model") / "rooms.hmap"
+    assert main(["build", str(rooms_run[0]), "-o", str(path), "--seed", "0"]) == 0
+    return path

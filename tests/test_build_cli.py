@@ -1,0 +1,109 @@
+"""hierloc build / info / plot / check-loops from the command line, and their errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from hierloc.cli import main
+from hierloc.hmap import HierarchicalMap
+from tests.test_cli_data import run_cli
+
+
+def test_build_info_json(rooms_run, rooms_map, capsys):
+    ds_dir, run = rooms_run
+    rc, out, err = run_cli(capsys, "info", rooms_map, "--json")
+    assert rc == 0, err
+    doc = json.loads(out)
+    n_train = int((run.split == "train").sum())
+    assert {"aspects", "transitional", "frames", "merged", "params", "timings"} <= set(doc)
+    assert len(doc["frames"]) == n_train
+    members = sorted(m for a in doc["aspects"] for m in a["members"])
+    # every training frame (rows 0..n_train-1 of frames.csv) is in one aspect or transitional
+    assert sorted(members + doc["transitional"]) == list(range(n_train))
+    for a in doc["aspects"]:
+        assert a["dim"] >= 0 and {"id", "members", "dim", "neighbors"} <= set(a)
+        for nb in a["neighbors"]:
+            assert -np.pi <= nb["heading"] <= np.pi
+    for f in doc["frames"]:
+        assert (f["aspect"] is None) == (f["index"] in doc["transitional"])
+    rc, out, _ = run_cli(capsys, "info", rooms_map)
+    assert rc == 0 and "aspects" in out
+
+
+def test_plot(rooms_map, tmp_path, capsys):
+    rc, out, err = run_cli(capsys, "plot", rooms_map, "-o", tmp_path / "plots")
+    assert rc == 0, err
+    names = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert names == ["aspects_on_path.png", "hierarchy.png", "membership.png"]
+    assert all((tmp_path / "plots" / n).read_bytes()[:4] == b"\x89PNG" for n in names)
+
+
+def test_same_seed_same_model(rooms_run, rooms_map, tmp_path, capsys):
+    rc, _, err = run_cli(capsys, "build", rooms_run[0], "-o", tmp_path / "again.hmap",
+                         "--seed", "0")
+    assert rc == 0, err
+    a, b = HierarchicalMap.load(rooms_map), HierarchicalMap.load(tmp_path / "again.hmap")
+    for x, y in zip(a._arrays().items(), b._arrays().items(), strict=True):
+        assert x[0] == y[0]
+        np.testing.assert_array_equal(x[1], y[1])
+    assert a.params == b.params
+
+
+def test_check_loops_json(rooms_run, rooms_map, capsys):
+    pytest.importorskip("gtsam")
+    rc, out, err = run_cli(capsys, "check-loops", rooms_map, rooms_run[0], "--json",
+                           "--inject-false", "5", "--seed", "1")
+    assert rc == 0, err
+    doc = json.loads(out)
+    inj = [c for c in doc["closures"] if c["source"] == "injected"]
+    assert len(inj) == 5
+    assert all({"a", "b", "source", "accepted", "chi2", "weight"} <= set(c)
+               for c in doc["closures"])
+    assert "ground_truth" in doc["summary"]
+
+
+def test_check_loops_without_gtsam(rooms_run, rooms_map, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "gtsam" else real(name, *a))
+    rc, _, err = run_cli(capsys, "check-loops", rooms_map, rooms_run[0])
+    assert rc == 2 and "pip install hierloc[posegraph]" in err and err.count("\n") == 1
+
+
+def test_build_errors_write_nothing(rooms_run, rooms_map, tmp_path, capsys):
+    ds_dir = rooms_run[0]
+    # a split with no frames
+    train_only = tmp_path / "train_only"
+    shutil.copytree(ds_dir, train_only)
+    lines = (train_only / "frames.csv").read_text().splitlines()
+    col = lines[0].split(",").index("split")
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[col] == "train"]
+    (train_only / "frames.csv").write_text("\n".join(keep) + "\n")
+    rc, _, err = run_cli(capsys, "build", train_only, "-o", tmp_path / "m.hmap", "--split",
+                         "test")
+    assert rc == 2 and "no frames in split 'test'" in err
+    # a dataset without images
+    shutil.rmtree(train_only / "images")
+    rc, _, err = run_cli(capsys, "build", train_only, "-o", tmp_path / "m.hmap")
+    assert rc == 2 and "image file not found" in err
+    rc, _, err = run_cli(capsys, "build", ds_dir, "-o", tmp_path / "m.model")
+    assert rc == 2 and ".hmap" in err
+    assert not (tmp_path / "m.hmap").exists() and not (tmp_path / "m.model").exists()
+
+
+def test_bad_models(rooms_map, tmp_path, capsys):
+    data = rooms_map.read_bytes()
+    (tmp_path / "t.hmap").write_bytes(data[: len(data) // 3])
+    (tmp_path / "junk.hmap").write_bytes(b"hello")
+    for name in ("t.hmap", "junk.hmap", "missing.hmap"):
+        for cmd in (["info"], ["plot"]):
+            extra = ["-o", str(tmp_path / "p")] if cmd == ["plot"] else []
+            rc, _, err = run_cli(capsys, *cmd, tmp_path / name, *extra)
+            assert rc == 2 and err.count("\n") == 1 and name in err, err
+    assert not (tmp_path / "p").exists()
