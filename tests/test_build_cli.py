@@ -8,7 +8,6 @@ import shutil
 import numpy as np
 import pytest
 
-from hierloc.cli import main
 from hierloc.hmap import HierarchicalMap
 from tests.test_cli_data import run_cli
 
