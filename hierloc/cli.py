@@ -356,6 +356,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for report.json and the figure")
     c.set_defaults(func=cmd_check_loops)
 
+    import importlib.util
+
+    if importlib.util.find_spec("hierloc.evaluate.cli") is not None:
+        from hierloc.evaluate.cli import register
+
+        register(sub)
+
     c = sub.add_parser("demo", help="the main job: simulate, build, evaluate, report")
     c.add_argument("-o", "--output", type=Path, default=Path("demo-out"))
     c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
