@@ -356,11 +356,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for report.json and the figure")
     c.set_defaults(func=cmd_check_loops)
 
-    import importlib.util
-
-    if importlib.util.find_spec("hierloc.evaluate.cli") is not None:
+    try:
         from hierloc.evaluate.cli import register
-
+    except ModuleNotFoundError as exc:   # the evaluation commands are optional
+        if exc.name not in ("hierloc.evaluate", "hierloc.evaluate.cli"):
+            raise
+    else:
         register(sub)
 
     c = sub.add_parser("demo", help="the main job: simulate, build, evaluate, report")
