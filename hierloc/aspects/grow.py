@@ -1,0 +1,569 @@
+"""Recover-and-select multiple eigenspaces: growing the hypotheses.
+
+Implements the multiple eigenspace analysis of Leonardis, Bischof & Maver, "Multiple
+eigenspaces", Pattern Recognition 35 (2002), as summarized in Stivec, Jogan & Leonardis
+(seed 000, Section 2.1, Fig. 2): seed hypotheses grow by adding images and raising their
+eigenspace dimension, regulated by two error measures; the MDL selection of
+:mod:`hierloc.aspects.select` then keeps the subset that encodes the images most compactly.
+
+Errors
+------
+The error of image x in the eigenspace (m, U) is the per-pixel mean squared residual
+``rho = ||x - m - U U^T (x - m)||^2 / D``.  Growth is regulated by (seed 000 Sect. 2.1):
+
+* the distance of a newly added image: after the refit its rho must be <= theta1 sigma^2;
+* the reconstruction error of the eigenspace: the members' mean rho must be <= theta2 sigma^2.
+
+``sigma^2`` is estimated from the data (:func:`estimate_noise`), never set per world.
+
+Growth of one hypothesis (members S, dimension p)
+-------------------------------------------------
+1. Candidates are the growth front: the ``knn`` nearest neighbours (pixel distance) of the
+   members that are not members.  Their errors are computed in one matrix product.
+2. The candidates with rho <= theta1 sigma^2, best first, are added in a chunk of at most
+   ``ceil(growth_fraction |S|)``; the eigenspace is refit (PCA of the members, top p) and the
+   chunk is kept if every added image still passes theta1 and the mean passes theta2; else the
+   chunk is halved, down to one image.  If the best single candidate fails, nothing passes.
+3. When nothing passes at p, the eigenspace of the current members is refit with p + 1 vectors
+   and the candidates that then pass are tried as in 2.  The raise is accepted only if the MDL
+   savings (``select.savings``) of the grown hypothesis exceed those before the raise
+   (the guard against hypotheses swelling into unions of subspaces: one more eigenvector can
+   always absorb one more image, but it costs a whole eigenimage, which one image does not pay
+   for).  Otherwise the hypothesis is final.
+
+Cost: every image, or every ``seed_stride``-th (a documented regular subset), seeds a
+hypothesis; growing one costs O(size * knn * k * p) (front only, chunks grow geometrically),
+so the whole growth is O(n), apart from the O(n^2 D) Gram matrix of the global eigenspace and
+the nearest-neighbour graph (one matrix product).  A growth state (S, p) that an earlier
+hypothesis already passed through leads to the same final hypothesis (growth is
+deterministic), so it is looked up instead of grown again.
+
+Gram space (default)
+--------------------
+With ``space="gram"`` every step is computed exactly in pixel space from the n x n Gram
+matrix of the centred images (computed once, O(n^2 D)): the PCA of the members from their
+centred Gram matrix K = V diag(w) V^T, and the projection of any image onto the eigenimages
+U = Zc^T V w^(-1/2) from its inner products with the members.  A step then costs
+O(size^3 + size * candidates), independent of D, and gives the same hypotheses as
+``space="pixels"`` to rounding (tested).
+
+Coefficient space
+-----------------
+With ``space="coefficients"`` the images are represented by their coefficients y in a global
+eigenspace (mean g, basis V, keeping ``energy`` of the variance) and their squared distance
+e^2 to it.  For a hypothesis (m, U) inside that space, the pixel-space eigenspace
+(g + V m, V U) has, for every training image, exactly the error ||(I - U U^T)(y - m)||^2 + e^2.
+So errors, thresholds and MDL terms are pixel-space quantities; only the hypotheses are
+restricted to the global space.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hierloc._util import HierlocError, as_generator
+from hierloc.aspects.params import AspectParams
+from hierloc.aspects.select import savings, select_hypotheses
+from hierloc.subspace import Eigenspace
+
+__all__ = [
+    "Hypothesis",
+    "MESResult",
+    "WorkSpace",
+    "estimate_noise",
+    "grow_hypotheses",
+    "make_workspace",
+    "multiple_eigenspaces",
+]
+
+
+# --------------------------------------------------------------------------- input
+def _one_blas_thread():
+    """Limit BLAS to one thread while growing: the matrices are small, and threads only
+    contend (on a loaded 2-core machine a 100 x 100 eigh took seconds multi-threaded).
+    Uses threadpoolctl when it is installed; otherwise does nothing."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - optional
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _as_matrix(X) -> np.ndarray:
+    try:
+        A = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise HierlocError(f"multiple_eigenspaces: expected a numeric (n, D) array of image "
+                           f"vectors, got {type(X).__name__}") from None
+    if A.ndim != 2:
+        raise HierlocError(f"multiple_eigenspaces: expected an (n, D) array of image vectors, "
+                           f"got shape {A.shape}")
+    n, D = A.shape
+    if n < 2 or D < 1:
+        raise HierlocError(f"multiple_eigenspaces: expected at least 2 images of at least 1 "
+                           f"pixel, got shape {A.shape}")
+    if not np.all(np.isfinite(A)):
+        raise HierlocError(f"multiple_eigenspaces: {int(np.count_nonzero(~np.isfinite(A)))} "
+                           f"pixel(s) are NaN or infinite; images must be finite")
+    return A
+
+
+# --------------------------------------------------------------------------- workspace
+@dataclass(frozen=True, eq=False)
+class WorkSpace:
+    """The images as the growth sees them.
+
+    Y : (n, k) coordinates (global-eigenspace coefficients, or centred pixels).
+    e2 : (n,) squared distance of each image to the span of Y's coordinates (0 in pixels).
+    G : (n, n) Gram matrix of the centred images (``space="gram"``), else None.
+    origin : (D,) the global mean.   basis : (D, k) orthonormal, or None (pixel space:
+    identity).   dist2 : (n, n) exact squared pixel distances.   D : pixels per image.
+    energy : fraction of the variance kept.
+    """
+
+    Y: np.ndarray
+    e2: np.ndarray
+    origin: np.ndarray
+    basis: np.ndarray | None
+    dist2: np.ndarray
+    D: int
+    energy: float
+    G: np.ndarray | None = None
+
+    def lift(self, mean: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel-space mean (D,) and orthonormal basis (D, p) of a hypothesis (mean, U)."""
+        if self.basis is None:
+            return self.origin + mean, U.copy()
+        return self.origin + self.basis @ mean, self.basis @ U
+
+
+def make_workspace(X: np.ndarray, space: str = "coefficients",
+                   energy: float = 0.99) -> WorkSpace:
+    """Global eigenspace by the Gram matrix (O(n^2 D)); exact pixel distances from it."""
+    n, D = X.shape
+    origin = X.mean(axis=0)
+    C = X - origin
+    G = C @ C.T
+    diag = np.diag(G).copy()
+    dist2 = np.maximum(diag[:, None] + diag[None, :] - 2.0 * G, 0.0)
+    np.fill_diagonal(dist2, 0.0)
+    if space in ("pixels", "gram"):
+        return WorkSpace(C, np.zeros(n), origin, None, dist2, D, 1.0,
+                         G if space == "gram" else None)
+    w, V = np.linalg.eigh(G)
+    w, V = np.clip(w[::-1], 0.0, None), V[:, ::-1]
+    total = float(w.sum())
+    tol = (w[0] if w.size else 0.0) * max(n, D) * np.finfo(np.float64).eps
+    rank = int(np.count_nonzero(w > tol))
+    if total <= 0 or rank == 0:
+        k = 0
+    else:
+        cum = np.cumsum(w[:rank]) / total
+        k = int(min(np.searchsorted(cum, energy - 1e-12) + 1, rank))
+    s = np.sqrt(w[:k])
+    Y = V[:, :k] * s  # coefficients C @ basis, exactly, without forming the product
+    basis = (C.T @ V[:, :k]) / s if k else np.zeros((D, 0))
+    e2 = np.maximum(diag - np.einsum("ij,ij->i", Y, Y), 0.0)
+    kept = float(np.sum(w[:k]) / total) if total > 0 else 1.0
+    return WorkSpace(Y, e2, origin, basis, dist2, D, kept)
+
+
+def estimate_noise(ws: WorkSpace, mode: str = "sequence") -> float:
+    """Per-pixel noise variance sigma^2 from the data.
+
+    ``"sequence"``: half the median of ||x_{i+1} - x_i||^2 / D over consecutive frames (the
+    frame-to-frame change; for i.i.d. noise of variance s^2 on a slowly changing sequence this
+    is s^2).  ``"neighbours"``: half the median over images of the squared distance to the
+    nearest other image, per pixel.  Floored at 1e-12 of the per-pixel variance of the set
+    (and 1e-30), so identical images do not give zero thresholds.
+    """
+    n = ws.dist2.shape[0]
+    if mode == "sequence":
+        d = ws.dist2[np.arange(n - 1), np.arange(1, n)]
+    elif mode == "neighbours":
+        big = ws.dist2 + np.diag(np.full(n, np.inf))
+        d = big.min(axis=1)
+    else:
+        raise HierlocError(f"estimate_noise: mode must be 'sequence' or 'neighbours', "
+                           f"got {mode!r}")
+    s2 = 0.5 * float(np.median(d)) / ws.D
+    var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))  # per-pixel variance of the set
+    return max(s2, 1e-12 * var, 1e-30)
+
+
+# --------------------------------------------------------------------------- hypotheses
+@dataclass(frozen=True, eq=False)
+class Hypothesis:
+    """A grown hypothesis: members (sorted indices), dimension, eigenspace in the working
+    coordinates (``model``: (mean, U), or the Gram-space form of ``_kfit``), squared errors
+    of its members (pixel units), and its MDL savings."""
+
+    members: np.ndarray
+    dim: int
+    model: tuple
+    member_err2: np.ndarray
+    savings: float
+    seed: int
+
+
+def _fix(U: np.ndarray) -> np.ndarray:
+    """Sign of each column fixed (largest-magnitude component positive), for determinism."""
+    if U.shape[1] == 0:
+        return U
+    idx = np.argmax(np.abs(U), axis=0)
+    sg = np.sign(U[idx, np.arange(U.shape[1])])
+    sg[sg == 0] = 1.0
+    return U * sg
+
+
+def _fit_exact(Zc: np.ndarray, p: int) -> np.ndarray:
+    """Top-p principal directions of the centred rows Zc, by the smaller Gram matrix."""
+    s, k = Zc.shape
+    if s <= k:
+        w, V = np.linalg.eigh(Zc @ Zc.T)
+        w, V = w[::-1][:p], V[:, ::-1][:, :p]
+        U = Zc.T @ V
+        nrm = np.linalg.norm(U, axis=0)
+        good = nrm > 1e-12 * max(1.0, float(nrm.max(initial=0.0)))
+        U = U[:, good] / nrm[good]
+        if U.shape[1] < p:  # rank-deficient members: complete deterministically
+            U = _complete(U, p)
+        else:
+            U, _ = np.linalg.qr(U)
+    else:
+        w, V = np.linalg.eigh(Zc.T @ Zc)
+        U = V[:, ::-1][:, :p]
+    return _fix(U)
+
+
+def _complete(U: np.ndarray, p: int) -> np.ndarray:
+    k = U.shape[0]
+    Q = U
+    for r in range(k):
+        if Q.shape[1] == p:
+            break
+        e = np.zeros(k)
+        e[r] = 1.0
+        for _ in range(2):
+            e = e - Q @ (Q.T @ e)
+        nrm = np.linalg.norm(e)
+        if nrm > 1e-6:
+            Q = np.column_stack([Q, e / nrm])
+    return Q
+
+
+def _fit(Y: np.ndarray, S: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and the exact top-p principal directions of the members S."""
+    Z = Y[S]
+    mean = Z.mean(axis=0)
+    if p == 0:
+        return mean, np.zeros((Y.shape[1], 0))
+    return mean, _fit_exact(Z - mean, p)
+
+
+def _err2(Y, e2, idx, mean, U) -> np.ndarray:
+    """Squared pixel errors of images ``idx`` in (mean, U): one product for all of them."""
+    Z = Y[idx] - mean
+    r = np.einsum("ij,ij->i", Z, Z)
+    if U.shape[1]:
+        P = Z @ U
+        r = r - np.einsum("ij,ij->i", P, P)
+    return np.maximum(r, 0.0) + e2[idx]
+
+
+def _kfit(G: np.ndarray, S: np.ndarray, p: int):
+    """Exact pixel-space PCA of the members S from the Gram matrix G alone.
+
+    With the centred member Gram K = H G[S, S] H = V diag(w) V^T, the eigenimages are
+    U = Zc^T V w^(-1/2); an image's projection is then V^T w^(-1/2) k with k its centred
+    inner products with the members.  Returns the model (S, V w^(-1/2), row means, mean).
+    """
+    Gss = G[np.ix_(S, S)]
+    rm = Gss.mean(axis=1)
+    tm = float(rm.mean())
+    if p == 0:
+        return S, np.zeros((S.size, 0)), rm, tm
+    K = Gss - rm[:, None] - rm[None, :] + tm
+    w, V = np.linalg.eigh(K)
+    w, V = w[::-1][:p], V[:, ::-1][:, :p]
+    good = w > 1e-12 * max(float(w[0]), 1e-300)
+    return S, V[:, good] / np.sqrt(w[good]), rm, tm
+
+
+def _kerr2(G: np.ndarray, dG: np.ndarray, model, J: np.ndarray) -> np.ndarray:
+    """Squared pixel errors of images J in a Gram-space model: one product for all."""
+    S, Vs, rm, tm = model
+    Gsj = G[np.ix_(S, J)]
+    cm = Gsj.mean(axis=0)
+    r = dG[J] - 2.0 * cm + tm
+    if Vs.shape[1]:
+        P = Vs.T @ (Gsj - rm[:, None] - cm[None, :] + tm)
+        r = r - np.einsum("ij,ij->j", P, P)
+    return np.maximum(r, 0.0)
+
+
+def _lift_kernel(ws: WorkSpace, model):
+    """Pixel-space mean and orthonormal basis of a Gram-space model."""
+    S, Vs, _, _ = model
+    Z = ws.Y[S]
+    mc = Z.mean(axis=0)
+    U = (Z - mc).T @ Vs
+    return ws.origin + mc, _fix(U)
+
+
+class _Grower:
+    def __init__(self, ws: WorkSpace, params: AspectParams, sigma2: float):
+        self.Y, self.e2, self.D = ws.Y, ws.e2, ws.D
+        self.G = ws.G
+        if ws.G is not None:
+            self.dG = np.diag(ws.G).copy()
+        self.p = params
+        self.sigma2 = sigma2
+        self.th1 = params.theta1 * sigma2 * ws.D  # thresholds on squared (summed) errors
+        self.th2 = params.theta2 * sigma2 * ws.D
+        n = ws.Y.shape[0]
+        kk = min(params.knn, n - 1)
+        d = ws.dist2 + np.diag(np.full(n, np.inf))
+        # stable argsort: ties broken by index, so the graph is deterministic
+        self.nn = np.argsort(d, axis=1, kind="stable")[:, :kk]
+        self.memo: dict[bytes, int] = {}
+        self.n_fits = 0
+        self.n_fits_members = 0
+        self.n_failed_fits = 0
+        self.n_raises = [0, 0]  # tried, accepted
+
+    def fit(self, S, p):
+        if self.G is not None:
+            return _kfit(self.G, S, p)
+        return _fit(self.Y, S, p)
+
+    def err2(self, model, idx):
+        if self.G is not None:
+            return _kerr2(self.G, self.dG, model, idx)
+        return _err2(self.Y, self.e2, idx, *model)
+
+    def savings(self, S, p, err2) -> float:
+        return savings(len(S), p, float(err2.sum()), self.D, self.sigma2, self.p)
+
+    def _front(self, S: np.ndarray) -> np.ndarray:
+        n = self.Y.shape[0]
+        mark = np.zeros(n, bool)
+        mark[self.nn[S].ravel()] = True
+        mark[S] = False
+        return np.flatnonzero(mark)
+
+    def _try_chunks(self, S, p, passing):
+        """Add the best chunk of ``passing`` (sorted best first) that keeps the tests."""
+        b = min(passing.size, max(1, math.ceil(self.p.growth_fraction * S.size)))
+        while b >= 1:
+            T = np.union1d(S, passing[:b])
+            model = self.fit(T, p)
+            self.n_fits += 1
+            self.n_fits_members += T.size
+            err = self.err2(model, T)
+            new = np.isin(T, passing[:b], assume_unique=True)
+            if err[new].max() <= self.th1 and err.mean() <= self.th2:
+                return T, model, err
+            self.n_failed_fits += 1
+            if b == 1:
+                return None
+            b //= 2
+        return None
+
+    def _passing(self, S, model):
+        F = self._front(S)
+        if F.size == 0:
+            return F
+        eF = self.err2(model, F)
+        order = np.argsort(eF, kind="stable")
+        F, eF = F[order], eF[order]
+        return F[eF <= self.th1]
+
+    def grow(self, seed: int) -> tuple[Hypothesis | None, int]:
+        """Grow from ``seed``; returns (hypothesis or None, index of an identical earlier
+        hypothesis or -1)."""
+        prm = self.p
+        S = np.unique(np.concatenate([[seed], self.nn[seed, :prm.seed_size - 1]]))
+        p = min(prm.seed_dim, S.size - 1)
+        model = self.fit(S, p)
+        err = self.err2(model, S)
+        while err.mean() > self.th2 or err.max() > self.th1:
+            # a seed that its own eigenspace does not encode: raise p while possible
+            if p + 1 > min(prm.max_dim, S.size - 1):
+                return None, -1
+            p += 1
+            model = self.fit(S, p)
+            err = self.err2(model, S)
+        path = []
+        while True:
+            key = S.tobytes() + p.to_bytes(2, "little")
+            hit = self.memo.get(key)
+            if hit is not None:
+                return None, hit
+            path.append(key)
+            passing = self._passing(S, model)
+            got = self._try_chunks(S, p, passing) if passing.size else None
+            if got is not None:
+                S, model, err = got
+                continue
+            # nothing passes at p: try p + 1, guarded by the MDL savings
+            if p + 1 > min(prm.max_dim, S.size - 1):
+                break
+            model1 = self.fit(S, p + 1)
+            self.n_fits += 1
+            self.n_raises[0] += 1
+            passing = self._passing(S, model1)
+            if passing.size == 0:
+                break
+            got = self._try_chunks(S, p + 1, passing)
+            if got is None:
+                break
+            T, model2, err2 = got
+            if self.savings(T, p + 1, err2) <= self.savings(S, p, err) + prm.raise_margin:
+                break
+            S, p, model, err = T, p + 1, model2, err2
+            self.n_raises[1] += 1
+        h = Hypothesis(S, p, model, err, self.savings(S, p, err), seed)
+        self._path = path
+        return h, -1
+
+
+def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
+    """Grow every ``seed_stride``-th image into a hypothesis; identical ones are merged.
+
+    Returns (hypotheses, stats dict).
+    """
+    g = _Grower(ws, params, sigma2)
+    n = ws.Y.shape[0]
+    seeds = np.arange(0, n, params.seed_stride)
+    hyps: list[Hypothesis] = []
+    by_members: dict[bytes, int] = {}
+    n_invalid = n_memo = 0
+    for s in seeds:
+        h, hit = g.grow(int(s))
+        if hit >= 0:
+            n_memo += 1
+            continue
+        if h is None:
+            n_invalid += 1
+            continue
+        key = h.members.tobytes() + h.dim.to_bytes(2, "little")
+        idx = by_members.get(key)
+        if idx is None:
+            idx = len(hyps)
+            by_members[key] = idx
+            hyps.append(h)
+        for k in g._path:
+            g.memo[k] = idx
+    stats = {
+        "n_seeds": int(seeds.size),
+        "n_hypotheses": len(hyps),
+        "n_invalid_seeds": n_invalid,
+        "n_memo_hits": n_memo,
+        "n_fits": g.n_fits,
+        "mean_fit_size": g.n_fits_members / max(g.n_fits, 1),
+        "n_failed_fits": g.n_failed_fits,
+        "n_raises_tried": g.n_raises[0],
+        "n_raises_accepted": g.n_raises[1],
+        "mean_size": float(np.mean([h.members.size for h in hyps])) if hyps else 0.0,
+        "mean_dim": float(np.mean([h.dim for h in hyps])) if hyps else 0.0,
+    }
+    return hyps, stats
+
+
+# --------------------------------------------------------------------------- driver
+@dataclass(frozen=True, eq=False)
+class MESResult:
+    """Result of :func:`multiple_eigenspaces`.
+
+    eigenspaces : selected eigenspaces in pixel space (``hierloc.subspace.Eigenspace``:
+        mean (D,), orthonormal basis (D, p), eigenvalues (p,), coeffs (p, n_members)).
+    members : per eigenspace, the sorted indices of the images it encodes (they may overlap:
+        transitional fields resolve that).
+    errors : (n, A) reconstruction error ``e_ij = ||x_i - xhat_ij||`` (not squared) of every
+        image in every selected eigenspace.
+    dims : (A,) eigenspace dimensions.
+    sigma2 : the per-pixel noise variance the thresholds were scaled by.
+    stats : growth and selection statistics.   timings : seconds per step.
+    """
+
+    eigenspaces: list
+    members: list
+    errors: np.ndarray
+    dims: np.ndarray
+    sigma2: float
+    stats: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MESResult:
+    """Recover-and-select multiple eigenspaces of the images ``X`` (n, D).
+
+    The number of eigenspaces emerges from the data (MDL selection).  ``rng`` (seed or
+    Generator) is accepted for the common interface; the algorithm itself is deterministic,
+    so the same input gives the same result bit for bit.
+    """
+    params = AspectParams() if params is None else params
+    if not isinstance(params, AspectParams):
+        raise HierlocError(f"multiple_eigenspaces: params must be AspectParams, got "
+                           f"{type(params).__name__}")
+    as_generator(rng)
+    A = _as_matrix(X)
+    t = {}
+    t0 = time.perf_counter()
+    ws = make_workspace(A, params.space, params.energy)
+    t["workspace"] = time.perf_counter() - t0
+    if params.noise_sigma is not None:
+        sigma2 = float(params.noise_sigma) ** 2
+    else:
+        sigma2 = estimate_noise(ws, params.noise)
+    t1 = time.perf_counter()
+    n = A.shape[0]
+    with _one_blas_thread():
+        hyps, stats = grow_hypotheses(ws, params, sigma2)
+        t["grow"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        sel, sel_stats = select_hypotheses(hyps, n, ws.D, sigma2, params)
+        stats.update(sel_stats)
+        t["select"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        chosen = [hyps[i] for i in sel]
+        # order the eigenspaces by their first member (capture order)
+        chosen.sort(key=lambda h: (int(h.members[0]), -h.members.size))
+        spaces, members, cols = [], [], []
+        g = _Grower.__new__(_Grower)  # only for its fit/err dispatch
+        g.Y, g.e2, g.G = ws.Y, ws.e2, ws.G
+        if ws.G is not None:
+            g.dG = np.diag(ws.G).copy()
+        everyone = np.arange(n)
+        for h in chosen:
+            if ws.G is not None:
+                mean, U = _lift_kernel(ws, h.model)
+            else:
+                mean, U = ws.lift(*h.model)
+            co = U.T @ (A[h.members] - mean).T
+            ev = np.sum(co * co, axis=1) / h.members.size
+            spaces.append(Eigenspace(mean, U, ev, co))
+            members.append(h.members.copy())
+            cols.append(np.sqrt(g.err2(h.model, everyone)))
+        errors = np.column_stack(cols) if cols else np.zeros((n, 0))
+        covered = np.zeros(n, bool)
+        for m in members:
+            covered[m] = True
+        stats.update({
+            "n_aspects": len(chosen),
+            "global_dim": int(ws.Y.shape[1]) if ws.basis is not None else ws.D,
+            "global_energy": ws.energy,
+            "n_uncovered": int(n - covered.sum()),
+            "n_multiple": int(np.sum(np.bincount(np.concatenate(members), minlength=n) > 1))
+            if members else 0,
+        })
+    t["finish"] = time.perf_counter() - t3
+    t["total"] = time.perf_counter() - t0
+    return MESResult(spaces, members, errors, np.array([e.dim for e in spaces], int), sigma2,
+                     stats, t)
