@@ -105,8 +105,9 @@ class PoseGraphParams:
     heading_sigma: sigma of one compass heading (0.05 rad); a heading increment or a
         compass-derived closure rotation has sigma ``sqrt(2) * heading_sigma``.
     prior_sigma_xy, prior_sigma_theta: sigmas of the prior on pose 0 (1e-3, 1e-3).
-    closure_sigma_xy: translation sigma of a closure (0.5): how far apart two frames
-        claimed to be the same place may really be.
+    closure_sigma_xy: translation sigma of a closure (0.2 m): how far apart two frames
+        claimed to be the same place may really be; with the 95% gate a closure is then
+        accepted up to about sqrt(5.99) * 0.2 = 0.5 m, the project's "same place".
     closure_sigma_theta: rotation sigma of a closure; None (default) means
         ``sqrt(2) * heading_sigma`` (the rotation comes from two compass readings).
     kernel: robust kernel on the closures in the first (LM) stage: "huber" (default),
@@ -128,7 +129,7 @@ class PoseGraphParams:
     heading_sigma: float = 0.05
     prior_sigma_xy: float = 1e-3
     prior_sigma_theta: float = 1e-3
-    closure_sigma_xy: float = 0.5
+    closure_sigma_xy: float = 0.2
     closure_sigma_theta: float | None = None
     kernel: str = "huber"
     kernel_param: float | None = None

@@ -152,12 +152,12 @@ def test_chi2_at_the_initial_values_of_a_tree():
     assert chk.verdicts == [] and chk.summary["n_closures"] == 0
     # far closure (0, 2) claimed at zero translation: chi2 = (2^2 + 2^2)/0.5^2 = 32 at the
     # initial poses; at the GNC solution it is an outlier with weight 0 -> same poses
-    chk2 = check_closures(odo, head, [[0, 2]], None, PoseGraphParams())
+    chk2 = check_closures(odo, head, [[0, 2]], None, PoseGraphParams(closure_sigma_xy=0.5))
     v = chk2.verdicts[0]
     assert not v["accepted"] and v["weight"] < 0.01
     e = pose2_log(pose2_between(np.array([0, 0, np.pi / 2]),
                                 pose2_between(chk2.poses[0], chk2.poses[2])))
-    s = PoseGraphParams().closure_sigmas
+    s = PoseGraphParams(closure_sigma_xy=0.5).closure_sigmas
     assert v["chi2"] == pytest.approx(np.sum((e / s) ** 2), rel=1e-9)
     assert v["chi2"] == pytest.approx(32.0, rel=1e-3)
 
