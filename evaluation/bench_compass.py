@@ -14,7 +14,15 @@ eigenspace of 48x192 panoramas) and reports:
 * a second, vectorized baseline (all ``W`` rotations stacked, one matrix product)
   for a fair picture;
 * that both choose the same rotation on every input, and the largest relative
-  difference of the residual curves.
+  difference of the residual curves;
+* the wall time of :func:`hierloc.compass.align_sequence` (defaults) on a 1,200-frame
+  simulated campus run of 48x192 panoramas (``simulate("campus", n_train=1200)``), with
+  and without odometry inputs (budget ~15 s; the whole map build has 60 s).
+
+Goal: rotate-and-project >= 20x slower than the FFT with the eigenspace FFT prepared
+once (``speed_ratio_loop_vs_fft_precomputed``, as a localization query scores many
+images against one eigenspace).  In A.1 the eigenspace changes after every image, so
+its FFT is redone per image: that case is ``speed_ratio_loop_vs_fft_single``.
 
 Run: ``.venv/bin/python evaluation/bench_compass.py [--quick]`` (prints JSON).
 """
@@ -108,6 +116,7 @@ def run(quick: bool = False, seed: int = 0) -> dict:
     t_loop = _timeit(lambda: [_rotate_and_project(q, mean, basis) for q in qs], repeat)
     t_stack = _timeit(lambda: [_stacked_project(q, mean, basis) for q in qs], repeat)
     per = 1e3 / n_time
+    seq = _sequence_timing(300 if quick else 1200)
     return {
         "benchmark": "compass_all_rotation_scoring",
         "image_shape": [h, w],
@@ -130,8 +139,32 @@ def run(quick: bool = False, seed: int = 0) -> dict:
         "speed_ratio_stacked_vs_fft_single": t_stack / t_fft_single,
         "speed_ratio_stacked_vs_fft_batch": t_stack / t_fft_batch,
         "goal_speed_ratio": 20.0,
+        "meets_goal_speed_ratio": bool(t_loop / t_fft_pre >= 20.0),
+        "align_sequence": seq,
         "quick": bool(quick),
     }
+
+
+def _sequence_timing(n: int) -> dict:
+    """Wall time (and heading error) of ``align_sequence`` on ``n`` simulated campus frames."""
+    from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
+    from hierloc.sim import simulate
+
+    sim = simulate("campus", seed=0, n_train=n, n_test=2)
+    train = np.asarray(sim.split) == "train"
+    images, theta, odo = sim.images[train], sim.poses[train, 2], sim.odometry[train]
+    dtheta, travel = odometry_motion(odo)
+    out: dict = {"world": "campus", "n_frames": int(len(images)),
+                 "image_shape": list(images.shape[1:]), "budget_seconds": 15.0}
+    for label, kw in (("no_odometry", {}),
+                      ("with_odometry", {"odometry_dtheta": dtheta, "travel_azimuth": travel})):
+        t0 = time.perf_counter()
+        res = align_sequence(images, CompassParams(), **kw)
+        out[f"seconds_{label}"] = time.perf_counter() - t0
+        d = wrap_angle(res.headings - theta)
+        d = wrap_angle(d - np.angle(np.mean(np.exp(1j * d))))
+        out[f"median_heading_error_deg_{label}"] = float(np.degrees(np.median(np.abs(d))))
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -47,12 +47,39 @@ Choices not fixed by the paper (documented so that results can be read)
 * ``residuals`` reports the plain squared residual of eq. A.1 at the chosen
   integer shift (the robust error when ``robust=True``); for the first M images
   it is the leave-one-out residual of the final sweep.
+
+Tracking the heading (``motion_prior``, default on; not in the paper)
+---------------------------------------------------------------------
+A robot turns by a bounded angle between consecutive frames.  The A.1 step is
+kept as it is (all rotations scored by FFT against the incremental eigenspace,
+the rotated image added), but its argmin is taken only within ``max_turn_deg`` of
+the heading predicted from the previous frame, and the result is treated as a
+measurement of a 1-D Kalman filter on the heading, whose prediction adds either
+the odometry's heading increment (``odometry_dtheta``) or the compass's own
+frame-to-frame increment (image ``i`` scored at all rotations against image
+``i-1``); a backward (RTS) pass then smooths the headings.  Why (measured on the
+simulated training runs, evaluation/compass_accuracy.py): the A.1 argmin alone
+jumps by up to 180 deg on campus, and its errors are place-dependent (parallax
+of near objects biases the whole-image best shift by several degrees, with a
+correlation length of tens of frames) while consecutive frames give increments
+with small error; the filter combines the two.
+
+Options measured and dropped: re-aligning every image against the batch
+eigenspace of all aligned images (20 or 60 dimensions; the image itself is in
+that eigenspace, so its current rotation wins: median changed by < 0.1 deg);
+an odometry-bias state in the filter (better on outdoor, worse on campus).
+
+Column weights by the direction of travel (``travel_azimuth``, e.g. from
+:func:`odometry_motion`): the travel weights are rolled onto the measured
+direction of motion in the robot's frame (reusing the eigenspace's weighted
+matrices, see :meth:`RotationScorer.residuals_rolled_weights`) and narrowed
+(``travel_weight_power``), since translational parallax vanishes only there.
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -68,6 +95,7 @@ __all__ = [
     "best_shifts",
     "column_weights",
     "heading_from_shift",
+    "odometry_motion",
     "refine_shifts",
     "rotation_residuals",
     "rotation_residuals_batch",
@@ -281,48 +309,97 @@ class RotationScorer:
         corr_f = self._stack_f @ np.conj(xf).transpose(2, 1, 0)  # (F, p+1, n)
         return np.fft.irfft(corr_f, n=self.shape[1], axis=0).transpose(2, 1, 0)
 
-    def _score(self, imgs: np.ndarray) -> np.ndarray:
+    def residuals_rolled_weights(self, image, column: int) -> np.ndarray:
+        """:meth:`residuals` with this scorer's weights rolled by ``column`` columns.
+
+        The weights ``np.roll(weights, column)`` put the weight of column 0 on
+        column ``column`` of the input image (e.g. the direction of travel).  The
+        per-eigenspace matrices are reused: with ``w[j] = w0[j - c]`` the weighted
+        Gram matrix of shift ``s`` is that of shift ``s + c`` under ``w0``.
+        """
+        img = _as_image(image)
+        if self._weights is None:
+            raise HierlocError("residuals_rolled_weights: this scorer has no column weights")
+        return self._score(img[None], np.array([int(column)]))[0]
+
+    def _score(self, imgs: np.ndarray, columns=None) -> np.ndarray:
         if imgs.shape[1:] != self.shape:
             raise HierlocError(
                 f"image: expected panoramas of shape {self.shape} for this eigenspace, "
                 f"got {imgs.shape[1:]}"
             )
         if self._weights is not None:
-            return self._score_weighted(imgs)
+            return self._score_weighted(imgs, columns)
         corr = self._correlate(imgs)
         xm = corr[:, 0, :]  # (n, W)
         xu = corr[:, 1:, :] - self._um[None, :, None]  # (n, p, W)
         xx = np.einsum("nhw,nhw->n", imgs, imgs)
         return xx[:, None] - 2.0 * xm + self._mm - np.einsum("npw,npw->nw", xu, xu)
 
-    def _score_weighted(self, imgs: np.ndarray) -> np.ndarray:
-        wt = self._weights
-        xw = imgs * wt  # each pixel carries the weight of its own column
+    def _score_weighted(self, imgs: np.ndarray, columns=None) -> np.ndarray:
+        w = self.shape[1]
+        if columns is None:
+            xw = imgs * self._weights  # each pixel carries the weight of its own column
+            idx = np.broadcast_to(np.arange(w), (imgs.shape[0], w))
+        else:
+            cols = np.asarray(columns, dtype=int) % w
+            xw = imgs * self._weights[(np.arange(w)[None, :] - cols[:, None]) % w][:, None, :]
+            idx = (np.arange(w)[None, :] + cols[:, None]) % w  # G of shift s is G0 of s + c
         corr = self._correlate(xw)  # sum_px w[j - s] x_s S_k
-        a = np.einsum("nhw,nhw->n", xw, imgs)[:, None] - 2.0 * corr[:, 0, :] + self._g00
-        beta = corr[:, 1:, :].transpose(0, 2, 1) - self._gu0[None]  # (n, W, p)
-        gb = np.einsum("wpq,nwq->nwp", self._guu_inv, beta)
+        a = np.einsum("nhw,nhw->n", xw, imgs)[:, None] - 2.0 * corr[:, 0, :] + self._g00[idx]
+        beta = corr[:, 1:, :].transpose(0, 2, 1) - self._gu0[idx]  # (n, W, p)
+        gb = np.einsum("nwpq,nwq->nwp", self._guu_inv[idx], beta)
         return a - np.einsum("nwp,nwp->nw", beta, gb)
 
 
-def column_weights(width: int, kind: str = "uniform", floor: float = 0.1) -> np.ndarray | None:
+def column_weights(
+    width: int, kind: str = "uniform", floor: float = 0.1, power: int = 1, center: float = 0.0
+) -> np.ndarray | None:
     """Per-column weights in the robot's frame (column ``j`` at azimuth ``2*pi*j/W``).
 
     ``"uniform"``: None (all columns alike, the paper's eq. A.1).  ``"travel"``:
-    ``floor + (1 - floor) * cos(azimuth)^2``, largest towards the front and the
-    back.  A robot driving forward sees little translational parallax there (the
-    flow ``v sin(azimuth) / distance`` vanishes at the foci of expansion and
-    contraction), while a rotation shifts every column alike, so these columns
-    carry the heading with the least bias from near objects on one side.
+    ``floor + (1 - floor) * (cos(azimuth - center)^2)^power``, largest towards the
+    direction of travel ``center`` (radians in the robot frame, 0 = straight
+    ahead) and its opposite.  A robot driving forward sees no translational
+    parallax there (the flow ``v sin(azimuth - center) / distance`` vanishes at the
+    foci of expansion and contraction), while a rotation shifts every column
+    alike, so these columns carry the heading with the least bias from near
+    objects on one side; a larger ``power`` narrows the two lobes.
     """
     if kind == "uniform":
         return None
     if kind == "travel":
         if not 0.0 < floor <= 1.0:
             raise HierlocError(f"floor: expected a number in (0, 1], got {floor!r}")
-        phi = 2.0 * np.pi * np.arange(int(width)) / int(width)
-        return floor + (1.0 - floor) * np.cos(phi) ** 2
+        if isinstance(power, bool) or not isinstance(power, (int, np.integer)) or power < 1:
+            raise HierlocError(f"power: expected an integer >= 1, got {power!r}")
+        phi = 2.0 * np.pi * np.arange(int(width)) / int(width) - float(center)
+        return floor + (1.0 - floor) * (np.cos(phi) ** 2) ** int(power)
     raise HierlocError(f"column weighting: expected 'uniform' or 'travel', got {kind!r}")
+
+
+def odometry_motion(odometry) -> tuple[np.ndarray, np.ndarray]:
+    """Heading increments and directions of travel from dead-reckoned poses ``(n, 3)``.
+
+    ``odometry`` rows are ``x, y, theta`` (DATASET.md).  Returns ``dtheta (n-1,)``,
+    ``wrap(theta[i+1] - theta[i])``, and ``travel_azimuth (n,)``: the direction of
+    motion at frame ``i`` in the robot's frame (radians CCW from forward), from the
+    sum of the steps into and out of frame ``i`` (0 where the robot did not move).
+    These are the optional ``odometry_dtheta`` and ``travel_azimuth`` of
+    :func:`align_sequence`.
+    """
+    od = np.asarray(odometry)
+    if od.ndim != 2 or od.shape[1] != 3 or od.shape[0] < 1:
+        raise HierlocError(f"odometry: expected poses of shape (n, 3), got shape {od.shape}")
+    od = _finite(od, "odometry")
+    n = od.shape[0]
+    step = np.diff(od[:, :2], axis=0)
+    v = np.zeros((n, 2))
+    v[:-1] += step
+    v[1:] += step
+    moving = np.hypot(v[:, 0], v[:, 1]) > 0
+    az = np.where(moving, np.arctan2(v[:, 1], v[:, 0]) - od[:, 2], 0.0)
+    return wrap_angle(np.diff(od[:, 2])).reshape(n - 1), wrap_angle(az).reshape(n)
 
 
 def rotation_residuals(image, mean, basis) -> np.ndarray:
@@ -487,6 +564,35 @@ class CompassParams:
         towards the direction of travel and its opposite (less parallax).
     weight_floor : float, default 0.05
         Smallest column weight of ``weighting="travel"``, in (0, 1].
+    weight_power : int, default 1
+        Exponent of the travel weights of the A.1 residual (:func:`column_weights`)
+        when the direction of travel is not given (weights centred on column 0,
+        straight ahead; broad, because the robot need not move straight ahead).
+    travel_weight_power : int, default 8
+        The exponent when ``travel_azimuth`` is given (weights centred on the
+        measured direction of travel, so they can be narrow).
+    motion_prior : bool, default True
+        Track the heading through the sequence (see :func:`align_sequence`): the
+        A.1 candidates are restricted to ``max_turn_deg`` around the heading
+        predicted from the previous frame, and the A.1 measurement is fused with
+        that prediction (forward Kalman filter, then a backward smoothing pass).
+        False: every image takes the plain A.1 argmin over all rotations.
+    max_turn_deg : float, default 25
+        Half-width of the candidate window around the predicted heading (degrees);
+        a measurement whose best candidate lies on the window's edge is rejected.
+    step_sigma_deg : float, default 0.15
+        Standard deviation of the predicted heading increment per frame (degrees):
+        of the odometry's ``dtheta`` when given, else of the frame-to-frame
+        increment measured by the compass itself (image ``i`` against image ``i-1``).
+    measurement_sigma_deg : float, default 3.75
+        Standard deviation of one A.1 measurement against the incremental
+        eigenspace (degrees); its errors come from parallax and vary from place to
+        place, hence the large value.
+    smooth : bool, default True
+        Run the backward (Rauch-Tung-Striebel) pass over the filtered headings.
+    increment_weight_power : int, default 4
+        Exponent of the travel weights (floor ``weight_floor``) of the
+        frame-to-frame increment used when no odometry is given.
     """
 
     m_initial: int = 15
@@ -500,6 +606,14 @@ class CompassParams:
     robust_params: Any = field(default=None, compare=False)
     weighting: str = "travel"
     weight_floor: float = 0.05
+    weight_power: int = 1
+    travel_weight_power: int = 8
+    motion_prior: bool = True
+    max_turn_deg: float = 25.0
+    step_sigma_deg: float = 0.15
+    measurement_sigma_deg: float = 3.75
+    smooth: bool = True
+    increment_weight_power: int = 4
 
     def __post_init__(self):
         def _int(name, lo, allow_none=False):
@@ -517,6 +631,21 @@ class CompassParams:
         _int("max_dim", 1, allow_none=True)
         _int("max_iter", 1)
         _int("n_candidates", 1)
+        _int("weight_power", 1)
+        _int("travel_weight_power", 1)
+        _int("increment_weight_power", 1)
+        for name, lo, hi in (
+            ("max_turn_deg", 0.0, 180.0),
+            ("step_sigma_deg", 0.0, np.inf),
+            ("measurement_sigma_deg", 0.0, np.inf),
+        ):
+            v = getattr(self, name)
+            ok = not isinstance(v, bool) and isinstance(v, (int, float, np.floating))
+            if not ok or not (np.isfinite(v) and lo < v <= hi):
+                raise HierlocError(
+                    f"CompassParams.{name}: expected a finite number in ({lo:g}, {hi:g}], "
+                    f"got {v!r}"
+                )
         if self.weighting not in ("uniform", "travel"):
             raise HierlocError(
                 f"CompassParams.weighting: expected 'uniform' or 'travel', got {self.weighting!r}"
@@ -538,7 +667,7 @@ class CompassParams:
                     "CompassParams.robust_params: expected RobustParams or None, got "
                     f"{type(self.robust_params).__name__}"
                 )
-        for name in ("refine", "robust"):
+        for name in ("refine", "robust", "motion_prior", "smooth"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise HierlocError(
                     f"CompassParams.{name}: expected True or False, got {getattr(self, name)!r}"
@@ -586,16 +715,19 @@ def _pca(vectors: np.ndarray, dim: int | None) -> tuple[np.ndarray, np.ndarray]:
         keep[dim:] = False
     vals, vecs = vals[keep], vecs[:, keep]
     basis = centred.T @ vecs / np.sqrt(vals)
-    # Re-orthonormalize (Gram form loses a little accuracy).
-    basis, _ = np.linalg.qr(basis)
+    # Re-orthonormalize (Gram form loses a little accuracy): B L^-T with B^T B = L L^T,
+    # a p x p Cholesky instead of a D x p QR.
+    chol = np.linalg.cholesky(basis.T @ basis)
+    basis = np.linalg.solve(chol, basis.T).T
     return mean, basis
 
 
 def _procedure1(
-    imgs: np.ndarray, params: CompassParams
+    imgs: np.ndarray, params: CompassParams, columns: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
     """Align ``imgs (M, H, W)`` jointly.
 
+    ``columns`` (M,) are the travel columns of the images (weights rolled there).
     Returns integer shifts, sub-column offsets, residuals, sweeps run, converged.
     """
     m, h, w = imgs.shape
@@ -605,7 +737,12 @@ def _procedure1(
     if m == 1:
         return shifts, offsets, resid, 0, True
     dim = params.initial_dim
-    weights = column_weights(w, params.weighting, params.weight_floor)
+    weights = column_weights(w, params.weighting, params.weight_floor, params.weight_power)
+    cols = np.zeros(m, dtype=int) if columns is None else np.asarray(columns, dtype=int)
+
+    def score(mean, basis, i):
+        sc = RotationScorer(mean, basis, (h, w), False, weights)
+        return sc._score(imgs[i][None], None if weights is None else cols[i : i + 1])[0]
 
     def rolled(i):
         return np.roll(imgs[i], shifts[i], axis=1).ravel()
@@ -613,7 +750,7 @@ def _procedure1(
     if params.init == "sequential":
         for i in range(1, m):
             mean, basis = _pca(np.stack([rolled(j) for j in range(i)]), dim)
-            r = RotationScorer(mean, basis, (h, w), False, weights)._score(imgs[i][None])[0]
+            r = score(mean, basis, i)
             shifts[i] = int(np.argmin(r))
 
     converged = False
@@ -623,7 +760,7 @@ def _procedure1(
         for i in range(m):
             others = np.stack([rolled(j) for j in range(m) if j != i])
             mean, basis = _pca(others, dim)
-            r = RotationScorer(mean, basis, (h, w), False, weights)._score(imgs[i][None])[0]
+            r = score(mean, basis, i)
             s = int(np.argmin(r))
             if r[s] < r[shifts[i]] - 1e-12 * max(1.0, abs(r[shifts[i]])):
                 shifts[i] = s
@@ -647,26 +784,106 @@ def _new_incremental(max_dim):
     return IncrementalEigenspace(max_dim=max_dim)
 
 
-def _choose(image, mean, basis, params, rng) -> tuple[float, int, float]:
-    """Best (float shift, integer shift, residual) of one image against (mean, basis)."""
-    weights = column_weights(image.shape[1], params.weighting, params.weight_floor)
-    r = RotationScorer(mean, basis, image.shape, False, weights)._score(image[None])[0]
+def _choose(image, mean, basis, params, rng, column=0, prior=None) -> tuple[float, int, float]:
+    """Best (float shift, integer shift, residual) of one image against (mean, basis).
+
+    ``column``: travel column of the image (the weights are rolled there).
+    ``prior``: None, or ``(predicted float shift, half-width in columns)``: only the
+    shifts within the window are candidates; returns a NaN float shift when the
+    best candidate lies on the window's edge (no minimum inside).
+    """
+    w = image.shape[1]
+    weights = column_weights(w, params.weighting, params.weight_floor, params.weight_power)
+    sc = RotationScorer(mean, basis, image.shape, False, weights)
+    r = sc._score(image[None], None if weights is None else np.array([int(column)]))[0]
+    rr = r
+    if prior is not None:
+        dist = np.abs(_wrap_shift(np.arange(w) - prior[0], w))
+        rr = np.where(dist <= prior[1], r, np.inf)
     if params.robust:
-        return _robust_choice(
-            image, r, np.asarray(mean, float), np.asarray(basis, float), rng, params
+        out = _robust_choice(
+            image, rr, np.asarray(mean, float), np.asarray(basis, float), rng, params
         )
-    shift, best = best_shifts(r, refine=params.refine)
-    return float(shift[0]), int(best[0]), float(r[best[0]])
+    else:
+        b = int(np.argmin(rr))
+        off = float(refine_shifts(r, b)[0]) if params.refine else 0.0
+        out = (_wrap_shift(b + off, w), b, float(r[b]))
+    if prior is not None and abs(_wrap_shift(out[1] - prior[0], w)) > prior[1] - 1.0:
+        return float("nan"), out[1], out[2]
+    return out
 
 
-def align_sequence(images, params: CompassParams | None = None, rng=None) -> CompassResult:
+def _increment(prev, image, params, column, half) -> tuple[float, bool]:
+    """Shift ``d`` (columns, wrapped) with ``np.roll(image, d) ~ prev``, all rotations by FFT.
+
+    The best shift within ``+-half`` columns is taken when it is a minimum inside that
+    window (``(d, True)``); otherwise (a sharp turn) the best over the whole circle
+    (``(d, False)``).
+    """
+    w = image.shape[1]
+    weights = column_weights(w, "travel", params.weight_floor, params.increment_weight_power)
+    sc = RotationScorer(prev.ravel(), np.zeros((prev.size, 0)), image.shape, False, weights)
+    r = sc._score(image[None], np.array([int(column)]))[0]
+    dist = np.abs(_wrap_shift(np.arange(w), w))
+    b = int(np.argmin(np.where(dist <= half, r, np.inf)))
+    inside = abs(_wrap_shift(b, w)) <= half - 1.0
+    if not inside:
+        b = int(np.argmin(r))
+    return float(_wrap_shift(b + refine_shifts(r, b)[0], w)), inside
+
+
+def _check_motion_inputs(n, odometry_dtheta, travel_azimuth):
+    dth = az = None
+    if odometry_dtheta is not None:
+        dth = np.asarray(odometry_dtheta)
+        if dth.shape != (n - 1,):
+            raise HierlocError(
+                f"odometry_dtheta: expected shape ({n - 1},) for {n} images (one heading "
+                f"increment per consecutive pair), got shape {dth.shape}"
+            )
+        dth = _finite(dth, "odometry_dtheta")
+    if travel_azimuth is not None:
+        az = np.asarray(travel_azimuth)
+        if az.shape != (n,):
+            raise HierlocError(
+                f"travel_azimuth: expected shape ({n},) (one direction per image), got "
+                f"shape {az.shape}"
+            )
+        az = _finite(az, "travel_azimuth")
+    return dth, az
+
+
+def align_sequence(
+    images,
+    params: CompassParams | None = None,
+    rng=None,
+    *,
+    odometry_dtheta=None,
+    travel_azimuth=None,
+) -> CompassResult:
     """Align a sequence of panoramas ``(n, H, W)`` to one reference heading.
 
     The first ``min(M, n)`` images are aligned jointly by Procedure 1 (A.2); every
-    further image is scored at all rotations against the incremental eigenspace
-    of the images aligned so far (A.1), its best rotation (refined below one
-    column) taken and the rotated image (integer shift) added to the eigenspace.
-    ``rng`` (seed or Generator) is used only by the robust variant.
+    further image is scored at all rotations (FFT) against the incremental
+    eigenspace of the images aligned so far (A.1) and the rotated image (integer
+    shift) is added to the eigenspace.
+
+    With ``params.motion_prior`` (default) the heading is tracked: the heading of
+    image ``i`` is predicted as that of image ``i-1`` plus an increment, the
+    odometry's ``odometry_dtheta[i-1]`` (radians, ``theta_i - theta_{i-1}``) when
+    given, else the compass's own frame-to-frame increment (image ``i`` scored at
+    all rotations against image ``i-1``, travel-weighted).  Only the A.1 shifts
+    within ``max_turn_deg`` of the prediction are candidates (no catastrophic
+    jumps); the A.1 measurement and the prediction are fused by a Kalman filter
+    (``step_sigma_deg``, ``measurement_sigma_deg``) and, with ``params.smooth``,
+    the filtered headings are smoothed backwards (Rauch-Tung-Striebel).  The
+    images are added to the eigenspace at the forward-filtered shifts; ``aligned``
+    uses the final (smoothed) ones.
+
+    ``travel_azimuth (n,)`` (radians, robot frame, see :func:`odometry_motion`)
+    centres the travel weights of every image on its direction of motion instead
+    of straight ahead.  ``rng`` (seed or Generator) is used only by the robust
+    variant.
     """
     params = CompassParams() if params is None else params
     if not isinstance(params, CompassParams):
@@ -674,25 +891,74 @@ def align_sequence(images, params: CompassParams | None = None, rng=None) -> Com
     imgs = _as_images(images)
     gen = as_generator(rng) if params.robust else None
     n, h, w = imgs.shape
+    dth, az = _check_motion_inputs(n, odometry_dtheta, travel_azimuth)
+    col_per_rad = w / (2.0 * np.pi)
+    cols = np.zeros(n, dtype=int) if az is None else np.round(az * col_per_rad).astype(int) % w
     m = min(params.m_initial, n)
+    if az is not None and params.weight_power != params.travel_weight_power:
+        params = replace(params, weight_power=params.travel_weight_power)
 
     int_shifts = np.zeros(n, dtype=int)
     shifts = np.zeros(n)
     resid = np.zeros(n)
-    int_shifts[:m], offs, resid[:m], n_iter, converged = _procedure1(imgs[:m], params)
-    shifts[:m] = int_shifts[:m] + offs
+    int_shifts[:m], offs, resid[:m], n_iter, converged = _procedure1(imgs[:m], params, cols[:m])
+    # unwrapped float shifts (columns) of the first M frames, frame 0 near 0
+    shifts[:m] = _wrap_shift(int_shifts[:m] + offs, w)
+    if m > 1:
+        shifts[:m] = shifts[0] + np.concatenate(
+            [[0.0], np.cumsum(_wrap_shift(np.diff(shifts[:m]), w))]
+        )
 
     inc = _new_incremental(params.max_dim)
-    aligned = np.empty((n, h, w), dtype=np.float32)
     for i in range(m):
-        aligned[i] = np.roll(imgs[i], int_shifts[i], axis=1)
-        inc.add(aligned[i].astype(np.float64).ravel())
-    for i in range(m, n):
-        shifts[i], int_shifts[i], resid[i] = _choose(imgs[i], inc.mean_, inc.basis_, params, gen)
-        aligned[i] = np.roll(imgs[i], int_shifts[i], axis=1)
-        inc.add(aligned[i].astype(np.float64).ravel())
+        inc.add(np.roll(imgs[i], int_shifts[i], axis=1).ravel())
 
+    prior = params.motion_prior
+    half = params.max_turn_deg * np.pi / 180.0 * col_per_rad
+    q = (params.step_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
+    r_meas = (params.measurement_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
+    # forward Kalman filter on the (unwrapped) shift: x_f, P_f filtered; x_p, P_p predicted
+    x_f = shifts.copy()
+    p_f = np.full(n, r_meas)
+    x_p = shifts.copy()
+    p_p = np.full(n, r_meas)
+    for i in range(m, n):
+        if not prior:
+            shifts[i], int_shifts[i], resid[i] = _choose(
+                imgs[i], inc.mean_, inc.basis_, params, gen, cols[i]
+            )
+            x_f[i] = shifts[i]
+        else:
+            q_i = q
+            if dth is not None:
+                d = float(dth[i - 1]) * col_per_rad
+            else:
+                d, inside = _increment(imgs[i - 1], imgs[i], params, cols[i], half)
+                if not inside:  # a sharp turn (or a false match): trust A.1 more
+                    q_i = half * half
+            x_p[i] = x_f[i - 1] + d
+            p_p[i] = p_f[i - 1] + q_i
+            z, b, resid[i] = _choose(
+                imgs[i], inc.mean_, inc.basis_, params, gen, cols[i], (x_p[i], half)
+            )
+            if np.isfinite(z):
+                z = x_p[i] + _wrap_shift(z - x_p[i], w)
+                gain = p_p[i] / (p_p[i] + r_meas)
+                x_f[i] = x_p[i] + gain * (z - x_p[i])
+                p_f[i] = (1.0 - gain) * p_p[i]
+            else:  # rejected measurement: keep the prediction
+                x_f[i], p_f[i] = x_p[i], p_p[i]
+        int_shifts[i] = int(np.round(x_f[i])) % w
+        inc.add(np.roll(imgs[i], int_shifts[i], axis=1).ravel())
+
+    shifts = x_f.copy()
+    if prior and params.smooth:
+        for i in range(n - 2, m - 1, -1):
+            shifts[i] = x_f[i] + p_f[i] / p_p[i + 1] * (shifts[i + 1] - x_p[i + 1])
     shifts = _wrap_shift(shifts, w)
+    aligned = np.empty((n, h, w), dtype=np.float32)
+    for i in range(n):
+        aligned[i] = np.roll(imgs[i], int(np.round(shifts[i])), axis=1)
     return CompassResult(
         shifts=shifts,
         headings=heading_from_shift(shifts, w),

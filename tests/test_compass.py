@@ -14,7 +14,9 @@ from hierloc.compass import (
     RotationScorer,
     align_sequence,
     align_to,
+    column_weights,
     heading_from_shift,
+    odometry_motion,
     refine_shifts,
     rotation_residuals,
     rotation_residuals_batch,
@@ -199,7 +201,7 @@ def test_align_sequence_planted_long_run_and_outputs():
     aligned = planted_sequence(rng, n)
     true = rng.integers(0, W, n)
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(n)])
-    params = CompassParams(m_initial=10, max_dim=5)
+    params = CompassParams(m_initial=10, max_dim=5, motion_prior=False)  # random turns
     res = align_sequence(images.astype(np.float32), params)
     rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
     np.testing.assert_array_equal(rel, 0)
@@ -222,12 +224,12 @@ def test_subcolumn_headings_on_fractional_rotations():
     aligned = planted_sequence(rng, n)
     true_h = rng.uniform(-np.pi, np.pi, n)
     images = np.stack([fourier_roll(aligned[i], -true_h[i] * W / (2 * np.pi)) for i in range(n)])
-    res = align_sequence(images, CompassParams(m_initial=10))
+    res = align_sequence(images, CompassParams(m_initial=10, motion_prior=False))
     d = wrap_angle(res.headings - true_h)
     err = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
     col = 2 * np.pi / W
     assert np.median(err) < 0.5 * col
-    coarse = align_sequence(images, CompassParams(m_initial=10, refine=False))
+    coarse = align_sequence(images, CompassParams(m_initial=10, refine=False, motion_prior=False))
     d0 = wrap_angle(coarse.headings - true_h)
     err0 = np.abs(wrap_angle(d0 - np.angle(np.mean(np.exp(1j * d0)))))
     assert np.mean(err) < np.mean(err0)
@@ -276,7 +278,7 @@ def test_robust_is_deterministic_given_seed_and_sequence_robust_runs():
     aligned = planted_sequence(rng, 8)
     true = rng.integers(0, W, 8)
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(8)])
-    params = CompassParams(m_initial=4, robust=True, n_candidates=3)
+    params = CompassParams(m_initial=4, robust=True, n_candidates=3, motion_prior=False)
     r1 = align_sequence(images, params, rng=3)
     r2 = align_sequence(images, params, rng=3)
     np.testing.assert_array_equal(r1.shifts, r2.shifts)
@@ -354,6 +356,15 @@ def test_bad_input_raises_hierloc_error():
         {"n_candidates": 0},
         {"initial_dim": -1},
         {"robust_params": {"theta": 1.0}},
+        {"weight_power": 0},
+        {"travel_weight_power": 1.5},
+        {"increment_weight_power": 0},
+        {"motion_prior": "yes"},
+        {"smooth": 1},
+        {"max_turn_deg": 0.0},
+        {"max_turn_deg": 200.0},
+        {"step_sigma_deg": -0.1},
+        {"measurement_sigma_deg": float("nan")},
     ],
 )
 def test_bad_params_raise(kwargs):
@@ -399,8 +410,6 @@ def test_weighted_fft_residuals_equal_weighted_least_squares_oracle(p):
 
 
 def test_column_weights():
-    from hierloc.compass import column_weights
-
     assert column_weights(W, "uniform") is None
     wt = column_weights(W, "travel", floor=0.1)
     assert wt.shape == (W,)
@@ -418,7 +427,9 @@ def test_uniform_weighting_is_plain_eq_a1():
     true = rng.integers(0, W, 12)
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(12)])
     for weighting in ("uniform", "travel"):
-        res = align_sequence(images, CompassParams(m_initial=6, weighting=weighting))
+        res = align_sequence(
+            images, CompassParams(m_initial=6, weighting=weighting, motion_prior=False)
+        )
         rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
         np.testing.assert_array_equal(rel, 0)
 
@@ -437,3 +448,122 @@ def test_short_simulated_run_heading_error():
     d = wrap_angle(res.headings - theta)
     err = np.degrees(np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d))))))
     assert np.median(err) <= 3.0  # measured 0.2 deg on the first 60 frames
+
+
+# ----------------------------------------------------------------------------- motion prior
+
+
+def smooth_turning_sequence(rng, n, w=W, noise=0.01, turn_deg=2.0):
+    """Planted path-like sequence turned by a smooth heading (band-limited rolls)."""
+    aligned = planted_sequence(rng, n, w=w)
+    t = np.arange(n)
+    heading = np.radians(turn_deg) * t + 0.4 * np.sin(t / 7.0)  # at most ~5 deg per frame
+    images = np.stack(
+        [fourier_roll(aligned[i], -heading[i] * w / (2 * np.pi)) for i in range(n)]
+    )
+    return images + noise * rng.standard_normal(images.shape), heading
+
+
+def heading_err(headings, truth):
+    d = wrap_angle(np.asarray(headings) - truth)
+    return np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
+
+
+def test_rolled_weights_equal_explicitly_rolled_weights():
+    rng = np.random.default_rng(47)
+    h, w = 5, 24
+    mean = rng.random(h * w)
+    basis = np.linalg.qr(rng.standard_normal((h * w, 3)))[0]
+    image = rng.random((h, w))
+    w0 = column_weights(w, "travel", 0.1, power=2)
+    sc = RotationScorer(mean, basis, (h, w), weights=w0)
+    for c in (0, 5, -7, 23):
+        expect = RotationScorer(mean, basis, (h, w), weights=np.roll(w0, c)).residuals(image)
+        np.testing.assert_allclose(sc.residuals_rolled_weights(image, c), expect, rtol=1e-10)
+    with pytest.raises(HierlocError):
+        RotationScorer(mean, basis, (h, w)).residuals_rolled_weights(image, 3)
+
+
+def test_column_weights_power_and_center():
+    c = 2 * np.pi * 10 / W
+    wt1 = column_weights(W, "travel", 0.05, power=1, center=c)
+    wt8 = column_weights(W, "travel", 0.05, power=8, center=c)
+    assert int(np.argmax(wt8)) in (10, 10 + W // 2)
+    assert wt8[10] == pytest.approx(1.0) and wt8[(10 + W // 2) % W] == pytest.approx(1.0)
+    assert wt8[(10 + W // 8) % W] < wt1[(10 + W // 8) % W]  # narrower lobes at 45 deg
+    np.testing.assert_allclose(column_weights(W, "travel", 0.05, 1, 0.0), np.roll(wt1, -10))
+    with pytest.raises(HierlocError):
+        column_weights(W, "travel", 0.05, power=0)
+
+
+def test_odometry_motion_planted():
+    # robot drives along the world direction 0.3 rad while heading 0.3 - 0.5 rad (crabbing)
+    n = 6
+    theta = np.full(n, -0.2) + np.linspace(0.0, 0.05, n)
+    pos = np.c_[np.arange(n) * np.cos(0.3), np.arange(n) * np.sin(0.3)] * 0.1
+    dth, az = odometry_motion(np.c_[pos, theta])
+    np.testing.assert_allclose(dth, np.diff(theta))
+    np.testing.assert_allclose(az, wrap_angle(0.3 - theta))
+    dth1, az1 = odometry_motion(np.array([[1.0, 2.0, 0.5]]))
+    assert dth1.shape == (0,) and az1.tolist() == [0.0]  # no motion: straight ahead
+    with pytest.raises(HierlocError, match="odometry"):
+        odometry_motion(np.zeros((4, 2)))
+
+
+def test_motion_prior_tracks_smooth_headings_sub_column():
+    rng = np.random.default_rng(53)
+    images, heading = smooth_turning_sequence(rng, 60)
+    m = 8
+    res = align_sequence(images, CompassParams(m_initial=m))
+    # after Procedure 1 (whose sub-column offsets drift by ~0.2 column per frame here)
+    err = heading_err(res.headings[m:], heading[m:])
+    col = 2 * np.pi / W
+    assert np.max(err) < 0.25 * col  # measured 0.2 column
+    # given exact odometry increments the filter is at least as good
+    odo = align_sequence(images, CompassParams(m_initial=m), odometry_dtheta=np.diff(heading))
+    assert np.max(heading_err(odo.headings[m:], heading[m:])) <= np.max(err) + 0.05 * col
+    # aligned images are the inputs rolled by the (smoothed) integer shifts
+    for i in (0, 30, 59):
+        np.testing.assert_allclose(
+            res.aligned[i], np.roll(images[i], int(np.round(res.shifts[i])), axis=1), rtol=1e-6
+        )
+
+
+def test_motion_prior_removes_half_turn_jumps():
+    """Frames dominated by a half-turned copy: plain A.1 jumps by W/2, the tracked compass not."""
+    rng = np.random.default_rng(59)
+    images, heading = smooth_turning_sequence(rng, 50)
+    bad = [20, 30, 40]
+    for k in bad:  # a strong half-turned ghost (e.g. a reflection) over a weak true image
+        images[k] = 0.3 * images[k] + 0.7 * np.roll(images[k], W // 2, axis=1)
+    col = 2 * np.pi / W
+    plain = align_sequence(images, CompassParams(m_initial=8, motion_prior=False))
+    tracked = align_sequence(images, CompassParams(m_initial=8))
+    e_plain = heading_err(plain.headings, heading)
+    e_tracked = heading_err(tracked.headings, heading)
+    assert np.all(e_plain[bad] > 0.8 * np.pi)  # the plain argmin takes the ghost
+    assert np.max(e_tracked[8:]) < 1.0 * col  # measured 0.3 column
+
+
+def test_motion_inputs_validated():
+    rng = np.random.default_rng(61)
+    images, heading = smooth_turning_sequence(rng, 10)
+    with pytest.raises(HierlocError, match="odometry_dtheta"):
+        align_sequence(images, odometry_dtheta=np.zeros(10))
+    with pytest.raises(HierlocError, match="odometry_dtheta"):
+        align_sequence(images, odometry_dtheta=np.full(9, np.nan))
+    with pytest.raises(HierlocError, match="travel_azimuth"):
+        align_sequence(images, travel_azimuth=np.zeros(9))
+
+
+def test_short_simulated_run_with_odometry():
+    sim = pytest.importorskip("hierloc.sim")
+    if not hasattr(sim, "simulate"):
+        pytest.skip("hierloc.sim.simulate not available")
+    run = sim.simulate("office", seed=0)
+    train = np.asarray(run.split) == "train"
+    images, theta, odo = run.images[train][:80], run.poses[train][:80, 2], run.odometry[train][:80]
+    dth, az = odometry_motion(odo)
+    res = align_sequence(images, odometry_dtheta=dth, travel_azimuth=az)
+    err = np.degrees(heading_err(res.headings, theta))
+    assert np.median(err) <= 1.5 and np.percentile(err, 95) <= 5.0  # measured 0.3 / 1.1
