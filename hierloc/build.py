@@ -3,7 +3,7 @@
 The stages in order, each in its own module:
 
 1. visual compass (Appendix A, :mod:`hierloc.compass`): every panorama's heading and its
-   aligned image;
+   aligned image (with the odometry's turn as a motion prior when the dataset has odometry);
 2. edge headings (Sec. 2.3): the heading of the edge between consecutive frames is the
    robot's motion direction there, the compass heading plus the direction of the odometry
    step in the robot frame (straight ahead when the dataset has no odometry);
@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator
 from hierloc.aspects import AspectParams, build_aspects
-from hierloc.compass import CompassParams, align_sequence, wrap_angle
+from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.subspace import fit_eigenspace
 from hierloc.subspace.robust import EigenspaceStack, RobustParams
@@ -120,7 +120,12 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
 
     t_all = time.perf_counter()
     t0 = stage("compass")
-    comp = align_sequence(images, params.compass, r_compass)
+    if dataset.odometry is not None:
+        dtheta, travel = odometry_motion(dataset.odometry)
+        comp = align_sequence(images, params.compass, r_compass, odometry_dtheta=dtheta,
+                              travel_azimuth=travel)
+    else:
+        comp = align_sequence(images, params.compass, r_compass)
     done("compass", t0)
 
     t0 = stage("aspects")

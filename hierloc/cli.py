@@ -124,12 +124,20 @@ def _load_map(path):
 
 
 def cmd_compass(args) -> int:
-    from hierloc.compass import CompassParams, align_sequence, write_headings_csv
+    from hierloc.compass import (
+        CompassParams,
+        align_sequence,
+        odometry_motion,
+        write_headings_csv,
+    )
     from hierloc.data import read_dataset, write_dataset
 
     ds = read_dataset(args.dataset, size=args.size, split=args.split,
                       progress=sys.stderr.isatty())
-    res = align_sequence(ds.images, CompassParams(robust=args.robust), args.seed)
+    kw = {}
+    if ds.odometry is not None:
+        kw["odometry_dtheta"], kw["travel_azimuth"] = odometry_motion(ds.odometry)
+    res = align_sequence(ds.images, CompassParams(robust=args.robust), args.seed, **kw)
     if args.aligned is not None:
         keep = {k: v for k, v in ds.columns.items() if k not in (
             "image", "t", "x", "y", "theta", "odom_x", "odom_y", "odom_theta", "split")}
@@ -314,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compass", help="visual compass: heading of every frame")
     c.add_argument("dataset", type=Path)
     c.add_argument("--split", choices=("train", "test"), default=None,
-                   help="only this split (default: all frames)")
+                   help="only this split (default: all frames, as one sequence)")
     c.add_argument("-o", "--output", type=Path, required=True, help="headings.csv to write")
     c.add_argument("--aligned", type=Path, default=None,
                    help="also write the aligned panoramas as a dataset folder")

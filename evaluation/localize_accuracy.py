@@ -1,0 +1,94 @@
+"""Localization accuracy under occlusion and kidnapping (seed 000 Sect. 3.2, Fig. 15-16).
+
+For every world: the map built from the training split, every method run on the test split at
+several occlusion levels (hierloc.sim.occlude, seeded), scored against ground truth
+(hierloc.localize.evaluate): correct aspect rate (Fig. 15) and median position error (Fig. 16).
+With ``--kidnap DIR`` (a dataset simulated with ``--kidnaps 4`` and its map) also the
+kidnapped-robot report of the filter.
+
+    .venv/bin/python evaluation/localize_accuracy.py --map /tmp/loc/office.hmap \
+        --data /tmp/loc/office [--kidnap-data /tmp/loc/office_k4 --kidnap-map ...] \
+        [--methods hierarchy,filter] [--occlusions 0,0.3,0.6] [--limit N] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from hierloc.data import read_dataset
+from hierloc.hmap import HierarchicalMap
+from hierloc.localize import METHODS, Localizer, kidnap_report, score
+
+
+def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="noise", seed=0,
+             every=1):
+    hmap = HierarchicalMap.load(map_path)
+    ds = read_dataset(data_path, size=tuple(hmap.image_shape), split="test")
+    if every > 1:
+        ds = ds.select(np.arange(0, len(ds), every))
+    out = []
+    for method in methods:
+        for occ in occlusions:
+            loc = Localizer(hmap, method, rng=seed)
+            t0 = time.perf_counter()
+            est = loc.run(ds, occlusion=occ, fill=fill, limit=limit, rng=seed + 1)
+            dt = time.perf_counter() - t0
+            s = score(hmap, est, ds.poses[: len(est)])
+            s.update(method=method, occlusion=occ, seconds=dt, fps=len(est) / dt)
+            out.append(s)
+            print(f"{method:14s} occ {occ:4.2f}  aspect {100 * s['correct_aspect_rate']:5.1f}%"
+                  f"  median pos err {s['median_position_error']:.3f} m"
+                  f"  heading {s.get('median_heading_error_deg', float('nan')):.2f} deg"
+                  f"  flags {s['n_kidnap_flags']}  {s['fps']:.0f} fps", flush=True)
+    return out
+
+
+def kidnapped(map_path, data_path, seed=0, occlusion=0.0):
+    hmap = HierarchicalMap.load(map_path)
+    ds = read_dataset(data_path, size=tuple(hmap.image_shape), split="test")
+    loc = Localizer(hmap, "filter", rng=seed)
+    est = loc.run(ds, occlusion=occlusion, rng=seed + 1)
+    rep = kidnap_report(hmap, est, ds.poses, ds.kidnapped)
+    rep["score"] = score(hmap, est, ds.poses)
+    print(f"kidnap  teleports {rep['n_teleports']}  recovery frames {rep['recovery_frames']}"
+          f"  all recovered {rep['all_recovered']}"
+          f"  right away {100 * rep['correct_rate_away']:.1f}%"
+          f" (aspect {100 * rep['correct_aspect_rate_away']:.1f}%)  flags {rep['flags']}",
+          flush=True)
+    return rep
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--map", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--kidnap-data", default=None)
+    ap.add_argument("--kidnap-map", default=None, help="default: --map")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--occlusions", default="0,0.3,0.6")
+    ap.add_argument("--fill", default="noise")
+    ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--every", type=int, default=1, help="use every k-th test frame")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    res = {"map": a.map, "data": a.data}
+    if a.methods:
+        res["runs"] = evaluate(a.map, a.data, a.methods.split(","),
+                               [float(v) for v in a.occlusions.split(",")], a.limit, a.fill,
+                               a.seed, a.every)
+    if a.kidnap_data:
+        res["kidnap"] = kidnapped(a.kidnap_map or a.map, a.kidnap_data, a.seed)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(res, fh, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""hierloc.localize: localization in the hierarchical map (seed 000 Sect. 3.2; seed 001 Sect. 3.2).
+
+Methods (:class:`Localizer`, ``method=``): ``global`` and ``global-robust`` (one global
+eigenspace, plain / robust projection, nearest training projection), ``hierarchy`` (robust
+projection into every aspect's eigenspace, least robust error, nearest training projection in
+that aspect) and ``filter`` (discrete Bayes filter over aspects + particle filter inside the
+aspect + kidnap detection, :mod:`.tracker`).  Queries are first aligned to the map's reference
+heading by the visual compass (:mod:`.align`).  :mod:`.evaluate` scores results against ground
+truth, :mod:`.io` writes them.
+
+    from hierloc.localize import Localizer
+    loc = Localizer(HierarchicalMap.load("office.hmap"), method="filter", rng=0)
+    est = loc.step(image, odometry=(dx, dy, dtheta))
+    est.aspect, est.matched_frame, est.heading, est.position, est.kidnapped
+"""
+
+from hierloc.localize.align import QueryAligner
+from hierloc.localize.evaluate import (
+    heading_errors,
+    kidnap_report,
+    position_errors,
+    score,
+    true_aspects,
+)
+from hierloc.localize.io import format_summary, localize_dataset, write_localize_csv
+from hierloc.localize.localizer import (
+    Estimate,
+    Localizer,
+    check_fill,
+    check_method,
+    check_occlusion,
+    odometry_increments,
+)
+from hierloc.localize.params import FILLS, METHODS, LocalizeParams
+from hierloc.localize.projection import ProjectionParams, robust_project, truncated_errors
+
+__all__ = [
+    "FILLS",
+    "METHODS",
+    "Estimate",
+    "LocalizeParams",
+    "Localizer",
+    "ProjectionParams",
+    "QueryAligner",
+    "check_fill",
+    "check_method",
+    "check_occlusion",
+    "format_summary",
+    "heading_errors",
+    "kidnap_report",
+    "localize_dataset",
+    "odometry_increments",
+    "position_errors",
+    "robust_project",
+    "score",
+    "true_aspects",
+    "truncated_errors",
+    "write_localize_csv",
+]

@@ -1,0 +1,180 @@
+"""Aligning a query panorama to the map's reference heading (seed 000, Appendix A).
+
+The map's eigenspaces describe compass-aligned images (the build rolls every training
+panorama into one reference heading, Appendix A).  A query may come at any heading, so before
+it is projected it is scored at all its W rotations at once against the map's global
+eigenspace (eq. A.1 by FFT, :class:`hierloc.compass.RotationScorer`, prepared once; the
+eigenspace truncated to ``dim`` eigenimages, ~12, which carry the heading).
+
+Occlusion (seed 000 Sect. 3.2) biases the plain residual of eq. A.1, so with ``robust=True``
+the ``n_candidates`` deepest local minima of the FFT residual (plus, in the tracker, the shift
+predicted from the previous heading and the odometry turn) are re-scored together, as one
+array operation over the candidates, by a trimmed least-squares fit: plain projection, then
+``refits`` refits on the pixels with ``|r| < theta`` (weighted normal equations from a
+precomputed table of per-pixel outer products of the eigenimages), and the truncated quadratic
+``sum_i min(r_i^2, theta^2)`` with one common ``theta`` for all candidates, so an occluded pixel
+costs the same at every rotation (as in :func:`hierloc.compass.align_to` with
+``robust=True``, which does the same with the full robust procedure per candidate and is ~50x
+slower).  The winner's neighbours are scored too and a parabola through the three gives the
+sub-column shift.
+
+Convention (hierloc.compass): the aligned query is ``np.roll(image, round(shift), axis=1)``
+and the robot's heading in the map frame is ``heading_from_shift(shift, W)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import erfinv
+
+from hierloc._util import HierlocError
+from hierloc.compass import RotationScorer, heading_from_shift
+
+__all__ = ["QueryAligner"]
+
+
+class QueryAligner:
+    """All-rotation alignment of query panoramas against one eigenspace (module docstring).
+
+    Parameters
+    ----------
+    mean : (D,) ; basis : (D, P) orthonormal ; shape : (H, W) with H * W = D
+    dim : eigenimages used (the first ``min(dim, P)``).
+    robust : re-score the FFT candidates by the trimmed fit.
+    n_candidates : FFT candidates re-scored.
+    refits : trimmed refits per candidate.
+    theta_scale, scale_quantile, theta_min : the common threshold
+        ``max(theta_scale * min_c quantile(|r_c|, q) / z_q, theta_min)``.
+    pixel_step : the trimmed fit uses every ``pixel_step``-th row and column of the aligned
+        image (default 2: a quarter of the pixels, 4x faster, same ranking in practice).
+    """
+
+    def __init__(self, mean, basis, shape, dim: int = 12, robust: bool = True,
+                 n_candidates: int = 4, refits: int = 2, theta_scale: float = 3.0,
+                 scale_quantile: float = 0.25, theta_min: float = 1e-3, pixel_step: int = 2):
+        h, w = int(shape[0]), int(shape[1])
+        mean = np.asarray(mean, dtype=np.float64).reshape(-1)
+        basis = np.asarray(basis, dtype=np.float64)
+        if mean.size != h * w or basis.ndim != 2 or basis.shape[0] != h * w:
+            raise HierlocError(f"QueryAligner: mean/basis of {mean.size} / {basis.shape} pixels "
+                               f"do not match the image shape {shape}")
+        k = int(min(max(int(dim), 0), basis.shape[1]))
+        self.shape = (h, w)
+        self.dim = k
+        self.robust = bool(robust)
+        self.n_candidates = max(1, int(n_candidates))
+        self.refits = max(0, int(refits))
+        self.theta_scale = float(theta_scale)
+        self.theta_min = float(theta_min)
+        self.q = float(scale_quantile)
+        self._zq = float(math.sqrt(2.0) * erfinv(self.q))
+        U = basis[:, :k]
+        self.scorer = RotationScorer(mean, U, (h, w), check_orthonormal=False)
+        st = max(1, int(pixel_step))
+        self._rows = np.arange(0, h, st)
+        self._cols = np.arange(0, w, st)
+        sub = (self._rows[:, None] * w + self._cols[None, :]).reshape(-1)
+        self._mean = mean[sub].astype(np.float32)
+        self._U = np.ascontiguousarray(U[sub], dtype=np.float32)          # (S, k)
+        self._outer = np.ascontiguousarray(
+            (self._U[:, :, None] * self._U[:, None, :]).reshape(sub.size, k * k))  # (S, k*k)
+        self._ridge = 1e-8
+
+    # ------------------------------------------------------------------ pieces
+    def residuals(self, image: np.ndarray) -> np.ndarray:
+        """Plain eq. A.1 residual of every shift, (W,)."""
+        return self.scorer.residuals(image)
+
+    def candidates(self, r: np.ndarray, extra=()) -> np.ndarray:
+        """The deepest circular local minima of ``r`` (at most ``n_candidates``) + ``extra``."""
+        w = r.shape[0]
+        is_min = (r <= np.roll(r, 1)) & (r <= np.roll(r, -1))
+        mins = np.flatnonzero(is_min)
+        mins = mins[np.argsort(r[mins], kind="stable")][: self.n_candidates]
+        if extra is not None and len(extra):
+            mins = np.concatenate([mins, np.asarray(extra, dtype=np.int64) % w])
+        return np.unique(mins)
+
+    def robust_scores(self, image: np.ndarray, shifts: np.ndarray,
+                      theta: float | None = None) -> tuple[np.ndarray, float]:
+        """Truncated-quadratic scores of the rotations ``shifts`` of ``image`` and the common
+        threshold used (derived from the candidates unless ``theta`` is given)."""
+        w = self.shape[1]
+        cols = (self._cols[None, :] - np.asarray(shifts)[:, None]) % w      # roll by s
+        X = image.astype(np.float32, copy=False)[self._rows][:, cols].transpose(1, 0, 2)
+        X = X.reshape(len(shifts), -1)                                      # (C, S)
+        Y = X - self._mean
+        if self.dim == 0:
+            R = Y
+        else:
+            c = Y @ self._U                                                 # (C, k)
+            R = Y - c @ self._U.T
+        aR = np.abs(R)
+        if theta is None:
+            kq = int(round(self.q * (R.shape[1] - 1)))
+            sig = float(np.partition(aR, kq, axis=1)[:, kq].min()) / self._zq
+            theta = max(self.theta_scale * sig, self.theta_min)
+        theta = np.float32(theta)
+        k = self.dim
+        for _ in range(self.refits if k else 0):
+            wgt = (aR < theta).astype(np.float32)                           # (C, D)
+            G = (wgt @ self._outer).reshape(-1, k, k).astype(np.float64)
+            G[:, np.arange(k), np.arange(k)] += self._ridge
+            rhs = ((wgt * Y) @ self._U).astype(np.float64)
+            c = np.linalg.solve(G, rhs[..., None])[..., 0].astype(np.float32)
+            R = Y - c @ self._U.T
+            aR = np.abs(R)
+        return np.minimum(R * R, theta * theta).sum(axis=1, dtype=np.float64), float(theta)
+
+    # ------------------------------------------------------------------ API
+    def align(self, image: np.ndarray, predicted: float | None = None, window: int = 0,
+              gate: float | None = None) -> tuple[np.ndarray, float, float]:
+        """Return ``(aligned image (H, W), shift (columns, float), heading (rad))``.
+
+        ``predicted`` (columns, optional): a shift expected from the last heading and the
+        odometry; the ``window`` columns either side of it are scored too.  With ``gate``, a
+        best rotation further than ``gate`` columns from the prediction is rejected and the
+        best one inside the window is taken instead.
+        """
+        img = np.asarray(image)
+        r = self.residuals(img)
+        w = self.shape[1]
+        win = np.zeros(0, dtype=np.int64)
+        if predicted is not None:
+            p0 = int(round(float(predicted)))
+            win = (p0 + np.arange(-int(window), int(window) + 1)) % w
+        if not self.robust:
+            best = int(np.argmin(r))
+            if gate is not None and predicted is not None and \
+                    _circ(best - float(predicted), w) > gate:
+                best = int(win[int(np.argmin(r[win]))])
+            nb = r[[(best - 1) % w, best, (best + 1) % w]]
+        else:
+            cand = self.candidates(r, win)
+            sc, theta = self.robust_scores(img, cand)
+            order = np.argsort(sc, kind="stable")
+            best = int(cand[order[0]])
+            if gate is not None and predicted is not None and \
+                    _circ(best - float(predicted), w) > gate:
+                inwin = np.isin(cand, win)
+                best = int(cand[inwin][int(np.argmin(sc[inwin]))])
+            nbs = np.array([(best - 1) % w, best, (best + 1) % w])
+            nb, _ = self.robust_scores(img, nbs, theta)
+        denom = nb[0] - 2.0 * nb[1] + nb[2]
+        off = 0.5 * (nb[0] - nb[2]) / denom if denom > 0 else 0.0
+        off = float(np.clip(off, -0.5, 0.5))
+        shift = _wrap_cols(best + off, w)
+        aligned = np.roll(img, best, axis=1)
+        return aligned, float(shift), float(heading_from_shift(shift, w))
+
+
+def _wrap_cols(s: float, w: int) -> float:
+    """Columns wrapped to (-W/2, W/2]."""
+    return float(w / 2.0 - np.mod(w / 2.0 - s, w))
+
+
+def _circ(d: float, w: int) -> float:
+    """Circular distance in columns."""
+    return abs(_wrap_cols(d, w))

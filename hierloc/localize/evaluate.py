@@ -1,0 +1,174 @@
+"""Scoring localization against ground truth (seed 000 Sect. 3.2, Fig. 15-16; kidnapping).
+
+Seed 000 Sect. 3.2 measures (Fig. 15) the probability of determining the correct visual aspect,
+with the ground truth "determined from the odometry", and (Fig. 16) the localization error in
+metres.  Here, with a simulator's exact poses:
+
+* the true aspect of a test frame is the aspect of the nearest non-transitional training frame
+  by true position (``map.truth``);
+* the position error is the true distance between the test frame and the matched training
+  frame;
+* the heading error compares the reported heading with the map heading of the nearest training
+  frame plus the true heading difference between the two (so the map's own compass reference,
+  which starts at the first training frame, cancels);
+* kidnapping (seed 000 Sect. 3.2 and seed 001 Sect. 4): a teleport is recovered at the first
+  frame from which ``run`` frames in a row are right (right aspect and matched frame within
+  ``radius`` m); frames away from teleports are those outside ``[t, t + window)`` of every
+  teleport t.
+
+Ground truth is used only here, never by the localizer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from hierloc._util import HierlocError
+
+__all__ = ["true_aspects", "position_errors", "heading_errors", "score", "kidnap_report",
+           "estimates_arrays"]
+
+
+def _truth(hmap) -> np.ndarray:
+    if hmap.truth is None:
+        raise HierlocError("the map has no ground truth (truth) of its training frames; "
+                           "evaluation needs a dataset with x, y, theta")
+    return np.asarray(hmap.truth, dtype=np.float64)
+
+
+def _poses(poses, n: int | None = None) -> np.ndarray:
+    p = np.asarray(poses, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] < 2:
+        raise HierlocError(f"test poses: expected (n, 3) x, y, theta, got shape {p.shape}")
+    if n is not None and p.shape[0] < n:
+        raise HierlocError(f"test poses: {p.shape[0]} poses for {n} estimates")
+    return p
+
+
+def estimates_arrays(estimates) -> dict[str, np.ndarray]:
+    """Columns of a list of :class:`~hierloc.localize.Estimate`."""
+    return {
+        "aspect": np.array([e.aspect for e in estimates], dtype=np.int64),
+        "matched_frame": np.array([e.matched_frame for e in estimates], dtype=np.int64),
+        "heading": np.array([e.heading for e in estimates], dtype=np.float64),
+        "confidence": np.array([e.confidence for e in estimates], dtype=np.float64),
+        "kidnapped": np.array([e.kidnapped for e in estimates], dtype=bool),
+    }
+
+
+def _nearest_training(hmap, poses, nontransitional: bool) -> np.ndarray:
+    truth = _truth(hmap)
+    cand = np.flatnonzero(hmap.aspect_of_frame >= 0) if nontransitional else \
+        np.arange(truth.shape[0])
+    _, j = cKDTree(truth[cand, :2]).query(np.asarray(poses)[:, :2])
+    return cand[np.asarray(j, dtype=np.int64)]
+
+
+def true_aspects(hmap, poses) -> np.ndarray:
+    """(n,) true aspect of every test pose: that of the nearest non-transitional training
+    frame by true position."""
+    p = _poses(poses)
+    return np.asarray(hmap.aspect_of_frame)[_nearest_training(hmap, p, True)].astype(np.int64)
+
+
+def position_errors(hmap, estimates, poses) -> np.ndarray:
+    """(n,) true distance (m) between every test frame and its matched training frame."""
+    ea = estimates_arrays(estimates)
+    p = _poses(poses, len(estimates))
+    truth = _truth(hmap)
+    pos_of_row = {int(r): i for i, r in enumerate(hmap.frames)}
+    try:
+        k = np.array([pos_of_row[int(f)] for f in ea["matched_frame"]], dtype=np.int64)
+    except KeyError as exc:
+        raise HierlocError(f"matched frame {exc} is not a training frame of the map") from None
+    if k.size == 0:
+        return np.zeros(0)
+    return np.hypot(*(truth[k, :2] - p[: k.size, :2]).T)
+
+
+def heading_errors(hmap, estimates, poses) -> np.ndarray:
+    """(n,) absolute heading error (rad) against the nearest training frame's map heading plus
+    the true heading difference (module docstring)."""
+    ea = estimates_arrays(estimates)
+    p = _poses(poses, len(estimates))[: len(estimates)]
+    if p.shape[1] < 3:
+        raise HierlocError("test poses: heading errors need theta")
+    truth = _truth(hmap)
+    j = _nearest_training(hmap, p, False)
+    expect = np.asarray(hmap.headings)[j] + (p[:, 2] - truth[j, 2])
+    d = np.mod(ea["heading"] - expect + np.pi, 2 * np.pi) - np.pi
+    return np.abs(d)
+
+
+def score(hmap, estimates, test_poses, radius: float = 0.5) -> dict:
+    """Summary of one run: correct aspect rate, position errors (m), heading error (deg).
+
+    Keys: n, correct_aspect_rate, median_position_error, mean_position_error,
+    p90_position_error, within_radius_rate (matched frame within ``radius`` m),
+    correct_rate (right aspect and within radius), median_heading_error_deg,
+    heading_within_10deg_rate, n_kidnap_flags.
+    """
+    n = len(estimates)
+    if n == 0:
+        raise HierlocError("score: no estimates")
+    p = _poses(test_poses, n)[:n]
+    ea = estimates_arrays(estimates)
+    truth_a = true_aspects(hmap, p)
+    ok_a = ea["aspect"] == truth_a
+    pe = position_errors(hmap, estimates, p)
+    out = {
+        "n": int(n),
+        "correct_aspect_rate": float(ok_a.mean()),
+        "median_position_error": float(np.median(pe)),
+        "mean_position_error": float(pe.mean()),
+        "p90_position_error": float(np.quantile(pe, 0.9)),
+        "within_radius_rate": float((pe <= radius).mean()),
+        "correct_rate": float((ok_a & (pe <= radius)).mean()),
+        "n_kidnap_flags": int(ea["kidnapped"].sum()),
+    }
+    if p.shape[1] >= 3:
+        he = np.rad2deg(heading_errors(hmap, estimates, p))
+        out["median_heading_error_deg"] = float(np.median(he))
+        out["heading_within_10deg_rate"] = float((he <= 10.0).mean())
+    return out
+
+
+def kidnap_report(hmap, estimates, test_poses, kidnapped, window: int = 10, run: int = 3,
+                  radius: float = 0.5) -> dict:
+    """Recovery from teleports (module docstring).
+
+    ``kidnapped`` (n,) bool: True at the first frame after each teleport.  Returns
+    n_teleports, recovery_frames (frames from the teleport to the start of the first run of
+    ``run`` right frames; None if never), all_recovered (every one within ``window``),
+    correct_rate_away (right aspect and within radius, frames away from teleports),
+    correct_aspect_rate_away, flags (frames flagged), flags_away (flags outside the windows).
+    """
+    n = len(estimates)
+    p = _poses(test_poses, n)[:n]
+    kid = np.asarray(kidnapped, dtype=bool)[:n]
+    ea = estimates_arrays(estimates)
+    ok_a = ea["aspect"] == true_aspects(hmap, p)
+    ok = ok_a & (position_errors(hmap, estimates, p) <= radius)
+    teleports = np.flatnonzero(kid)
+    near = np.zeros(n, dtype=bool)
+    rec = []
+    for t in teleports:
+        near[t: t + window] = True
+        found = None
+        for s in range(t, n - run + 1):
+            if ok[s: s + run].all():
+                found = int(s - t)
+                break
+        rec.append(found)
+    away = ~near
+    flags = np.flatnonzero(ea["kidnapped"])
+    return {
+        "n_teleports": int(teleports.size),
+        "recovery_frames": rec,
+        "all_recovered": bool(all(r is not None and r < window for r in rec)),
+        "correct_rate_away": float(ok[away].mean()) if away.any() else float("nan"),
+        "correct_aspect_rate_away": float(ok_a[away].mean()) if away.any() else float("nan"),
+        "flags": [int(f) for f in flags],
+        "flags_away": [int(f) for f in flags if not near[f]],
+    }

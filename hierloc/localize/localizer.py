@@ -1,0 +1,368 @@
+"""Localization in the hierarchical map: four methods behind one interface.
+
+Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary view ``y``
+(after aligning it to the map's reference heading with the visual compass, Appendix A):
+
+``global``
+    one global eigenspace of all training images, of total dimension = the sum of the aspects'
+    dimensions; plain projection ``w_y = V^T (y - mean)``; the nearest training projection
+    gives the matched frame, its aspect the top-level location (the aspect of the nearest
+    non-transitional training projection when the match is transitional).
+``global-robust``
+    the same eigenspace, robust coefficients (Leonardis & Bischof; seed 001 Sect. 3.2).
+``hierarchy``
+    robust projections ``w^{U_i}(y)`` into every aspect's eigenspace (one
+    :class:`~hierloc.subspace.robust.EigenspaceStack`), the aspect of least reconstruction
+    error ``U = argmin_i ||y - E_{U_i} w^{U_i}(y)||``, then the nearest training projection
+    inside that aspect (the bottom level).  The error must be comparable across aspects, and
+    each aspect's robust fit has its own compatibility threshold; so the error here is the
+    truncated quadratic ``mean_i min(r_i^2, theta^2)`` with ONE threshold for all aspects,
+    ``theta = min_a theta_a`` (the threshold of the best-fitting aspect): an occluded or
+    unexplained pixel costs ``theta^2`` in every aspect, and the aspect that explains most of
+    the image closely wins (the MDL savings ``K1 |C| - K2 xi / theta^2`` of Sect. 3.2 with
+    K1 = K2 = 1, up to sign and constants).
+``filter``
+    the Bayesian tracker (:mod:`hierloc.localize.tracker`): seed 001's "probabilistic function
+    for the momentary positional estimate" from short-range odometry.
+
+:class:`Localizer` is the API planners use: ``step(image, odometry)`` per frame,
+``reset()``, and ``run(dataset, ...)`` over a dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from hierloc._util import HierlocError, as_generator
+from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
+from hierloc.localize.align import QueryAligner
+from hierloc.localize.params import FILLS, METHODS, LocalizeParams
+from hierloc.localize.projection import robust_project, truncated_errors
+from hierloc.subspace.robust import EigenspaceStack, pad_bases
+
+__all__ = ["Estimate", "Localizer", "odometry_increments", "check_method", "check_occlusion",
+           "check_fill"]
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """One frame's localization.
+
+    aspect : the visual aspect (top level).
+    aspect_posterior : (A,) belief over aspects (``filter``), else None.
+    matched_frame : the matched training frame (a row of the map's dataset, frames.csv).
+    heading : the robot's heading in the map's reference frame (radians, compass).
+    position : (2,) position in the aspect's bottom-level layout (layout units).
+    kidnapped : the tracker flagged a kidnapping at this frame (always False otherwise).
+    confidence : in [0, 1]; ``filter``: posterior of the reported aspect; ``hierarchy``: the
+        calibrated aspect likelihood normalized over aspects (uniform prior); ``global*``:
+        ``1 - d1 / d2``, d1 the distance to the matched training projection, d2 to the
+        nearest one of another aspect.
+    """
+
+    aspect: int
+    aspect_posterior: np.ndarray | None
+    matched_frame: int
+    heading: float
+    position: np.ndarray
+    kidnapped: bool
+    confidence: float
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+def check_method(method) -> str:
+    if method not in METHODS:
+        raise HierlocError(f"unknown localization method {method!r}; expected one of "
+                           f"{', '.join(METHODS)}")
+    return str(method)
+
+
+def check_occlusion(occlusion) -> float:
+    try:
+        f = float(occlusion)
+    except (TypeError, ValueError):
+        raise HierlocError(f"occlusion: expected a fraction in [0, 1), got {occlusion!r}") \
+            from None
+    if not (np.isfinite(f) and 0.0 <= f < 1.0):
+        raise HierlocError(f"occlusion: expected a fraction in [0, 1), got {occlusion!r}")
+    return f
+
+
+def check_fill(fill) -> str:
+    if fill not in FILLS:
+        raise HierlocError(f"fill: expected one of {', '.join(FILLS)}, got {fill!r}")
+    return str(fill)
+
+
+def odometry_increments(odometry) -> np.ndarray:
+    """(n, 3) increments into every frame in the robot frame of the previous one:
+    ``R(-theta[k-1]) (xy[k] - xy[k-1])`` and ``wrap(theta[k] - theta[k-1])``; row 0 is zero."""
+    od = np.asarray(odometry, dtype=np.float64)
+    if od.ndim != 2 or od.shape[1] != 3:
+        raise HierlocError(f"odometry: expected (n, 3) odom_x, odom_y, odom_theta, got shape "
+                           f"{od.shape}")
+    out = np.zeros_like(od)
+    if od.shape[0] < 2:
+        return out
+    d = np.diff(od[:, :2], axis=0)
+    th = od[:-1, 2]
+    c, s = np.cos(th), np.sin(th)
+    out[1:, 0] = c * d[:, 0] + s * d[:, 1]
+    out[1:, 1] = -s * d[:, 0] + c * d[:, 1]
+    out[1:, 2] = np.mod(np.diff(od[:, 2]) + np.pi, 2 * np.pi) - np.pi
+    return out
+
+
+# ---------------------------------------------------------------------------- the map model
+
+
+class _MapModel:
+    """Everything derived from the map once, at Localizer construction."""
+
+    def __init__(self, hmap, params: LocalizeParams):
+        self.map = hmap
+        self.shape = tuple(int(v) for v in hmap.image_shape)
+        self.D = self.shape[0] * self.shape[1]
+        n = int(hmap.frames.size)
+        self.n = n
+        self.A = hmap.n_aspects
+        if self.A < 1:
+            raise HierlocError("the map has no visual aspect to localize in")
+        self.aof = np.asarray(hmap.aspect_of_frame, dtype=np.int64)
+        self.nontrans = np.flatnonzero(self.aof >= 0)
+        if self.nontrans.size == 0:
+            raise HierlocError("every training frame of the map is transitional")
+        pos_of_row = {int(r): i for i, r in enumerate(hmap.frames)}
+        # members of every aspect as positions in the map's frame list (capture order)
+        self.members_pos = []
+        self.local = np.full(n, -1, dtype=np.int64)
+        for a, asp in enumerate(hmap.aspects):
+            try:
+                pos = np.array([pos_of_row[int(r)] for r in asp.members], dtype=np.int64)
+            except KeyError as exc:
+                raise HierlocError(f"aspect {a} names frame {exc} that is not a training frame "
+                                   "of the map") from None
+            self.members_pos.append(pos)
+            self.local[pos] = np.arange(pos.size)
+        # compass
+        self.aligner = QueryAligner(hmap.global_mean, hmap.global_basis, self.shape,
+                                    dim=params.compass_dim, robust=params.align_robust,
+                                    n_candidates=params.align_candidates)
+        # global eigenspace (baselines)
+        self.g_mean = np.asarray(hmap.global_mean, dtype=np.float32)
+        self.g_basis = np.ascontiguousarray(hmap.global_basis, dtype=np.float32)
+        self.g_coeffs = np.asarray(hmap.global_coeffs, dtype=np.float64)
+        self.g_sq = np.einsum("ij,ij->i", self.g_coeffs, self.g_coeffs)
+        P = self.g_basis.shape[1]
+        self.g_stack = EigenspaceStack(self.g_mean[None], self.g_basis[None], np.array([P]))
+        # aspects
+        B, dims = pad_bases([a.basis for a in hmap.aspects])
+        self.stack = EigenspaceStack(np.stack([a.mean for a in hmap.aspects]), B, dims)
+        self.dims = dims
+        self.a_coeffs = [np.asarray(a.coeffs, dtype=np.float64).reshape(a.members.size, -1)
+                         for a in hmap.aspects]
+        self.a_sq = [np.einsum("ij,ij->i", c, c) for c in self.a_coeffs]
+        self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
+        # calibrated likelihood of the robust errors (seed 000 Sect. 3.2 errors of the
+        # training images in every aspect, computed at build time)
+        self.lik = None
+        if hmap.aspect_errors is not None:
+            e = np.asarray(hmap.aspect_errors, dtype=np.float64)
+            if e.shape != (n, self.A):
+                raise HierlocError(f"map aspect_errors has shape {e.shape}, expected "
+                                   f"({n}, {self.A})")
+            nt = self.nontrans
+            self.lik = ErrorLikelihood.calibrate(e[nt], self.aof[nt], outlier=params.outlier,
+                                                 prior_width=params.prior_width)
+
+    # ------------------------------------------------------------------ helpers
+    def nearest(self, c: np.ndarray, C: np.ndarray, sq: np.ndarray) -> tuple[int, np.ndarray]:
+        d2 = sq - 2.0 * (C @ c) + float(c @ c)
+        return int(np.argmin(d2)), np.sqrt(np.maximum(d2, 0.0))
+
+    def appearance(self, a: int) -> AppearanceLikelihood:
+        c = self.a_coeffs[a]
+        if c.shape[0] >= 2 and c.shape[1] >= 1:
+            return AppearanceLikelihood.calibrate(c)
+        return AppearanceLikelihood(0.0)
+
+
+# ---------------------------------------------------------------------------- Localizer
+
+
+class Localizer:
+    """Localize query panoramas in a :class:`~hierloc.hmap.HierarchicalMap`.
+
+    Parameters
+    ----------
+    map : HierarchicalMap
+    method : one of ``global``, ``global-robust``, ``hierarchy``, ``filter``.
+    rng : seed or numpy Generator (robust hypotheses, particles).  With a seed (or None),
+        :meth:`reset` restarts the same stream, so two runs give the same result.
+    params : :class:`LocalizeParams`.
+
+    ``warning`` is None or a message (e.g. the filter running without odometry).
+    """
+
+    def __init__(self, map, method: str = "hierarchy", rng=None,
+                 params: LocalizeParams | None = None):
+        from hierloc.hmap import HierarchicalMap
+
+        if not isinstance(map, HierarchicalMap):
+            raise HierlocError(f"Localizer: expected a HierarchicalMap, got "
+                               f"{type(map).__name__}")
+        self.method = check_method(method)
+        self.params = LocalizeParams() if params is None else params
+        if not isinstance(self.params, LocalizeParams):
+            raise HierlocError(f"params: expected LocalizeParams, got "
+                               f"{type(self.params).__name__}")
+        self.map = map
+        self.model = _MapModel(map, self.params)
+        if self.method == "filter" and self.model.lik is None:
+            raise HierlocError("the filter needs the map's aspect_errors (calibration of the "
+                               "aspect likelihood); rebuild the map with `hierloc build`")
+        self._seed = rng if not isinstance(rng, np.random.Generator) else None
+        self._given = rng if isinstance(rng, np.random.Generator) else None
+        self.warning: str | None = None
+        self._tracker = None
+        self.reset()
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.model.shape
+
+    def reset(self) -> None:
+        """Forget the state (the filter's beliefs); restart the random stream of a seed."""
+        self.rng = self._given if self._given is not None else as_generator(self._seed)
+        self.warning = None
+        if self.method == "filter":
+            from hierloc.localize.tracker import Tracker
+
+            self._tracker = Tracker(self.model, self.params, self.rng, self)
+
+    # ------------------------------------------------------------------ checks
+    def check_image(self, image) -> np.ndarray:
+        img = np.asarray(image)
+        if img.ndim != 2 or tuple(img.shape) != self.shape:
+            raise HierlocError(f"query image has shape {tuple(img.shape)}, the map's panoramas "
+                               f"are {self.shape[0]}x{self.shape[1]} (H x W); resize it "
+                               "(e.g. read_dataset(..., size=map.image_shape))")
+        if not np.issubdtype(img.dtype, np.number) or np.iscomplexobj(img):
+            raise HierlocError(f"query image: expected real numbers, got dtype {img.dtype}")
+        img = img.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(img)):
+            raise HierlocError("query image contains NaN or infinite pixels")
+        return img
+
+    @staticmethod
+    def check_odometry(odometry) -> np.ndarray | None:
+        if odometry is None:
+            return None
+        od = np.asarray(odometry, dtype=np.float64).reshape(-1)
+        if od.shape != (3,) or not np.all(np.isfinite(od)):
+            raise HierlocError(f"odometry: expected the increment (dx, dy, dtheta) since the "
+                               f"last frame in the robot frame, got {odometry!r}")
+        return od
+
+    # ------------------------------------------------------------------ one frame
+    def step(self, image, odometry=None) -> Estimate:
+        """Localize one query panorama ``(H, W)``.
+
+        ``odometry``: the increment ``(dx, dy, dtheta)`` since the previous frame, in the
+        robot frame of the previous frame (metres, radians; see :func:`odometry_increments`),
+        or None.  Only the filter uses it.
+        """
+        img = self.check_image(image)
+        od = self.check_odometry(odometry)
+        if self.method == "filter":
+            return self._tracker.step(img, od)
+        m = self.model
+        aligned, _, heading = m.aligner.align(img)
+        x = aligned.reshape(-1)
+        if self.method == "hierarchy":
+            return self._hierarchy(x, heading)
+        if self.method == "global":
+            c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
+        else:
+            c = robust_project(x, m.g_stack, self.rng, self.params.projection).coeffs[0]
+        return self._global(c, heading)
+
+    def _global(self, c: np.ndarray, heading: float) -> Estimate:
+        m = self.model
+        k, d = m.nearest(c, m.g_coeffs, m.g_sq)
+        nt = m.nontrans
+        j = k if m.aof[k] >= 0 else int(nt[np.argmin(d[nt])])
+        a = int(m.aof[j])
+        other = m.aof != a
+        d2 = float(d[other].min()) if other.any() else np.inf
+        conf = 1.0 - float(d[k]) / d2 if np.isfinite(d2) and d2 > 0 else 1.0
+        pos = m.layout[a][m.local[j]]
+        return Estimate(a, None, int(m.map.frames[k]), heading, pos.copy(), False,
+                        float(np.clip(conf, 0.0, 1.0)))
+
+    def aspect_errors(self, x: np.ndarray):
+        """Robust projection of an aligned image vector into every aspect and its errors
+        (truncated quadratic, common threshold): ``(ProjectionResult, errors (A,))``."""
+        res = robust_project(x, self.model.stack, self.rng, self.params.projection)
+        return res, truncated_errors(res.residual, float(res.thetas.min()))
+
+    def _hierarchy(self, x: np.ndarray, heading: float) -> Estimate:
+        m = self.model
+        res, err = self.aspect_errors(x)
+        a = int(np.argmin(err))
+        c = res.coeffs[a, : m.dims[a]]
+        loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
+        if m.lik is not None:
+            ll = m.lik.log_likelihood(err)
+            p = np.exp(ll - ll.max())
+            conf = float(p[a] / p.sum())
+        else:
+            s = np.sort(err)
+            conf = 1.0 - s[0] / s[1] if s.size > 1 and s[1] > 0 else 1.0
+        return Estimate(a, None, int(m.map.aspects[a].members[loc]), heading,
+                        m.layout[a][loc].copy(), False, float(np.clip(conf, 0.0, 1.0)))
+
+    # ------------------------------------------------------------------ a dataset
+    def run(self, dataset, occlusion: float = 0.0, fill: str = "const", limit: int | None = None,
+            progress: bool = False, rng=None) -> list[Estimate]:
+        """Localize every frame of ``dataset`` (a :class:`hierloc.data.Dataset` with images) in
+        order, after :meth:`reset`.
+
+        Odometry increments come from the dataset's odom_* columns (none: the filter runs on
+        appearance alone and sets ``warning``).  ``occlusion`` in [0, 1): that fraction of every
+        query is covered by random rectangles (:func:`hierloc.sim.occlude`, ``fill`` "const" or
+        "noise") drawn from ``rng`` (seed or Generator).  ``limit``: only the first frames.
+        """
+        from hierloc.sim import occlude
+
+        occlusion = check_occlusion(occlusion)
+        fill = check_fill(fill)
+        if getattr(dataset, "images", None) is None:
+            raise HierlocError("run: the dataset has no images loaded")
+        imgs = dataset.images
+        if imgs.ndim != 3 or tuple(imgs.shape[1:]) != self.shape:
+            raise HierlocError(f"run: the dataset's panoramas are {tuple(imgs.shape[1:])}, the "
+                               f"map's are {self.shape}; read it with size={self.shape}")
+        n = len(imgs)
+        if limit is not None:
+            if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1:
+                raise HierlocError(f"limit: expected a positive number of frames, got {limit!r}")
+            n = min(n, int(limit))
+        occ_rng = as_generator(rng)
+        inc = None if dataset.odometry is None else odometry_increments(dataset.odometry)
+        self.reset()
+        out = []
+        it = range(n)
+        if progress:
+            it = tqdm(it, desc=f"localize ({self.method})", unit="frame", leave=False)
+        for k in it:
+            img = imgs[k]
+            if occlusion > 0:
+                img, _ = occlude(img, occlusion, occ_rng, fill)
+            out.append(self.step(img, None if inc is None or k == 0 else inc[k]))
+        return out

@@ -1,0 +1,113 @@
+"""Parameters of localization in the hierarchical map (seed 000 Sect. 3.2; seed 001 Sect. 3.2).
+
+One frozen dataclass, :class:`LocalizeParams`, with documented defaults, validated on
+construction (:class:`hierloc._util.HierlocError` on bad values).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hierloc._util import HierlocError
+from hierloc.bayes import KidnapParams, MotionNoise
+from hierloc.localize.projection import ProjectionParams
+
+__all__ = ["METHODS", "FILLS", "LocalizeParams"]
+
+#: the localization methods (seed 000 Sect. 3.2 and the Bayesian tracker)
+METHODS = ("global", "global-robust", "hierarchy", "filter")
+#: occlusion fills of hierloc.sim.occlude
+FILLS = ("const", "noise")
+
+
+@dataclass(frozen=True)
+class LocalizeParams:
+    """Parameters of :class:`hierloc.localize.Localizer`.
+
+    Query alignment (visual compass against the global eigenspace):
+    compass_dim : eigenimages of the global eigenspace used to score rotations (default 12).
+    align_robust : re-score the FFT candidate rotations by a trimmed fit (default True).
+    align_candidates : FFT candidates re-scored (default 6).
+    heading_window : filter only: columns either side of the heading predicted from the last
+        heading and the odometry turn that are always re-scored (default 2; 0 disables).
+    heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
+        a compass heading further than ``heading_gate`` columns from the prediction is not
+        believed and the best rotation inside the window is used (default 6; None disables).
+    gate_release : frames after a kidnap flag during which the gate is open (default 5).
+
+    Robust coefficients:
+    projection : :class:`~hierloc.localize.projection.ProjectionParams` of the robust
+        projections into the aspects' eigenspaces (``hierarchy``, ``filter``) and into the
+        global eigenspace (``global-robust``).
+
+    Filter (``method="filter"``):
+    n_particles : particles inside the MAP aspect (default 300).
+    inject_fraction : fraction of the particles re-drawn around the frames the view matches at
+        every frame (default 0; on a kidnap flag the detector's fraction).  Measured on the office
+        kidnapped run: 0.05 keeps the particle evidence up and hides teleports from the
+        detector, so it is off.
+    transition_floor : :class:`~hierloc.bayes.TransitionModel` floor (default 1e-3).
+    outlier : outlier probability of :class:`~hierloc.bayes.ErrorLikelihood` (default 0.01).
+    prior_width : prior width of its temperature calibration (default 1.0).
+    motion : :class:`~hierloc.bayes.MotionNoise` of the particles.
+    kidnap : :class:`~hierloc.bayes.KidnapParams` of the kidnap detector (default: its defaults
+        with ``threshold=0.2``, which flags a sustained drop one or two frames earlier).
+    filter_error : ``"inlier"`` (default): the likelihood sees the mean squared residual over
+        each aspect's inliers, the measure of the map's ``aspect_errors`` it is calibrated on;
+        ``"truncated"``: the common-threshold truncated quadratic of ``hierarchy``.
+    implausible : ``ErrorLikelihood.surprise`` above this marks a frame implausible for the
+        detector (default None: off; occluded frames are all "surprising").
+    """
+
+    compass_dim: int = 12
+    align_robust: bool = True
+    align_candidates: int = 6
+    heading_window: int = 2
+    heading_gate: float | None = 6.0
+    gate_release: int = 5
+    projection: ProjectionParams = field(default_factory=ProjectionParams)
+    n_particles: int = 300
+    inject_fraction: float = 0.0
+    transition_floor: float = 1e-3
+    outlier: float = 0.01
+    prior_width: float = 1.0
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.2))
+    filter_error: str = "inlier"
+    implausible: float | None = None
+
+    def __post_init__(self):
+        def bad(msg):
+            raise HierlocError(f"LocalizeParams: {msg}")
+
+        def is_int(v, lo):
+            return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
+
+        for name, lo in (("compass_dim", 1), ("align_candidates", 1), ("heading_window", 0),
+                         ("gate_release", 0), ("n_particles", 1)):
+            if not is_int(getattr(self, name), lo):
+                bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
+        if not isinstance(self.align_robust, (bool, np.bool_)):
+            bad(f"align_robust must be True or False, got {self.align_robust!r}")
+        if self.heading_gate is not None and not (np.isfinite(self.heading_gate)
+                                                  and self.heading_gate >= 0):
+            bad(f"heading_gate must be a number of columns >= 0 or None, got "
+                f"{self.heading_gate!r}")
+        if not 0 <= self.inject_fraction <= 1:
+            bad(f"inject_fraction must be in [0, 1], got {self.inject_fraction!r}")
+        if not (np.isfinite(self.transition_floor) and self.transition_floor >= 0):
+            bad(f"transition_floor must be >= 0, got {self.transition_floor!r}")
+        if not 0 <= self.outlier < 1:
+            bad(f"outlier must be in [0, 1), got {self.outlier!r}")
+        if not (np.isfinite(self.prior_width) and self.prior_width > 0):
+            bad(f"prior_width must be > 0, got {self.prior_width!r}")
+        if self.filter_error not in ("inlier", "truncated"):
+            bad(f"filter_error must be 'inlier' or 'truncated', got {self.filter_error!r}")
+        if self.implausible is not None and not 0 < self.implausible <= 1:
+            bad(f"implausible must be in (0, 1] or None, got {self.implausible!r}")
+        for name, cls in (("projection", ProjectionParams), ("motion", MotionNoise),
+                          ("kidnap", KidnapParams)):
+            if not isinstance(getattr(self, name), cls):
+                bad(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")

@@ -1,0 +1,230 @@
+"""Fast robust projection of one query into many eigenspaces at once (localization time).
+
+Seed 000, Section 3.2 localizes a momentary view ``y`` by robust projections ``w^{U_i}(y)`` into
+the eigenspaces of all visual aspects (the hypothesize-and-select method of Leonardis &
+Bischof, seed 001, Section 3.2, Fig. 3): random point subsets ``r`` of ``k >= p`` pixels, least
+squares ``E(r) = sum_i (x_{r_i} - sum_j w_j v_{j, r_i})^2`` on them, alpha-trimming to the
+points of small error, the domain of compatible points, and MDL selection among the
+hypotheses.
+
+:func:`hierloc.subspace.robust.EigenspaceStack.robust` implements exactly that with the
+building-time defaults (10 hypotheses of ``48 p`` points trimmed by 0.85 per round, 1024
+evaluation pixels, a final refit over the whole image).  Measured on the office map (6 aspects,
+p = 8, one core) it costs ~40 ms per query, 200 ms for the 40-dimensional global eigenspace,
+far above the localization budget (5 ms per frame).  This module is the same procedure on the
+same prepared arrays of an :class:`~hierloc.subspace.robust.EigenspaceStack`, with settings
+chosen for a query stream (documented deviations; :class:`ProjectionParams`):
+
+* fewer, smaller hypotheses (6 of ``12 p`` points), trimmed in larger steps (``alpha`` 0.7)
+  down to ``4 p`` points, gathering the kept points instead of masking them;
+* selection by the MDL savings on ``eval_pixels`` shared random pixels, written as the
+  truncated quadratic ``sum_i [|r_i| < theta] (1 - r_i^2 / theta^2)`` (``K1 = K2 = 1`` of
+  seed 000 Sect. 3.2 in units of ``theta^2``), the ``n_keep`` best hypotheses refitted on
+  their compatible points;
+* the selected hypothesis refitted ``final_refits`` times on its compatible points over the
+  whole image (batched normal equations), and its whole-image residual returned.
+
+Everything is vectorized over aspects and hypotheses; the only Python loops are the few
+trimming and refitting rounds.  ``tests/test_localize.py`` checks the result against
+:meth:`EigenspaceStack.robust` on a planted occluded case.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erfinv
+
+from hierloc._util import HierlocError
+from hierloc.subspace.robust import EigenspaceStack
+
+__all__ = ["ProjectionParams", "ProjectionResult", "robust_project", "truncated_errors",
+           "inlier_errors"]
+
+
+@dataclass(frozen=True)
+class ProjectionParams:
+    """Settings of :func:`robust_project` (module docstring).
+
+    n_hypotheses : random hypotheses per eigenspace (default 6).
+    k_factor : a hypothesis starts from ``k_factor * p`` random pixels (default 12, > 1).
+    alpha : each trimming round keeps this fraction of the points (default 0.7).
+    s_factor : trimming stops at ``s_factor * p`` points (default 4, in [1, k_factor)).
+    theta_scale : compatibility threshold = ``theta_scale`` x robust noise scale (default 3).
+    theta_min : floor of the threshold (default 1e-3; images ~[0, 1]).
+    scale_quantile : quantile of |residual| giving the robust scale (default 0.25).
+    eval_pixels : shared random pixels on which hypotheses are scored (default 768).
+    n_keep : hypotheses refitted on their compatible points (default 2).
+    n_refine : refits of the kept hypotheses on the evaluation pixels (default 2).
+    final_refits : refits of the selected hypothesis over the whole image (default 1).
+    """
+
+    n_hypotheses: int = 6
+    k_factor: float = 12.0
+    alpha: float = 0.7
+    s_factor: float = 4.0
+    theta_scale: float = 3.0
+    theta_min: float = 1e-3
+    scale_quantile: float = 0.25
+    eval_pixels: int = 768
+    n_keep: int = 2
+    n_refine: int = 2
+    final_refits: int = 1
+
+    def __post_init__(self):
+        def bad(msg):
+            raise HierlocError(f"ProjectionParams: {msg}")
+
+        def is_int(v, lo):
+            return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
+
+        for name, lo in (("n_hypotheses", 1), ("eval_pixels", 8), ("n_keep", 1),
+                         ("n_refine", 0), ("final_refits", 0)):
+            if not is_int(getattr(self, name), lo):
+                bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.k_factor) and self.k_factor > 1):
+            bad(f"k_factor must be > 1, got {self.k_factor!r}")
+        if not 0 < self.alpha < 1:
+            bad(f"alpha must be in (0, 1), got {self.alpha!r}")
+        if not 1 <= self.s_factor < self.k_factor:
+            bad(f"s_factor must be in [1, k_factor={self.k_factor}), got {self.s_factor!r}")
+        if not (np.isfinite(self.theta_scale) and self.theta_scale > 0):
+            bad(f"theta_scale must be > 0, got {self.theta_scale!r}")
+        if not (np.isfinite(self.theta_min) and self.theta_min >= 0):
+            bad(f"theta_min must be >= 0, got {self.theta_min!r}")
+        if not 0 < self.scale_quantile < 1:
+            bad(f"scale_quantile must be in (0, 1), got {self.scale_quantile!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectionResult:
+    """coeffs (A, pmax) float64 (zero beyond each dim); residual (A, D) whole-image residual
+    ``x - mean - basis @ coeffs`` (the stack's dtype); thetas (A,) compatibility thresholds."""
+
+    coeffs: np.ndarray
+    residual: np.ndarray
+    thetas: np.ndarray
+
+
+_ZQ: dict[float, float] = {}
+
+
+def _zq(q: float) -> float:
+    if q not in _ZQ:
+        _ZQ[q] = float(math.sqrt(2.0) * erfinv(q))
+    return _ZQ[q]
+
+
+def _solve(G: np.ndarray, rhs: np.ndarray, pad: np.ndarray) -> np.ndarray:
+    """Batched ``(G + ridge) c = rhs`` in float64; padded dimensions pinned to zero."""
+    G = G.astype(np.float64)
+    diag = np.einsum("...ii->...i", G)
+    diag += 1e-10 * float(diag.mean()) + 1e-30 + pad
+    return np.linalg.solve(G, rhs.astype(np.float64)[..., None])[..., 0]
+
+
+def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
+                   params: ProjectionParams | None = None) -> ProjectionResult:
+    """Robust coefficients of one image vector ``x`` (D,) in every eigenspace of ``stack``."""
+    p = ProjectionParams() if params is None else params
+    A, D, P = stack.n_spaces, stack.n_pixels, stack.pmax
+    dt = stack.dtype
+    v = np.asarray(x, dtype=dt).reshape(-1)
+    if v.size != D:
+        raise HierlocError(f"robust_project: expected an image of {D} pixels, got {v.size}")
+    zq = _zq(p.scale_quantile)
+    Y = v[None, :] - stack.means                                       # (A, D)
+    if P == 0:
+        q = np.quantile(np.abs(Y), p.scale_quantile, axis=1)
+        th = np.maximum(p.theta_scale * q / zq, p.theta_min)
+        return ProjectionResult(np.zeros((A, 0)), Y, th.astype(np.float64))
+    pad = (np.arange(P)[None, :] >= stack.dims[:, None]).astype(np.float64)   # (A, P)
+    H = int(p.n_hypotheses)
+    k0 = int(min(D, max(math.ceil(p.k_factor * P), P + 1)))
+    stop = int(min(k0, max(math.ceil(p.s_factor * P), P + 1)))
+
+    # ---- hypotheses: random subsets, least squares, alpha-trimming (gather the kept points)
+    idx = rng.integers(0, D, size=(H, k0))
+    Bs = np.ascontiguousarray(stack.bases_pix[idx].transpose(2, 0, 1, 3))   # (A, H, k, P)
+    ys = np.ascontiguousarray((v[idx][..., None] - stack.means_pix[idx]).transpose(2, 0, 1))
+    padh = pad[:, None, :]
+    m = k0
+    while True:
+        BsT = np.swapaxes(Bs, -1, -2)                                   # (A, H, P, k)
+        c = _solve(np.matmul(BsT, Bs), np.matmul(BsT, ys[..., None])[..., 0], padh)
+        if m <= stop:
+            break
+        keep = max(int(math.ceil(p.alpha * m)), stop)
+        res = np.abs(ys - np.matmul(Bs, c.astype(dt)[..., None])[..., 0])   # (A, H, m)
+        sel = np.argpartition(res, keep - 1, axis=-1)[..., :keep]
+        Bs = np.take_along_axis(Bs, sel[..., None], axis=2)
+        ys = np.take_along_axis(ys, sel, axis=2)
+        m = keep
+
+    # ---- compatible points on shared evaluation pixels; MDL savings; refits of the best
+    n_eval = int(min(D, p.eval_pixels))
+    sidx = rng.integers(0, D, size=n_eval)
+    BeT = np.ascontiguousarray(stack.bases_pix[sidx].transpose(1, 2, 0))    # (A, P, n)
+    ye = np.ascontiguousarray(Y[:, sidx])                                   # (A, n)
+    R = ye[:, None, :] - np.matmul(c.astype(dt), BeT)                       # (A, H, n)
+    Rs = np.abs(R)
+    kq = int(round(p.scale_quantile * (n_eval - 1)))
+    sig = np.partition(Rs, kq, axis=-1)[..., kq].astype(np.float64).min(axis=1) / zq
+    theta = np.maximum(p.theta_scale * sig, p.theta_min)                    # (A,)
+    th = theta.astype(dt)[:, None, None]
+
+    def savings(R):
+        u = np.minimum((R / th) ** 2, 1.0)
+        return (1.0 - u).sum(axis=-1, dtype=np.float64)                     # (A, K)
+
+    K = min(int(p.n_keep), H)
+    if K < H:
+        kept = np.argsort(-savings(R), axis=1, kind="stable")[:, :K]
+        ar = np.arange(A)[:, None]
+        c, R = c[ar, kept], R[ar, kept]
+    Be = np.swapaxes(BeT, 1, 2)[:, None]                                    # (A, 1, n, P)
+    for _ in range(int(p.n_refine)):
+        w = (np.abs(R) < th).astype(dt)                                     # (A, K, n)
+        Bw = BeT[:, None] * w[:, :, None, :]                                # (A, K, P, n)
+        G = np.matmul(Bw, Be)
+        rhs = np.matmul(Bw, ye[:, None, :, None])[..., 0]
+        c = _solve(G, rhs, padh)
+        R = ye[:, None, :] - np.matmul(c.astype(dt), BeT)
+    best = np.argmax(savings(R), axis=1)
+    c = c[np.arange(A), best]                                               # (A, P)
+
+    # ---- the selected hypothesis over the whole image
+    Bt = stack.bases_t                                                      # (A, P, D)
+    Rf = Y - np.matmul(c.astype(dt)[:, None, :], Bt)[:, 0, :]
+    thf = theta.astype(dt)[:, None]
+    for _ in range(int(p.final_refits)):
+        w = (np.abs(Rf) < thf).astype(dt)
+        Bw = Bt * w[:, None, :]
+        G = np.matmul(Bw, np.swapaxes(Bt, 1, 2))
+        rhs = np.matmul(Bw, Y[:, :, None])[..., 0]
+        c = _solve(G, rhs, pad)
+        Rf = Y - np.matmul(c.astype(dt)[:, None, :], Bt)[:, 0, :]
+    return ProjectionResult(np.asarray(c, dtype=np.float64), Rf, theta)
+
+
+def truncated_errors(residual: np.ndarray, theta: float) -> np.ndarray:
+    """Robust error comparable across eigenspaces: ``mean_i min(r_i^2, theta^2)`` per row of
+    ``residual`` (A, D) with one common threshold ``theta`` (an outlying pixel costs
+    ``theta^2`` in every eigenspace)."""
+    t2 = np.float32(theta) ** 2 if residual.dtype == np.float32 else float(theta) ** 2
+    return np.minimum(residual * residual, t2).mean(axis=-1, dtype=np.float64)
+
+
+def inlier_errors(residual: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """Mean squared residual over the inliers ``|r| < theta_a`` of each row (A, D) (the error of
+    :mod:`hierloc.subspace.robust`, that of ``HierarchicalMap.aspect_errors``); inf if none."""
+    th = np.asarray(thetas, dtype=residual.dtype)[:, None]
+    inl = np.abs(residual) < th
+    n = inl.sum(axis=1)
+    sq = np.where(inl, residual * residual, 0).sum(axis=1, dtype=np.float64)
+    out = np.full(residual.shape[0], np.inf)
+    ok = n > 0
+    out[ok] = sq[ok] / n[ok]
+    return out

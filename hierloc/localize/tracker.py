@@ -1,0 +1,277 @@
+"""The combined Bayesian tracker (``method="filter"``) over the hierarchical map.
+
+Seed 001, Sections 2 and 3.2: "short range readings from the odometry ... help us to calculate
+a probabilistic function for the momentary positional estimate" (left there as future work);
+seed 000, Section 3.2: the top level by the robust reconstruction errors in the aspects'
+eigenspaces, the bottom level by the nearest training projection inside the aspect.  This
+module joins the tested pieces of :mod:`hierloc.bayes`:
+
+1. heading: the compass alignment of :mod:`hierloc.localize.align`, with the shift predicted
+   from the last heading and the odometry turn always among the re-scored rotations, and (while
+   tracking) a gate that refuses a compass jump of more than ``heading_gate`` columns;
+2. top level: :class:`~hierloc.bayes.AspectFilter` with a
+   :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
+   edges; aspect extent = training odometry path length inside the aspect per visit), predicted
+   with the odometry distance d since the last frame.  The row of the aspect the particles are
+   in is made position-aware (:class:`PathTransition`): from every training frame f the
+   particles hold (weight q_f), the robot moving d metres along the training path forwards or
+   backwards lands in the aspect of the training frame at path length ``s_f +- d``; that row is
+   ``(1 - mix) sum_f q_f p_f + mix T_row(d)`` (``mix`` = 0.2 of the graph model kept for
+   leaving the path).  The plain graph model leaves the aspect at a constant rate wherever the
+   robot is, so it lags one or two frames at every aspect boundary; this removes the lag.  The
+   update uses updated with
+   :class:`~hierloc.bayes.ErrorLikelihood` calibrated on the map's ``aspect_errors`` of the
+   training frames and their aspect labels.  The per-query errors are the truncated quadratic
+   with a common threshold (:mod:`hierloc.localize.localizer`); for a frame that fits its
+   aspect everywhere (the training frames) it equals the inlier mean squared error of
+   ``aspect_errors``, so the calibration is in the same units;
+3. bottom level: :class:`~hierloc.bayes.ParticleFilter` in the MAP aspect's bottom-level
+   layout; odometry steps rotated into the map frame with the compass heading, converted with
+   the layout scale (metres per layout unit: median over the aspect's layout edges of training
+   odometry distance / layout length); weights from the appearance distances of the query's
+   robust coefficients to the members' coefficients (:class:`~hierloc.bayes.AppearanceLikelihood`
+   calibrated per aspect); systematic resampling at low ESS; reseeded from the aspect's
+   training frames (weighted by the frame's appearance likelihood) when the MAP aspect changes;
+4. kidnapping: :class:`~hierloc.bayes.KidnapDetector` fed with the log evidence of both levels
+   (the aspect filter's evidence ratio, <= 0, plus the particles' evidence, <= 0); on a flag
+   the aspect belief is flattened (``AspectFilter.flatten``) and fresh particles injected
+   (``ParticleFilter.inject``) by the returned fraction; the compass gate opens for
+   ``gate_release`` frames (a teleported robot may face anywhere).  Optionally every frame also
+   injects ``inject_fraction`` of the particles around the frames the view matches (mixture
+   MCL; off by default, see :class:`~hierloc.localize.LocalizeParams`).
+
+Without odometry the tracker runs on appearance alone: the transition uses the model's default
+step, the particles only diffuse (by the median training step), and ``Localizer.warning``
+says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from hierloc.bayes import (
+    AspectFilter,
+    KidnapDetector,
+    ParticleFilter,
+    ParticleParams,
+    TransitionModel,
+)
+from hierloc.localize.params import LocalizeParams
+from hierloc.localize.projection import inlier_errors
+
+__all__ = ["Tracker", "aspect_extents", "layout_scales", "NO_ODOMETRY_WARNING"]
+
+NO_ODOMETRY_WARNING = ("no odometry: the filter runs on appearance alone (aspect transitions "
+                       "by a default step, particles diffuse)")
+
+
+def _runs(mask: np.ndarray, max_gap: int = 3) -> int:
+    """Number of runs of True in ``mask``, gaps of at most ``max_gap`` frames bridged."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return 0
+    return int(1 + np.sum(np.diff(idx) > max_gap + 1))
+
+
+def aspect_extents(aspect_of_frame: np.ndarray, odometry: np.ndarray | None,
+                   n_aspects: int) -> tuple[np.ndarray, float]:
+    """(A,) path length (m) covered per visit of every aspect by the training run, and the
+    median training step; from the odometry, or in frames (step 1) without it."""
+    aof = np.asarray(aspect_of_frame)
+    n = aof.size
+    if odometry is not None and n >= 2:
+        step = np.hypot(*np.diff(np.asarray(odometry, float)[:, :2], axis=0).T)
+    else:
+        step = np.ones(max(n - 1, 0))
+    med = float(np.median(step[step > 0])) if np.any(step > 0) else 1.0
+    ext = np.empty(n_aspects)
+    for a in range(n_aspects):
+        length = 0.5 * (step[aof[:-1] == a].sum() + step[aof[1:] == a].sum())
+        visits = max(_runs(aof == a), 1)
+        ext[a] = max(length / visits, med)
+    return ext, med
+
+
+def layout_scales(model) -> np.ndarray:
+    """(A,) metres per layout unit of every aspect's bottom-level layout: the median over its
+    layout edges of training odometry distance / layout length (global median as fallback;
+    1 without odometry)."""
+    hmap = model.map
+    A = model.A
+    out = np.full(A, np.nan)
+    if hmap.odometry is None:
+        return np.ones(A)
+    xy = np.asarray(hmap.odometry, float)[:, :2]
+    ratios_all = []
+    for a in range(A):
+        e = np.asarray(hmap.bottom[a].edges, dtype=np.int64).reshape(-1, 2)
+        if e.size == 0:
+            continue
+        pos = model.members_pos[a]
+        lay = model.layout[a]
+        ll = np.linalg.norm(lay[e[:, 1]] - lay[e[:, 0]], axis=1)
+        od = np.linalg.norm(xy[pos[e[:, 1]]] - xy[pos[e[:, 0]]], axis=1)
+        ok = (ll > 1e-12) & (od > 1e-9)
+        if ok.any():
+            r = od[ok] / ll[ok]
+            out[a] = float(np.median(r))
+            ratios_all.append(r)
+    fallback = float(np.median(np.concatenate(ratios_all))) if ratios_all else 1.0
+    out[~np.isfinite(out)] = fallback
+    return out
+
+
+class PathTransition(TransitionModel):
+    """A :class:`~hierloc.bayes.TransitionModel` whose row of one aspect can be replaced for
+    the next :meth:`matrix` call (the particle-informed row, module docstring)."""
+
+    def set_row(self, aspect: int | None, row: np.ndarray | None) -> None:
+        object.__setattr__(self, "_row", None if aspect is None else (int(aspect), row))
+
+    def matrix(self, distance=None) -> np.ndarray:
+        t = super().matrix(distance)
+        r = getattr(self, "_row", None)
+        if r is not None:
+            a, row = r
+            new = row + self.floor
+            t[a] = new / new.sum()
+        return t
+
+
+def path_lengths(odometry: np.ndarray | None, n: int) -> np.ndarray:
+    """(n,) cumulative training path length (m; frame counts without odometry)."""
+    if odometry is None or n < 2:
+        return np.arange(n, dtype=np.float64)
+    step = np.hypot(*np.diff(np.asarray(odometry, float)[:, :2], axis=0).T)
+    return np.r_[0.0, np.cumsum(step)]
+
+
+def nearest_labelled(aspect_of_frame: np.ndarray) -> np.ndarray:
+    """(n,) aspect of every training frame, transitional ones given that of the nearest
+    labelled frame in capture order."""
+    aof = np.asarray(aspect_of_frame)
+    lab = np.flatnonzero(aof >= 0)
+    j = np.searchsorted(lab, np.arange(aof.size))
+    lo = lab[np.clip(j - 1, 0, lab.size - 1)]
+    hi = lab[np.clip(j, 0, lab.size - 1)]
+    pick = np.where(np.abs(np.arange(aof.size) - lo) <= np.abs(hi - np.arange(aof.size)), lo, hi)
+    return aof[pick]
+
+
+class Tracker:
+    """State of the combined filter for one :class:`~hierloc.localize.Localizer`."""
+
+    def __init__(self, model, params: LocalizeParams, rng, owner):
+        self.m = model
+        self.p = params
+        self.rng = rng
+        self.owner = owner
+        A = model.A
+        adj = np.zeros((A, A), dtype=bool)
+        te = np.asarray(model.map.top_edges, dtype=np.int64).reshape(-1, 2)
+        if te.size:
+            adj[te[:, 0], te[:, 1]] = True
+            adj[te[:, 1], te[:, 0]] = True
+        ext, self.median_step = aspect_extents(model.aof, model.map.odometry, A)
+        self.transition = PathTransition(adj, ext, floor=params.transition_floor)
+        self.path_s = path_lengths(model.map.odometry, model.n)
+        self.path_aspect = nearest_labelled(model.aof)
+        self.mix = 0.2
+        self.scales = layout_scales(model)
+        self.appearance = [model.appearance(a) for a in range(A)]
+        self.af = AspectFilter(self.transition)
+        self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles))
+        self.detector = KidnapDetector(params.kidnap)
+        self.diffuse = replace(params.motion, position_sigma=max(params.motion.position_sigma,
+                                                                 self.median_step))
+        self.aspect: int | None = None
+        self.shift: float | None = None
+        self.heading: float | None = None
+        self.since_flag = 10 ** 9
+        self.n_steps = 0
+
+    def _path_row(self, dist):
+        """The particle-informed transition row of the particles' aspect (or (None, None))."""
+        a = self.aspect
+        if a is None:
+            return None, None
+        d = self.transition.step_without_odometry if dist is None else dist
+        q = np.bincount(self.pf.nearest_frames, weights=self.pf.weights,
+                        minlength=self.m.members_pos[a].size)
+        s0 = self.path_s[self.m.members_pos[a]]
+        s = self.path_s
+        row = np.zeros(self.m.A)
+        for target in (s0 + d, s0 - d):
+            j = np.clip(np.searchsorted(s, target), 1, s.size - 1)
+            j = np.where(np.abs(s[j - 1] - target) <= np.abs(s[j] - target), j - 1, j)
+            row += 0.5 * np.bincount(self.path_aspect[j], weights=q, minlength=self.m.A)
+        base = self.transition_base(dist)[a]
+        return a, (1.0 - self.mix) * row / max(row.sum(), 1e-300) + self.mix * base
+
+    def transition_base(self, dist):
+        return TransitionModel.matrix(self.transition, dist)
+
+    # ------------------------------------------------------------------ one frame
+    def step(self, img: np.ndarray, od: np.ndarray | None):
+        from hierloc.localize.localizer import Estimate
+
+        m, p = self.m, self.p
+        w = m.shape[1]
+        if od is None and self.n_steps > 0:
+            self.owner.warning = NO_ODOMETRY_WARNING
+        # 1. heading, with the prediction from the last heading and the odometry turn
+        predicted = None
+        gate = None
+        if self.shift is not None:
+            turn = 0.0 if od is None else float(od[2])
+            predicted = self.shift + turn * w / (2.0 * np.pi)
+            if od is not None and self.since_flag > p.gate_release:
+                gate = p.heading_gate     # without odometry the turn is unknown: no gate
+        aligned, shift, heading = m.aligner.align(img, predicted, p.heading_window, gate)
+        x = aligned.reshape(-1)
+        res, tq = self.owner.aspect_errors(x)
+        err = inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" else tq
+        self.last_errors = err
+        # 2. top level
+        dist = None if od is None else float(np.hypot(od[0], od[1]))
+        self.transition.set_row(*self._path_row(dist))
+        self.af.predict(dist)
+        self.af.update(m.lik.log_likelihood(err))
+        ev = float(self.af.last_log_evidence_ratio)
+        a = self.af.map_estimate
+        # 3. bottom level inside the MAP aspect
+        c = res.coeffs[a, : m.dims[a]]
+        _, d_app = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
+        fll = self.appearance[a].log_likelihood(d_app)
+        fw = np.exp(fll - fll.max())
+        ev_p = 0.0
+        if a != self.aspect:
+            self.pf.seed_from_frames(m.layout[a], self.rng, appearance=self.appearance[a],
+                                     frame_weights=fw, frame_ids=m.map.aspects[a].members)
+            self.aspect = a
+        else:
+            if od is not None:
+                self.pf.predict(od, self.heading, self.scales[a], p.motion, self.rng)
+            else:
+                self.pf.predict(np.zeros(3), heading, self.scales[a], self.diffuse, self.rng)
+            ev_p = float(self.pf.update(d_app, self.rng))
+        # 4. kidnapping
+        evidence = ev + ev_p if np.isfinite(ev + ev_p) else -1e3
+        implausible = bool(p.implausible is not None and m.lik.surprise(err) > p.implausible)
+        flag, frac = self.detector.step(evidence, implausible)
+        if flag:
+            self.af.flatten(frac)
+            self.since_flag = 0
+        else:
+            self.since_flag += 1
+        frac = max(frac, p.inject_fraction)
+        if frac > 0:
+            self.pf.inject(frac, self.rng, frame_weights=fw)
+        self.shift, self.heading = shift, heading
+        self.n_steps += 1
+        est = self.pf.estimate()
+        post = self.af.posterior
+        return Estimate(int(a), post, int(est.frame_id), float(heading),
+                        np.asarray(est.position, float), bool(flag), float(post[a]))

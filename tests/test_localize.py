@@ -1,0 +1,387 @@
+"""Tests of hierloc.localize on a planted hierarchical map (exact structure, fast)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from hierloc._util import HierlocError
+from hierloc.build import aspect_errors
+from hierloc.data.dataset import Dataset
+from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
+from hierloc.localize import (
+    LocalizeParams,
+    Localizer,
+    QueryAligner,
+    kidnap_report,
+    odometry_increments,
+    position_errors,
+    robust_project,
+    score,
+    true_aspects,
+    write_localize_csv,
+)
+from hierloc.localize.tracker import NO_ODOMETRY_WARNING
+from hierloc.sim import occlude
+from hierloc.subspace import fit_eigenspace
+from hierloc.subspace.robust import EigenspaceStack, RobustParams, pad_bases
+
+SHAPE = (16, 64)
+STEP = 0.1          # metres between training frames
+PER = 24            # frames per aspect
+A = 3
+
+
+def _smooth(rng, shape=SHAPE, k=6):
+    h, w = shape
+    yy = np.linspace(0, 1, h)[:, None]
+    xx = np.arange(w)[None, :] * 2 * np.pi / w
+    img = np.zeros(shape)
+    for _ in range(k):
+        f = rng.integers(1, 6)
+        img += rng.normal() * np.cos(f * xx + rng.uniform(0, 2 * np.pi)) * (1 + rng.normal() * yy)
+    return img / (np.abs(img).max() + 1e-9)
+
+
+class Planted:
+    """Three aspects along a straight path; images = base_a + t * V1_a + t^2 * V2_a."""
+
+    def __init__(self, seed=0):
+        rng = np.random.default_rng(seed)
+        self.base = [0.5 + 0.3 * _smooth(rng) for _ in range(A)]
+        self.v1 = [0.15 * _smooth(rng) for _ in range(A)]
+        self.v2 = [0.1 * _smooth(rng) for _ in range(A)]
+        self.noise = 0.003
+
+    def image(self, s, rng):
+        """Image at path length s (m) (aspect = s // (PER * STEP)), plus noise."""
+        a = int(np.clip(s // (PER * STEP), 0, A - 1))
+        t = (s - a * PER * STEP) / (PER * STEP) * 2 - 1
+        img = self.base[a] + t * self.v1[a] + t * t * self.v2[a]
+        return (img + rng.normal(0, self.noise, SHAPE)).astype(np.float32), a
+
+
+def _build_planted(seed=0):
+    pl = Planted(seed)
+    rng = np.random.default_rng(seed + 1)
+    n = A * PER
+    s = np.arange(n) * STEP
+    X = np.stack([pl.image(v, rng)[0] for v in s]).reshape(n, -1).astype(np.float64)
+    aof = np.repeat(np.arange(A), PER)
+    spaces = [fit_eigenspace(X[aof == a], dim=2) for a in range(A)]
+    glob = fit_eigenspace(X, dim=6)
+    errs = aspect_errors(X, spaces, RobustParams(), np.random.default_rng(3))
+    aspects, bottom = [], []
+    for a, es in enumerate(spaces):
+        mem = np.flatnonzero(aof == a)
+        aspects.append(Aspect(a, mem.astype(np.int64), es.mean, es.basis, es.eigenvalues,
+                              np.asarray(es.coeffs).T))
+        k = mem.size
+        pos = np.stack([np.arange(k) * 2.0, np.zeros(k)], axis=1)   # 0.05 m per layout unit
+        e = np.stack([np.arange(k - 1), np.arange(1, k)], axis=1)
+        bottom.append(BottomLevel(pos, e, np.zeros(k - 1), np.zeros((0, 2), np.int64),
+                                  np.zeros((0, 2), np.int64)))
+    poses = np.stack([s, np.zeros(n), np.zeros(n)], axis=1)
+    hmap = HierarchicalMap(
+        image_shape=SHAPE, frames=np.arange(n, dtype=np.int64), headings=np.zeros(n),
+        aspect_of_frame=aof.astype(np.int64), aspects=aspects,
+        top_edges=np.array([[0, 1], [1, 2]], np.int64), top_headings=np.zeros(2),
+        top_positions=np.array([[0.0, 0], [1, 0], [2, 0]]), bottom=bottom,
+        global_mean=glob.mean, global_basis=glob.basis, global_coeffs=np.asarray(glob.coeffs).T,
+        odometry=poses.copy(), aspect_errors=errs, truth=poses.copy())
+    return pl, hmap
+
+
+@pytest.fixture(scope="module")
+def planted():
+    return _build_planted()
+
+
+def _queries(pl, n=40, seed=5, offset=0.05, rotate=True, start=0.0):
+    """Test run between the training frames, rotated by random headings."""
+    rng = np.random.default_rng(seed)
+    s = start + offset + np.arange(n) * (A * PER * STEP - 2 * offset - start) / n
+    imgs, asp, shifts = [], [], []
+    for v in s:
+        img, a = pl.image(v, rng)
+        sh = int(rng.integers(0, SHAPE[1])) if rotate else 0
+        imgs.append(np.roll(img, -sh, axis=1))     # heading 2 pi sh / W
+        asp.append(a)
+        shifts.append(sh)
+    poses = np.stack([s, np.zeros(n), 2 * np.pi * np.array(shifts) / SHAPE[1]], axis=1)
+    return np.stack(imgs), np.array(asp), np.array(shifts), poses
+
+
+def _dataset(imgs, poses, odometry=True):
+    n = len(imgs)
+    return Dataset(root=None, header=[], columns={}, meta={}, index=np.arange(n) + 1000,
+                   images=imgs.astype(np.float32), poses=poses,
+                   odometry=poses.copy() if odometry else None,
+                   split=np.array(["test"] * n))
+
+
+# ---------------------------------------------------------------------------- pieces
+
+
+def test_odometry_increments_oracle():
+    rng = np.random.default_rng(0)
+    od = np.cumsum(rng.normal(size=(6, 3)), axis=0)
+    inc = odometry_increments(od)
+    assert np.all(inc[0] == 0)
+    for k in range(1, 6):
+        th = od[k - 1, 2]
+        d = od[k, :2] - od[k - 1, :2]
+        # robot-frame step rotated back by the previous heading reproduces the world step
+        world = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]]) @ inc[k, :2]
+        assert np.allclose(world, d)
+        assert np.isclose(np.cos(inc[k, 2]), np.cos(od[k, 2] - th))
+        assert -np.pi <= inc[k, 2] < np.pi
+
+
+def test_aligner_recovers_every_rotation(planted):
+    pl, hmap = planted
+    al = QueryAligner(hmap.global_mean, hmap.global_basis, SHAPE, dim=6)
+    img, _ = pl.image(1.23, np.random.default_rng(0))
+    for s in (0, 1, 17, 32, 50, 63):
+        q = np.roll(img, -s, axis=1)
+        aligned, shift, heading = al.align(q)
+        assert int(round(shift)) % SHAPE[1] == s
+        assert np.allclose(aligned, np.roll(q, int(round(shift)), axis=1))
+        assert np.isclose(np.cos(heading), np.cos(2 * np.pi * s / SHAPE[1]), atol=0.02)
+
+
+def test_aligner_gate_keeps_prediction(planted):
+    pl, hmap = planted
+    al = QueryAligner(hmap.global_mean, hmap.global_basis, SHAPE, dim=6)
+    img, _ = pl.image(0.6, np.random.default_rng(1))
+    q = np.roll(img, -10, axis=1)
+    # a prediction far from the truth with the gate closed wins inside its window
+    _, shift, _ = al.align(q, predicted=30, window=2, gate=3)
+    assert 28 <= int(round(shift)) % SHAPE[1] <= 32
+    _, shift, _ = al.align(q, predicted=30, window=2, gate=None)
+    assert int(round(shift)) % SHAPE[1] == 10
+
+
+def test_fast_projection_matches_stack_robust(planted):
+    pl, hmap = planted
+    B, d = pad_bases([a.basis for a in hmap.aspects])
+    st = EigenspaceStack(np.stack([a.mean for a in hmap.aspects]), B, d)
+    a = hmap.aspects[1]
+    x = (a.mean + a.basis @ a.coeffs[7]).reshape(SHAPE)
+    xo, _ = occlude(x, 0.4, rng=3, fill="noise")
+    fast = robust_project(xo.ravel(), st, np.random.default_rng(0))
+    slow = st.robust(xo.ravel(), np.random.default_rng(0))
+    plain = a.basis.T @ (xo.ravel() - a.mean)
+    err_fast = np.abs(fast.coeffs[1, :2] - a.coeffs[7]).max()
+    err_slow = np.abs(slow.coeffs[1, :2] - a.coeffs[7]).max()
+    err_plain = np.abs(plain - a.coeffs[7]).max()
+    assert err_fast < 0.05 * err_plain
+    assert err_fast < max(5 * err_slow, 1e-3)
+    # the residual returned is the whole-image residual of the returned coefficients
+    r = xo.ravel() - a.mean - a.basis @ fast.coeffs[1, :2]
+    assert np.allclose(fast.residual[1], r, atol=1e-4)
+
+
+# ---------------------------------------------------------------------------- methods
+
+
+@pytest.mark.parametrize("method", ["global", "global-robust", "hierarchy", "filter"])
+def test_methods_localize_planted_run(planted, method):
+    pl, hmap = planted
+    imgs, asp, shifts, poses = _queries(pl)
+    est = Localizer(hmap, method, rng=0).run(_dataset(imgs, poses))
+    got = np.array([e.aspect for e in est])
+    truth = true_aspects(hmap, poses)
+    assert np.mean(truth == asp) >= 0.95          # differ only next to a boundary
+    assert np.mean(got == truth) >= 0.95
+    pe = position_errors(hmap, est, poses)
+    assert np.median(pe) <= 0.1 + 1e-9
+    h = np.array([e.heading for e in est])
+    assert np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.1) >= 0.95
+    for e in est:
+        assert e.position.shape == (2,)
+        assert 0.0 <= e.confidence <= 1.0
+        assert (e.aspect_posterior is not None) == (method == "filter")
+
+
+def test_robust_beats_plain_under_occlusion(planted):
+    pl, hmap = planted
+    imgs, asp, _, poses = _queries(pl, n=30, seed=9)
+    ds = _dataset(imgs, poses)
+    res = {}
+    for m in ("global", "global-robust", "hierarchy"):
+        est = Localizer(hmap, m, rng=0).run(ds, occlusion=0.45, fill="noise", rng=4)
+        res[m] = score(hmap, est, poses)
+    assert res["hierarchy"]["correct_aspect_rate"] >= 0.9
+    assert res["global-robust"]["median_position_error"] < \
+        res["global"]["median_position_error"]
+    assert res["hierarchy"]["median_position_error"] < \
+        res["global"]["median_position_error"]
+
+
+def test_same_seed_same_result(planted):
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=12)
+    ds = _dataset(imgs, poses)
+    loc = Localizer(hmap, "filter", rng=7)
+    a = loc.run(ds, occlusion=0.2, rng=1)
+    b = loc.run(ds, occlusion=0.2, rng=1)
+    c = Localizer(hmap, "filter", rng=7).run(ds, occlusion=0.2, rng=1)
+    for x, y, z in zip(a, b, c, strict=True):
+        assert x.matched_frame == y.matched_frame == z.matched_frame
+        assert np.array_equal(x.aspect_posterior, y.aspect_posterior)
+        assert np.array_equal(x.aspect_posterior, z.aspect_posterior)
+
+
+# ---------------------------------------------------------------------------- the filter
+
+
+def test_filter_posterior_proper_for_black_and_occluded(planted):
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=10)
+    loc = Localizer(hmap, "filter", rng=0)
+    inc = odometry_increments(poses)
+    rng = np.random.default_rng(0)
+    frames = [imgs[0], np.zeros(SHAPE), imgs[1], np.full(SHAPE, 0.7),
+              occlude(imgs[2], 0.99, rng, "noise")[0], np.zeros(SHAPE), imgs[3]]
+    for k, img in enumerate(frames):
+        e = loc.step(img, inc[min(k, 9)])
+        post = e.aspect_posterior
+        assert post.shape == (A,)
+        assert np.all(np.isfinite(post)) and np.all(post >= 0)
+        assert np.isclose(post.sum(), 1.0)
+        assert np.isfinite(e.heading) and np.all(np.isfinite(e.position))
+
+
+def test_filter_prediction_matches_slow_loop(planted):
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=30)
+    inc = odometry_increments(poses)
+    loc = Localizer(hmap, "filter", rng=0)
+    tr = loc._tracker
+    prev = None
+    for k in range(30):
+        od = None if k == 0 else inc[k]
+        if prev is not None:
+            # the particle-informed row, by a slow loop over the particles
+            a = tr.aspect
+            w = tr.pf.weights
+            near = tr.pf.nearest_frames
+            d = float(np.hypot(od[0], od[1]))
+            mem = tr.m.members_pos[a]
+            s = tr.path_s
+            row = np.zeros(A)
+            for i in range(w.size):
+                for target in (s[mem[near[i]]] + d, s[mem[near[i]]] - d):
+                    j = int(np.argmin(np.abs(s - target)))
+                    row[tr.path_aspect[j]] += 0.5 * w[i]
+            base = tr.transition_base(d)[a]
+        e = loc.step(imgs[k], od)
+        if prev is not None:
+            T = tr.transition_base(d).copy()
+            r = (1 - tr.mix) * row / row.sum() + tr.mix * base + tr.transition.floor
+            T[a] = r / r.sum()
+            assert np.allclose(tr.transition.matrix(d), T)
+            prior = np.zeros(A)
+            for i in range(A):          # p'_i = sum_j p_j T[j, i]
+                for j in range(A):
+                    prior[i] += prev[j] * T[j, i]
+            ll = tr.m.lik.log_likelihood(tr.last_errors)
+            post = prior * np.exp(ll - ll.max())
+            post /= post.sum()
+            if not e.kidnapped:
+                assert np.allclose(e.aspect_posterior, post, atol=1e-9)
+        prev = e.aspect_posterior
+
+
+def test_filter_kidnapping_flag_and_recovery(planted):
+    pl, hmap = planted
+    imgs, asp, _, poses = _queries(pl, n=60, seed=2)
+    # teleport: play the last third first, then the first two thirds
+    order = np.r_[np.arange(40, 60), np.arange(0, 40)]
+    imgs, asp, poses = imgs[order], asp[order], poses[order]
+    odo = poses.copy()
+    odo[20:, 0] -= odo[20, 0] - odo[19, 0]          # the odometry sees no jump
+    kid = np.zeros(60, bool)
+    kid[20] = True
+    ds = _dataset(imgs, poses)
+    ds.odometry = odo
+    est = Localizer(hmap, "filter", rng=0).run(ds)
+    rep = kidnap_report(hmap, est, poses, kid, window=10)
+    assert rep["all_recovered"], rep
+    assert rep["correct_aspect_rate_away"] >= 0.95
+    assert not any(e.kidnapped for e in est[:20])
+    # a run without teleports raises no flag
+    imgs2, _, _, poses2 = _queries(pl, n=60, seed=2)
+    est2 = Localizer(hmap, "filter", rng=0).run(_dataset(imgs2, poses2))
+    assert not any(e.kidnapped for e in est2)
+
+
+def test_filter_without_odometry_warns(planted):
+    pl, hmap = planted
+    imgs, asp, _, poses = _queries(pl, n=30)
+    loc = Localizer(hmap, "filter", rng=0)
+    est = loc.run(_dataset(imgs, poses, odometry=False))
+    assert loc.warning == NO_ODOMETRY_WARNING
+    assert np.mean(np.array([e.aspect for e in est]) == asp) >= 0.9
+    loc2 = Localizer(hmap, "filter", rng=0)
+    loc2.run(_dataset(imgs, poses))
+    assert loc2.warning is None
+
+
+# ---------------------------------------------------------------------------- output, errors
+
+
+def test_write_localize_csv(planted, tmp_path):
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=5)
+    for method in ("hierarchy", "filter"):
+        est = Localizer(hmap, method, rng=0).run(_dataset(imgs, poses))
+        out = write_localize_csv(tmp_path / f"{method}.csv", np.arange(5) + 100, est, method)
+        with open(out) as fh:
+            rows = list(csv.DictReader(fh))
+        cols = ["frame", "aspect", "matched_frame", "heading", "confidence"]
+        if method == "filter":
+            cols += ["aspect_posterior", "kidnapped"]
+        assert list(rows[0].keys()) == cols
+        assert [int(r["frame"]) for r in rows] == list(range(100, 105))
+        assert [int(r["matched_frame"]) for r in rows] == [e.matched_frame for e in est]
+        if method == "filter":
+            assert all(np.isclose(float(r["aspect_posterior"]), e.aspect_posterior[e.aspect],
+                                  atol=1e-6) for r, e in zip(rows, est, strict=True))
+            assert {r["kidnapped"] for r in rows} <= {"0", "1"}
+    with pytest.raises(HierlocError, match="frame rows"):
+        write_localize_csv(tmp_path / "x.csv", np.arange(3), est, "filter")
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_bad_input(planted):
+    pl, hmap = planted
+    with pytest.raises(HierlocError, match="unknown localization method"):
+        Localizer(hmap, "nearest")
+    loc = Localizer(hmap, "hierarchy", rng=0)
+    with pytest.raises(HierlocError, match="shape"):
+        loc.step(np.zeros((16, 32)))
+    with pytest.raises(HierlocError, match="NaN"):
+        loc.step(np.full(SHAPE, np.nan))
+    with pytest.raises(HierlocError, match="odometry"):
+        loc.step(np.zeros(SHAPE), odometry=(1.0, 2.0))
+    imgs, _, _, poses = _queries(pl, n=3)
+    ds = _dataset(imgs, poses)
+    for occ in (-0.1, 1.0, 1.5, "a"):
+        with pytest.raises(HierlocError, match="occlusion"):
+            loc.run(ds, occlusion=occ)
+    with pytest.raises(HierlocError, match="fill"):
+        loc.run(ds, occlusion=0.2, fill="zeros")
+    with pytest.raises(HierlocError, match="limit"):
+        loc.run(ds, limit=0)
+    with pytest.raises(HierlocError, match="LocalizeParams"):
+        LocalizeParams(compass_dim=0)
+    with pytest.raises(HierlocError):
+        LocalizeParams(outlier=1.0)
+    no_cal = HierarchicalMap(**{**hmap.__dict__, "aspect_errors": None})
+    with pytest.raises(HierlocError, match="aspect_errors"):
+        Localizer(no_cal, "filter")
+    Localizer(no_cal, "hierarchy").step(imgs[0])   # the per-frame methods do not need it
