@@ -218,6 +218,26 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_localize(args) -> int:
+    from hierloc.localize.io import format_summary, localize_dataset
+
+    res = localize_dataset(args.model, args.dataset, args.method, split=args.split,
+                           occlusion=args.occlusion, fill=args.occlusion_fill, seed=args.seed,
+                           limit=args.limit, output=args.output, progress=sys.stderr.isatty())
+    print(format_summary(res, args.method))
+    return 0
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1), got {v}")
+    return v
+
+
 def cmd_check_loops(args) -> int:
     import importlib.util
     import json
@@ -352,6 +372,22 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("model", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="folder for the PNGs")
     c.set_defaults(func=cmd_plot)
+
+    c = sub.add_parser("localize", help="localize every frame of a dataset in a map")
+    c.add_argument("model", type=Path)
+    c.add_argument("dataset", type=Path)
+    c.add_argument("--split", choices=("train", "test"), default="test")
+    c.add_argument("--method", choices=("global", "global-robust", "hierarchy", "filter"),
+                   default="hierarchy")
+    c.add_argument("--occlusion", type=_fraction, default=0.0,
+                   help="cover this fraction of each image with random rectangles")
+    c.add_argument("--occlusion-fill", choices=("const", "noise"), default="const",
+                   help="one random grey level per rectangle (default) or random pixels")
+    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--limit", type=_pos_int("--limit"), default=None,
+                   help="stop after N frames")
+    c.add_argument("-o", "--output", type=Path, required=True, help="OUT.csv to write")
+    c.set_defaults(func=cmd_localize)
 
     c = sub.add_parser("check-loops", help="check the map's loop closures in a gtsam pose graph")
     c.add_argument("model", type=Path)
