@@ -150,22 +150,30 @@ class HierarchicalMap:
         return out
 
     def local_path(self, aspect_id: int, i: int, j: int) -> list[int]:
-        """Local path planning inside an aspect: frames (rows) from frame ``i`` to ``j``
-        over the aspect's bottom-level graph (consecutive and merged nodes)."""
+        """Local path planning inside an aspect: frames (rows) from frame ``i`` to ``j``.
+
+        The graph holds the bottom level's edges (consecutive members), its merged pairs
+        and its loop-closing pairs; passes of the aspect that none of these join are
+        bridged where the bottom-level layout puts them closest (the layout is the map's
+        claim of where its nodes lie).  Edge cost is the layout distance.
+        """
         asp = self.aspect(aspect_id)
         bl = self.bottom[int(aspect_id)]
         idx = {int(f): k for k, f in enumerate(asp.members)}
         if int(i) not in idx or int(j) not in idx:
             raise HierlocError(f"frames {i} and {j} must both belong to aspect {aspect_id}")
-        adj: dict[int, list[tuple[int, float]]] = {k: [] for k in range(asp.members.size)}
-        pairs = [bl.edges, bl.merged]
-        for arr in pairs:
-            for u, v in np.asarray(arr, dtype=int).reshape(-1, 2):
-                w = float(np.linalg.norm(bl.positions[u] - bl.positions[v]))
-                adj[u].append((v, w))
-                adj[v].append((u, w))
+        k = asp.members.size
+        pos = bl.positions
+        links = np.concatenate([np.asarray(a, dtype=int).reshape(-1, 2)
+                                for a in (bl.edges, bl.merged, bl.loop_pairs)], axis=0)
+        links = np.concatenate([links, _bridges(k, links, pos)], axis=0)
+        adj: dict[int, list[tuple[int, float]]] = {u: [] for u in range(k)}
+        for u, v in links:
+            w = float(np.linalg.norm(pos[u] - pos[v]))
+            adj[int(u)].append((int(v), w))
+            adj[int(v)].append((int(u), w))
         path = _dijkstra(adj, idx[int(i)], idx[int(j)], what=f"frame {i} to frame {j}")
-        return [int(asp.members[k]) for k in path]
+        return [int(asp.members[u]) for u in path]
 
     # ------------------------------------------------------------------ summary
     def to_info(self) -> dict:
@@ -298,6 +306,37 @@ class HierarchicalMap:
 
 def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _components(n: int, links: np.ndarray) -> np.ndarray:
+    parent = np.arange(n)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for u, v in links:
+        ru, rv = find(int(u)), find(int(v))
+        if ru != rv:
+            parent[ru] = rv
+    return np.array([find(a) for a in range(n)])
+
+
+def _bridges(n: int, links: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Links joining the connected components of ``links`` into one: repeatedly the
+    closest pair of nodes (in ``pos``) between the component of node 0 and the rest."""
+    out = []
+    comp = _components(n, links)
+    while np.unique(comp).size > 1:
+        inside = comp == comp[0]
+        a, b = np.flatnonzero(inside), np.flatnonzero(~inside)
+        d = np.linalg.norm(pos[a][:, None] - pos[b][None], axis=-1)
+        u, v = np.unravel_index(int(np.argmin(d)), d.shape)
+        out.append((int(a[u]), int(b[v])))
+        comp[comp == comp[b[v]]] = comp[0]
+    return np.array(out, dtype=int).reshape(-1, 2)
 
 
 def _dijkstra(adj: dict[int, list[tuple[int, float]]], s: int, t: int, what: str) -> list[int]:

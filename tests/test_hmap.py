@@ -74,6 +74,15 @@ def test_planner_api():
         m.route(0, 9)
 
 
+def test_local_path_bridges_passes_the_layout_puts_together():
+    m = planted_map()
+    # aspect 1: two passes (frames 104 | 105, 106) that no edge, merge or loop pair joins;
+    # the layout puts 104 next to 106, so the path goes 104 -> 106 -> 105
+    m.bottom[1].edges = np.array([[1, 2]])
+    m.bottom[1].positions = np.array([[2.0, 0.1], [0.0, 0.0], [2.0, 0.0]])
+    assert m.local_path(1, 104, 105) == [104, 106, 105]
+
+
 def test_load_errors(tmp_path):
     m = planted_map()
     p = m.save(tmp_path / "m.hmap")
