@@ -56,7 +56,7 @@ def _map_and_data(map_path, data_path, quick):
 def run(quick: bool = False, map_path=None, data_path=None) -> dict:
     from hierloc.localize import Localizer
     from hierloc.localize.align import QueryAligner
-    from hierloc.localize.projection import robust_project
+    from hierloc.subspace.robust_fast import robust_project
 
     hmap, ds = _map_and_data(map_path, data_path, quick)
     n = 60 if quick else min(len(ds), 250)

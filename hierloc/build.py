@@ -30,7 +30,8 @@ from hierloc.aspects import AspectParams, build_aspects
 from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.subspace import fit_eigenspace
-from hierloc.subspace.robust import EigenspaceStack, RobustParams
+from hierloc.subspace.robust import EigenspaceStack
+from hierloc.subspace.robust_fast import ProjectionParams, inlier_errors, robust_project
 from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout
 from hierloc.topology import hierarchical_layout as _hier_layout
 
@@ -45,7 +46,7 @@ class BuildParams:
     aspects: AspectParams = field(default_factory=AspectParams)
     force: ForceParams = field(default_factory=ForceParams)
     loop: LoopParams = field(default_factory=LoopParams)
-    robust: RobustParams = field(default_factory=RobustParams)
+    projection: ProjectionParams = field(default_factory=ProjectionParams)
     max_gap: int = 3
     flat: bool = False
     flat_time_limit: float = 60.0
@@ -82,13 +83,16 @@ def motion_headings(headings: np.ndarray, odometry: np.ndarray | None) -> np.nda
     return wrap_angle(h[:-1] + np.where(moved, rel, 0.0))
 
 
-def aspect_errors(X: np.ndarray, spaces, params: RobustParams, rng) -> np.ndarray:
+def aspect_errors(X: np.ndarray, spaces, params: ProjectionParams, rng) -> np.ndarray:
     """Robust reconstruction error (mean squared residual over inliers) of every image
-    (rows of ``X`` (n, D)) in every aspect eigenspace: (n, A)."""
+    (rows of ``X`` (n, D)) in every aspect eigenspace: (n, A).  Computed with the same
+    robust projection the localizer applies to queries, so that the Bayesian layer is
+    calibrated on the error it will see."""
     stack = EigenspaceStack.from_eigenspaces(spaces)
     out = np.empty((X.shape[0], len(spaces)))
     for i in range(X.shape[0]):
-        out[i] = stack.robust(X[i], rng, params).errors
+        res = robust_project(X[i], stack, rng, params)
+        out[i] = inlier_errors(res.residual, res.thetas)
     return out
 
 
@@ -185,7 +189,7 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     done("layout", t0)
 
     t0 = stage("calibration")
-    errors = aspect_errors(X, asp.eigenspaces, params.robust, r_calib)
+    errors = aspect_errors(X, asp.eigenspaces, params.projection, r_calib)
     done("calibration", t0)
     bar.close()
     timings["total"] = time.perf_counter() - t_all

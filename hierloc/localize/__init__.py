@@ -32,7 +32,7 @@ from hierloc.localize.localizer import (
     odometry_increments,
 )
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
-from hierloc.localize.projection import ProjectionParams, robust_project, truncated_errors
+from hierloc.subspace.robust_fast import ProjectionParams, robust_project, truncated_errors
 
 __all__ = [
     "FILLS",

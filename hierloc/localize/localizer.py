@@ -40,8 +40,8 @@ from hierloc._util import HierlocError, as_generator
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
 from hierloc.localize.align import QueryAligner
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
-from hierloc.localize.projection import robust_project, truncated_errors
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
+from hierloc.subspace.robust_fast import robust_project, truncated_errors
 
 __all__ = ["Estimate", "Localizer", "odometry_increments", "check_method", "check_occlusion",
            "check_fill"]

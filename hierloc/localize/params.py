@@ -12,7 +12,7 @@ import numpy as np
 
 from hierloc._util import HierlocError
 from hierloc.bayes import KidnapParams, MotionNoise
-from hierloc.localize.projection import ProjectionParams
+from hierloc.subspace.robust_fast import ProjectionParams
 
 __all__ = ["METHODS", "FILLS", "LocalizeParams"]
 
@@ -38,7 +38,7 @@ class LocalizeParams:
     gate_release : frames after a kidnap flag during which the gate is open (default 5).
 
     Robust coefficients:
-    projection : :class:`~hierloc.localize.projection.ProjectionParams` of the robust
+    projection : :class:`~hierloc.subspace.robust_fast.ProjectionParams` of the robust
         projections into the aspects' eigenspaces (``hierarchy``, ``filter``) and into the
         global eigenspace (``global-robust``).
 

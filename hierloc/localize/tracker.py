@@ -59,7 +59,7 @@ from hierloc.bayes import (
     TransitionModel,
 )
 from hierloc.localize.params import LocalizeParams
-from hierloc.localize.projection import inlier_errors
+from hierloc.subspace.robust_fast import inlier_errors
 
 __all__ = ["Tracker", "aspect_extents", "layout_scales", "NO_ODOMETRY_WARNING"]
 

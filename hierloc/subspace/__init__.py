@@ -10,6 +10,8 @@
 * :mod:`.filtered` filtered eigenspaces for illumination (Jogan et al. 2002; seed 001
   Sect. 3.2)
 * :mod:`.spinning` eigenspace of spinning images (Jogan & Leonardis; seed 001 Sect. 3.1)
+* :mod:`.robust_fast` the same hypothesize-and-select robust coefficients with settings for a
+  query stream (fewer, smaller hypotheses), used by localization and its calibration
 """
 
 from hierloc.subspace.eigenspace import (
@@ -39,6 +41,13 @@ from hierloc.subspace.robust import (
     robust_coefficients,
     robust_coefficients_multi,
 )
+from hierloc.subspace.robust_fast import (
+    ProjectionParams,
+    ProjectionResult,
+    inlier_errors,
+    robust_project,
+    truncated_errors,
+)
 from hierloc.subspace.spinning import SpinningEigenspace
 
 __all__ = [
@@ -46,6 +55,8 @@ __all__ = [
     "EigenspaceStack",
     "FilterBank",
     "IncrementalEigenspace",
+    "ProjectionParams",
+    "ProjectionResult",
     "RobustMultiResult",
     "RobustParams",
     "RobustResult",
@@ -58,6 +69,7 @@ __all__ = [
     "filtered_coefficients",
     "fit_eigenspace",
     "fix_signs",
+    "inlier_errors",
     "mdl_description_length",
     "pad_bases",
     "project",
@@ -65,4 +77,6 @@ __all__ = [
     "robust_coefficients",
     "robust_coefficients_multi",
     "robust_em_pca",
+    "robust_project",
+    "truncated_errors",
 ]

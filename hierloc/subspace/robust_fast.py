@@ -1,4 +1,4 @@
-"""Fast robust projection of one query into many eigenspaces at once (localization time).
+"""Fast robust projection of one image into many eigenspaces at once (query stream).
 
 Seed 000, Section 3.2 localizes a momentary view ``y`` by robust projections ``w^{U_i}(y)`` into
 the eigenspaces of all visual aspects (the hypothesize-and-select method of Leonardis &
