@@ -289,20 +289,6 @@ def cmd_check_loops(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
-    from hierloc.data import read_dataset
-    from hierloc.sim import simulate
-
-    out = Path(args.output)
-    ds_dir = out / "office"
-    print(f"simulating the office world into {ds_dir} ...", flush=True)
-    simulate("office", seed=args.seed).write(ds_dir)
-    ds = read_dataset(ds_dir)
-    print(summarize_dataset(ds))
-    print(f"demo output in {out.resolve()}")
-    return 0
-
-
 # ---------------------------------------------------------------------------- parser
 
 
@@ -400,18 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for report.json and the figure")
     c.set_defaults(func=cmd_check_loops)
 
-    try:
-        from hierloc.evaluate.cli import register
-    except ModuleNotFoundError as exc:   # the evaluation commands are optional
-        if exc.name not in ("hierloc.evaluate", "hierloc.evaluate.cli"):
-            raise
-    else:
-        register(sub)
+    from hierloc.evaluate.cli import register
 
-    c = sub.add_parser("demo", help="the main job: simulate, build, evaluate, report")
-    c.add_argument("-o", "--output", type=Path, default=Path("demo-out"))
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
-    c.set_defaults(func=cmd_demo)
+    register(sub)          # evaluate (occlusion, kidnapped, layout, homing) and demo
+
     return p
 
 

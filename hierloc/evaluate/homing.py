@@ -1,0 +1,500 @@
+"""Closed-loop point-to-point navigation in the simulator (seed 001 Sec. 4, Fig. 5).
+
+Seed 001 Sec. 4: the robot, placed at an arbitrary position, is sent to a goal given by a
+previously acquired panorama; it "estimates his momentary position and orientation, then ...
+the goal's position and determines the vector which points in its directions.  He then moves
+for 70cm in the direction of the goal and again performs localization", in static and in
+dynamic conditions (occlusions, illumination change), with the robust features off and on.
+
+Here, per world: simulate its training run, build the hierarchical map, choose start-goal
+pairs (goal = a training frame, its panorama the goal image; start = a pose near the training
+path at least ``min_separation`` m away, facing anywhere) and loop:
+
+1. render the panorama at the robot's true pose (:func:`hierloc.sim.render_panorama`, sensor
+   noise); in the ``harsh`` condition cover ``occlusion`` of it with random rectangles and
+   change its illumination (:func:`hierloc.sim.occlude`, :func:`hierloc.sim.illuminate`);
+2. localize: :meth:`hierloc.localize.Localizer.step` with the (noisy) odometry increment of
+   the last move; ``plain`` = global eigenspace, plain projection, plain compass; ``robust`` =
+   the filter (robust projections into the aspects, robust compass, odometry);
+3. the direction to the goal, from the map only: global route selection over the top level
+   (:meth:`~hierloc.hmap.HierarchicalMap.route`), then the shortest path through the route's
+   aspects over their bottom-level graphs (the graph of
+   :meth:`~hierloc.hmap.HierarchicalMap.local_path`: consecutive and merged nodes, plus the
+   loop candidates) joined by the training sequence between aspects; each hop's displacement
+   is the training odometry step between its two frames rotated into the map frame by the
+   compass heading (merged nodes: none); the homing vector points at the frame ``step``
+   metres ahead on that path (or at the goal when it is nearer), relative to the estimated
+   heading.  Where an aspect's bottom-level graph falls apart into visits that loop closing
+   did not merge, each visit is linked to its nearest visit in appearance (steps whose plan
+   used such a link are counted as ``fallbacks``);
+4. turn and move ``step`` (0.7) m, or the estimated remaining distance when it is shorter
+   (true motion with noise, stopped short of walls); odometry reports it with noise;
+
+until the robot is localized at the goal frame or estimates it within ``arrive`` m of it, or
+``max_steps`` moves.  Reported: the final true distance to the goal per run; the path drawn
+like Fig. 5 (true stop points numbered, the matched training positions with the same numbers).
+Ground truth is used only to render, to score and to draw.
+"""
+
+from __future__ import annotations
+
+import heapq
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hierloc._util import HierlocError
+from hierloc.evaluate.common import jsonable, rng_of
+from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
+
+__all__ = ["HomingParams", "run_homing", "homing_task", "frame_path", "homing_vector",
+           "plot_homing", "write_homing_figures"]
+
+CONDITIONS = ("clean", "harsh")
+MODES = ("plain", "robust")
+
+
+@dataclass(frozen=True)
+class HomingParams:
+    """Parameters of the homing runs (module docstring).
+
+    seed : simulation, build, pairs and noise (default 0).  pairs : start-goal pairs per
+    condition (3).  step : move length, m (0.7, seed 001).  max_steps : moves at most (40).
+    success_radius : a run succeeds within this final distance, m (0.3).
+    arrive : stop when the estimated remaining distance is below this, m (0.15).
+    min_separation, max_separation : true start-goal distance, m (3, 8).
+    occlusion : occluded fraction in the harsh condition (0.3).
+    gain, gradient, shadows : the harsh condition's illumination change
+        (:func:`hierloc.sim.illuminate`; (0.85, 0.95), 0.1, 1).
+    turn_noise, dist_noise : true motion noise, rad and fraction (0.03, 0.03).
+    odo_noise : odometry noise on the reported increments (fraction / rad, 0.02).
+    robust_method : localization with the robust features on (``filter``).
+    n_test : test frames simulated (only the training run is used; 2).
+    """
+
+    seed: int = 0
+    pairs: int = 3
+    step: float = 0.7
+    max_steps: int = 40
+    success_radius: float = 0.3
+    arrive: float = 0.15
+    min_separation: float = 3.0
+    max_separation: float = 8.0
+    occlusion: float = 0.3
+    gain: tuple = (0.85, 0.95)
+    gradient: float = 0.1
+    shadows: int = 1
+    turn_noise: float = 0.03
+    dist_noise: float = 0.03
+    odo_noise: float = 0.02
+    robust_method: str = "filter"
+    conditions: tuple = field(default=CONDITIONS)
+    modes: tuple = field(default=MODES)
+
+    def __post_init__(self):
+        for name, lo in (("seed", 0), ("pairs", 1), ("max_steps", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise HierlocError(f"--{name.replace('_', '-')}: expected an integer >= {lo}, "
+                                   f"got {v!r}")
+        for name in ("step", "success_radius", "arrive", "min_separation", "max_separation"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise HierlocError(f"{name} must be > 0, got {v!r}")
+        if self.max_separation <= self.min_separation:
+            raise HierlocError("max_separation must exceed min_separation")
+        if not 0 <= self.occlusion < 1:
+            raise HierlocError(f"occlusion must be in [0, 1), got {self.occlusion!r}")
+        for c in self.conditions:
+            if c not in CONDITIONS:
+                raise HierlocError(f"unknown condition {c!r}; expected {CONDITIONS}")
+        for m in self.modes:
+            if m not in MODES:
+                raise HierlocError(f"unknown mode {m!r}; expected {MODES}")
+
+
+# ---------------------------------------------------------------------------- planning
+
+
+def _find(parent: list, x: int) -> int:
+    """Union-find root with path halving."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+class _FrameGraph:
+    """The map's planning graph at frame level, in metres (module docstring, step 3).
+
+    Nodes: training frames (positions in ``hmap.frames``).  Edges: every aspect's bottom-level
+    edges (the graph of ``HierarchicalMap.local_path``) and its merged and loop-candidate pairs,
+    the training sequence through transitional frames between aspects, and, where an aspect's
+    bottom-level graph falls apart into separate visits, one appearance link per visit to its
+    nearest other visit (the pair of members with the closest coefficients).  Merged,
+    loop-candidate and appearance links join two views of one place: no displacement.
+    """
+
+    def __init__(self, hmap):
+        self.hmap = hmap
+        n = int(hmap.frames.size)
+        self.n = n
+        od = np.asarray(hmap.odometry, float)
+        h = np.asarray(hmap.headings, float)
+        rows = hmap.frames
+        pos_of_row = {int(r): p for p, r in enumerate(rows)}
+        self.adj: dict[int, list] = {k: [] for k in range(n)}
+        self.zero: set = set()
+        self.appearance: set = set()
+
+        def disp(p, q):
+            d = od[q, :2] - od[p, :2]
+            r = h[p] - od[p, 2]
+            c, s = np.cos(r), np.sin(r)
+            return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+
+        self.disp = disp
+
+        def add(p, q, zero=False):
+            p, q = int(p), int(q)
+            if p == q:
+                return
+            w = 1e-6 if zero else float(np.hypot(*disp(p, q))) + 1e-6
+            self.adj[p].append((q, w))
+            self.adj[q].append((p, w))
+            if zero:
+                self.zero.add((min(p, q), max(p, q)))
+
+        aof = np.asarray(hmap.aspect_of_frame)
+        self.aof = aof
+        for asp, bl in zip(hmap.aspects, hmap.bottom, strict=True):
+            mem = np.array([pos_of_row[int(r)] for r in asp.members], dtype=np.int64)
+            k = mem.size
+            parent = list(range(k))
+            for arr, zero in ((bl.edges, False), (bl.merged, True), (bl.loop_pairs, True)):
+                for u, v in np.asarray(arr, dtype=np.int64).reshape(-1, 2):
+                    add(mem[u], mem[v], zero)
+                    parent[_find(parent, int(u))] = _find(parent, int(v))
+            comp = np.array([_find(parent, i) for i in range(k)])
+            labels = np.unique(comp)
+            if labels.size > 1:
+                C = np.asarray(asp.coeffs, float)
+                for lab in labels:
+                    inside, outside = np.flatnonzero(comp == lab), np.flatnonzero(comp != lab)
+                    d = np.linalg.norm(C[inside][:, None] - C[outside][None], axis=2)
+                    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+                    p, q = int(mem[inside[i]]), int(mem[outside[j]])
+                    add(p, q, zero=True)
+                    self.appearance.add((min(p, q), max(p, q)))
+        nt = np.flatnonzero(aof >= 0)
+        for p, q in zip(nt[:-1], nt[1:], strict=True):
+            if aof[p] != aof[q] or q - p > 1:
+                for k in range(int(p), int(q)):
+                    add(k, k + 1)
+
+    def path(self, s: int, g: int, allowed=None) -> list[int] | None:
+        dist, prev, heap = {s: 0.0}, {}, [(0.0, s)]
+        while heap:
+            d, u = heapq.heappop(heap)
+            if u == g:
+                break
+            if d > dist.get(u, np.inf):
+                continue
+            for v, w in self.adj[u]:
+                if allowed is not None and not allowed[v]:
+                    continue
+                if d + w < dist.get(v, np.inf):
+                    dist[v], prev[v] = d + w, u
+                    heapq.heappush(heap, (d + w, v))
+        if g not in dist:
+            return None
+        out = [g]
+        while out[-1] != s:
+            out.append(prev[out[-1]])
+        return out[::-1]
+
+    def hops(self, path: list[int]) -> np.ndarray:
+        out = np.zeros((max(len(path) - 1, 0), 2))
+        for k, (p, q) in enumerate(zip(path[:-1], path[1:], strict=True)):
+            if (min(p, q), max(p, q)) not in self.zero:
+                out[k] = self.disp(p, q)
+        return out
+
+
+_GRAPHS: dict = {}
+
+
+def _graph(hmap) -> _FrameGraph:
+    key = id(hmap)
+    if key not in _GRAPHS or _GRAPHS[key].hmap is not hmap:
+        _GRAPHS.clear()
+        _GRAPHS[key] = _FrameGraph(hmap)
+    return _GRAPHS[key]
+
+
+def frame_path(hmap, start_pos: int, goal_pos: int) -> tuple[list[int], bool]:
+    """Positions (into ``hmap.frames``) from ``start_pos`` to ``goal_pos``: global route
+    selection over the top level (``HierarchicalMap.route``), then the shortest path in metres
+    through the route's aspects on the frame graph (:class:`_FrameGraph`).  Returns (path,
+    used_appearance_links)."""
+    G = _graph(hmap)
+    aof = G.aof
+    s, g = int(start_pos), int(goal_pos)
+    allowed = None
+    if aof[s] >= 0 and aof[g] >= 0:
+        try:
+            route = set(hmap.route(int(aof[s]), int(aof[g])))
+            allowed = (aof < 0) | np.isin(aof, list(route))
+        except HierlocError:
+            allowed = None
+    path = G.path(s, g, allowed)
+    if path is None:
+        path = G.path(s, g, None)
+    if path is None:
+        raise HierlocError(f"no path from training frame {hmap.frames[s]} to "
+                           f"{hmap.frames[g]} in the map")
+    used = any((min(p, q), max(p, q)) in G.appearance for p, q in zip(path[:-1], path[1:],
+                                                                       strict=True))
+    return path, used
+
+
+def homing_vector(hmap, start_pos: int, goal_pos: int, step: float) -> dict:
+    """Direction (map frame, rad), move length (m) and estimated remaining distance (m) from
+    the matched frame toward the goal frame."""
+    path, fb = frame_path(hmap, start_pos, goal_pos)
+    hops = _graph(hmap).hops(path)
+    if hops.shape[0] == 0:
+        return {"direction": 0.0, "move": 0.0, "remaining": 0.0, "path": path,
+                "fallback": fb}
+    cum = np.cumsum(hops, axis=0)
+    length = np.cumsum(np.hypot(*hops.T))
+    remaining = float(np.hypot(*cum[-1]))
+    k = int(np.searchsorted(length, step))
+    if k >= len(length):
+        vec, move = cum[-1], remaining
+    else:
+        vec, move = cum[k], step
+    return {"direction": float(np.arctan2(vec[1], vec[0])), "move": float(min(move, step)),
+            "remaining": remaining, "path": path, "fallback": fb}
+
+
+# ---------------------------------------------------------------------------- one run
+
+
+def _wrap(a):
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def _move(world, pose, turn, dist, rng, p: HomingParams):
+    """True motion: turn, then ``dist`` m ahead (noisy), stopped 0.15 m short of walls."""
+    th = pose[2] + turn + rng.normal(0, p.turn_noise)
+    d = max(0.0, dist * (1 + rng.normal(0, p.dist_noise)))
+    n = max(1, int(np.ceil(d / 0.05)))
+    ts = np.linspace(0, d, n + 1)[1:]
+    pts = pose[:2][None] + ts[:, None] * np.array([np.cos(th), np.sin(th)])[None]
+    ok = world.clearance(pts) >= 0.15
+    bad = np.flatnonzero(~ok)
+    reach = d if bad.size == 0 else (0.0 if bad[0] == 0 else float(ts[bad[0] - 1]))
+    new = np.array([pose[0] + reach * np.cos(th), pose[1] + reach * np.sin(th), _wrap(th)])
+    true_turn = _wrap(th - pose[2])
+    return new, reach, true_turn
+
+
+def homing_task(task: dict) -> dict:
+    """One closed-loop run: condition, mode, pair (a picklable task)."""
+    from hierloc.localize import LocalizeParams, Localizer
+    from hierloc.sim import get_world, illuminate, occlude, render_panorama
+
+    p = HomingParams(**task["params"])
+    hmap = task["map"]
+    world = get_world(task["world"])
+    ci, mi, k = CONDITIONS.index(task["condition"]), MODES.index(task["mode"]), task["pair"]
+    rng = rng_of(task_seed(p.seed, 6, ci, mi, k))
+    r_render, r_perturb, r_motion, r_odo, r_loc = rng.spawn(5)
+    if task["mode"] == "plain":
+        loc = Localizer(hmap, "global", rng=r_loc, params=LocalizeParams(align_robust=False))
+    else:
+        loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams())
+    pose = np.asarray(task["start"], float)
+    goal_pos = int(task["goal_pos"])
+    goal_xy = np.asarray(hmap.truth, float)[goal_pos, :2]
+    truth = np.asarray(hmap.truth, float)
+    pos_of_row = {int(r): q for q, r in enumerate(hmap.frames)}
+    inc = None
+    stops, est_xy, matched, fallbacks = [], [], [], 0
+    arrived = False
+    for step in range(p.max_steps + 1):
+        img = render_panorama(world, *pose, size=tuple(hmap.image_shape), rng=r_render)
+        if task["condition"] == "harsh":
+            img = occlude(img, p.occlusion, r_perturb, "const")[0]
+            img = illuminate(img, r_perturb, gain=p.gain, gradient=p.gradient,
+                             shadows=p.shadows)
+        est = loc.step(img, inc)
+        mpos = pos_of_row[int(est.matched_frame)]
+        stops.append(pose.tolist())
+        est_xy.append(truth[mpos, :2].tolist())
+        matched.append(int(est.matched_frame))
+        if mpos == goal_pos:
+            arrived = True
+            break
+        hv = homing_vector(hmap, mpos, goal_pos, p.step)
+        fallbacks += int(hv["fallback"])
+        if hv["remaining"] < p.arrive:
+            arrived = True
+            break
+        if step == p.max_steps:
+            break
+        turn = _wrap(hv["direction"] - est.heading)
+        pose_new, reach, true_turn = _move(world, pose, turn, hv["move"], r_motion, p)
+        d_meas = reach * (1 + r_odo.normal(0, p.odo_noise))
+        t_meas = true_turn + r_odo.normal(0, p.odo_noise)
+        inc = (d_meas * np.cos(t_meas), d_meas * np.sin(t_meas), t_meas)
+        pose = pose_new
+    final = float(np.hypot(*(pose[:2] - goal_xy)))
+    return {"condition": task["condition"], "mode": task["mode"], "pair": k,
+            "start": list(map(float, task["start"])), "goal_frame": int(hmap.frames[goal_pos]),
+            "goal_xy": goal_xy.tolist(), "steps": len(stops) - 1, "arrived": arrived,
+            "final_distance": final, "success": bool(final <= p.success_radius),
+            "stops": stops, "estimated": est_xy, "matched": matched, "fallbacks": fallbacks}
+
+
+# ---------------------------------------------------------------------------- the runs
+
+
+def _pairs(hmap, world, p: HomingParams) -> list[dict]:
+    rng = rng_of(task_seed(p.seed, 5))
+    truth = np.asarray(hmap.truth, float)
+    aof = np.asarray(hmap.aspect_of_frame)
+    sizes = np.bincount(aof[aof >= 0], minlength=hmap.n_aspects)
+    goals = np.flatnonzero((aof >= 0) & (sizes[np.maximum(aof, 0)] >= 5))
+    out = []
+    for _ in range(200 * p.pairs):
+        if len(out) == p.pairs:
+            break
+        g = int(rng.choice(goals))
+        d = np.hypot(*(truth[:, :2] - truth[g, :2]).T)
+        cand = np.flatnonzero((d >= p.min_separation) & (d <= p.max_separation))
+        if cand.size == 0:
+            continue
+        s = int(rng.choice(cand))
+        nb = truth[min(s + 1, len(truth) - 1), :2] - truth[max(s - 1, 0), :2]
+        normal = np.array([-nb[1], nb[0]]) / max(np.hypot(*nb), 1e-9)
+        xy = truth[s, :2] + rng.uniform(-0.25, 0.25) * normal
+        if world.clearance(xy[None])[0] < 0.3:
+            xy = truth[s, :2]
+        out.append({"start": [float(xy[0]), float(xy[1]), float(rng.uniform(-np.pi, np.pi))],
+                    "goal_pos": g})
+    if len(out) < p.pairs:
+        raise HierlocError(f"could not find {p.pairs} start-goal pairs {p.min_separation}-"
+                           f"{p.max_separation} m apart on the training path")
+    return out
+
+
+def run_homing(world: str, params: HomingParams | None = None,
+               executor: Executor | None = None, progress=None, hmap=None) -> dict:
+    """Simulate, build (unless ``hmap`` is given: a map of the world's training run), and run
+    every (condition, mode, pair); returns the report document."""
+    from hierloc.build import build_map
+    from hierloc.data import read_dataset
+    from hierloc.sim import get_world, simulate, world_names
+
+    params = HomingParams() if params is None else params
+    if world not in world_names():
+        raise HierlocError(f"unknown world {world!r}; known worlds: {', '.join(world_names())}")
+    say = progress or (lambda s: None)
+    w = get_world(world)
+    if hmap is None:
+        say(f"homing: simulating the {world} training run and building its map ...")
+        run = simulate(world, seed=params.seed, n_test=2)
+        with tempfile.TemporaryDirectory(prefix="hierloc-homing-") as tmp:
+            run.select("train").write(Path(tmp) / world)
+            ds = read_dataset(Path(tmp) / world)
+            hmap = build_map(ds, seed=params.seed, progress=False)
+    if hmap.truth is None or hmap.odometry is None:
+        raise HierlocError("homing needs a map with ground truth and odometry")
+    pairs = _pairs(hmap, w, params)
+    pd = asdict(params)
+    tasks = [{"params": pd, "map": hmap, "world": world, "condition": c, "mode": m, "pair": k,
+              **pr} for c in params.conditions for m in params.modes
+             for k, pr in enumerate(pairs)]
+    ex = executor if executor is not None else LocalExecutor(1)
+    say(f"homing: {len(tasks)} runs ({len(params.conditions)} conditions x "
+        f"{len(params.modes)} modes x {params.pairs} pairs) on {ex.describe()}")
+    runs = ex.map(homing_task, tasks)
+    summary = {}
+    for c in params.conditions:
+        for m in params.modes:
+            rs = [r for r in runs if r["condition"] == c and r["mode"] == m]
+            fd = [r["final_distance"] for r in rs]
+            summary[f"{c}/{m}"] = {"runs": len(rs), "median_final_distance": float(np.median(fd)),
+                                   "mean_final_distance": float(np.mean(fd)),
+                                   "success_rate": float(np.mean([r["success"] for r in rs])),
+                                   "mean_steps": float(np.mean([r["steps"] for r in rs]))}
+    return jsonable({"kind": "homing", "reproduces": "seed 001 Sec. 4, Fig. 5",
+                     "world": world, "params": pd, "n_training_frames": int(hmap.frames.size),
+                     "n_aspects": int(hmap.n_aspects),
+                     "training_xy": np.asarray(hmap.truth)[:, :2].round(4).tolist(),
+                     "walls": [[list(x.start), list(x.end)] for x in w.walls],
+                     "summary": summary, "runs": runs})
+
+
+# ---------------------------------------------------------------------------- figures
+
+
+def plot_homing(rep: dict, pair: int = 0):
+    """Fig. 5: one panel per (condition, mode) for one start-goal pair: training positions
+    (empty squares), true stop points (numbered circles), the matched training positions
+    (filled squares, same numbers), start and goal."""
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in rep["runs"] if r["pair"] == pair]
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.4), squeeze=False)
+    tr = np.asarray(rep["training_xy"], float)
+    for ax, r in zip(axes[0], runs, strict=True):
+        for a, b in rep["walls"]:
+            ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="0.3", lw=1.2)
+        ax.plot(tr[:, 0], tr[:, 1], "s", mfc="none", mec="0.7", ms=2.5, lw=0)
+        st = np.asarray(r["stops"], float)
+        es = np.asarray(r["estimated"], float)
+        ax.plot(st[:, 0], st[:, 1], "-o", color="tab:blue", ms=4, lw=1, label="true path")
+        ax.plot(es[:, 0], es[:, 1], "s", color="tab:orange", ms=4, lw=0,
+                label="estimated (matched)")
+        for i in range(len(st)):
+            ax.annotate(str(i), st[i, :2], fontsize=6, color="tab:blue",
+                        xytext=(2, 2), textcoords="offset points")
+            ax.annotate(str(i), es[i], fontsize=6, color="tab:orange",
+                        xytext=(2, -7), textcoords="offset points")
+        g = r["goal_xy"]
+        ax.plot([g[0]], [g[1]], "*", color="tab:red", ms=12, label="goal")
+        ax.set_title(f"{r['condition']} / {r['mode']}: {r['steps']} moves, final "
+                     f"{r['final_distance']:.2f} m", fontsize=9)
+        ax.set_aspect("equal")
+        lo = np.minimum(st[:, :2].min(0), np.asarray(g)) - 1.0
+        hi = np.maximum(st[:, :2].max(0), np.asarray(g)) + 1.0
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Homing in {rep['world']} (seed 001 Fig. 5), start-goal pair {pair}: "
+                 "numbers pair each stop with its estimate", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def write_homing_figures(rep: dict, out_dir) -> dict:
+    from hierloc.evaluate.common import figure_data
+    from hierloc.plots import save_figure
+
+    files, plotted, caps = {}, {}, {}
+    pairs = sorted({r["pair"] for r in rep["runs"]})
+    for k in pairs:
+        name = f"fig5_homing_pair{k}.png"
+        fig = plot_homing(rep, k)
+        plotted[name] = figure_data(fig)
+        save_figure(fig, Path(out_dir) / name)
+        files[name] = name
+        caps[name] = f"Homing, start-goal pair {k}: true stops and estimates"
+    rep["figures"], rep["plotted"], rep["figure_captions"] = files, plotted, caps
+    return files
