@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from hierloc.sim.planted import smooth_patterns
 from hierloc.subspace import (
     EigenspaceStack,
     IncrementalEigenspace,
@@ -35,18 +36,8 @@ H, W = 48, 192
 
 def _stream(n, rng):
     """Smooth structured panoramas with a decaying spectrum."""
-    r = np.arange(H)[:, None] / H
-    c = np.arange(W)[None, :] / W
     q = 25
-    pats = np.empty((q + 1, H * W))
-    for i in range(q + 1):
-        img = np.full((H, W), 0.5)
-        for _ in range(6):
-            fx, fy = rng.integers(1, 6), rng.integers(0, 3)
-            ph = rng.uniform(0, 2 * np.pi, 2)
-            img = img + rng.normal(0, 0.1) * np.cos(2 * np.pi * fx * c + ph[0]) \
-                * np.cos(np.pi * fy * r + ph[1])
-        pats[i] = img.ravel()
+    pats = smooth_patterns(rng, q + 1, (H, W), terms=6, max_freq=6)
     a = rng.normal(size=(n, q)) * 0.75 ** np.arange(q)
     X = pats[0] + a @ (pats[1:] - pats[0]) + rng.normal(0, 0.005, (n, H * W))
     return X.astype(np.float32)

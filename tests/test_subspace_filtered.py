@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
+from hierloc.sim.planted import smooth_patterns
 from hierloc.subspace import FilterBank, filtered_basis, filtered_coefficients, fit_eigenspace
 
 H, W = 48, 192
@@ -11,18 +12,7 @@ H, W = 48, 192
 
 def setup(seed=0, p=5):
     rng = np.random.default_rng(seed)
-    r = np.arange(H)[:, None] / H
-    c = np.arange(W)[None, :] / W
-    E = []
-    for _ in range(p + 1):
-        img = np.full((H, W), 0.5)
-        for _ in range(6):
-            fx, fy = rng.integers(1, 5), rng.integers(0, 3)
-            ph = rng.uniform(0, 2 * np.pi, 2)
-            img = img + rng.normal(0, 0.1) * np.cos(2 * np.pi * fx * c + ph[0]) \
-                * np.cos(np.pi * fy * r + ph[1])
-        E.append(img.ravel())
-    E = np.array(E)
+    E = smooth_patterns(rng, p + 1, (H, W), terms=6, max_freq=5)
     X = E[0] + rng.normal(size=(40, p)) @ (E[1:] - E[0]) + rng.normal(0, 0.005, (40, H * W))
     x = (E[0] + rng.normal(size=p) @ (E[1:] - E[0])).reshape(H, W)
     return fit_eigenspace(X, dim=p), x, rng

@@ -5,6 +5,7 @@ import pytest
 from scipy.linalg import subspace_angles
 
 from hierloc._util import HierlocError
+from hierloc.sim.planted import smooth_patterns
 from hierloc.subspace import Eigenspace, IncrementalEigenspace, fit_eigenspace
 
 H, W = 24, 64
@@ -13,18 +14,7 @@ H, W = 24, 64
 def smooth_panoramas(rng, n, q=20, decay=0.7, noise=0.005):
     """Smooth structured panoramas: a mean plus q low-frequency patterns with decaying
     weights (wrapping in azimuth), plus a little noise."""
-    r = np.arange(H)[:, None] / H
-    c = np.arange(W)[None, :] / W
-    pats = []
-    for _ in range(q + 1):
-        img = np.full((H, W), 0.5)
-        for _ in range(5):
-            fx, fy = rng.integers(1, 5), rng.integers(0, 3)
-            ph = rng.uniform(0, 2 * np.pi, 2)
-            img = img + rng.normal(0, 0.1) * np.cos(2 * np.pi * fx * c + ph[0]) \
-                * np.cos(np.pi * fy * r + ph[1])
-        pats.append(img.ravel())
-    pats = np.array(pats)
+    pats = smooth_patterns(rng, q + 1, (H, W), terms=5, max_freq=5)
     a = rng.normal(size=(n, q)) * decay ** np.arange(q)
     return pats[0] + a @ (pats[1:] - pats[0]) + rng.normal(0, noise, (n, H * W))
 
