@@ -1,6 +1,8 @@
 """The ``hierloc`` command line.
 
-One sub-command per stage of the data flow (README, "Command line").  Every
+One sub-command per stage of the data flow of seed 000 (Sec. 2: compass, aspects, layouts;
+Sec. 3.2: localization) and seed 001 (Sec. 3: robust, incremental eigenspaces); README,
+"Command line".  Every
 sub-command turns a user error (``HierlocError``/``ValueError``, a missing file,
 a bad option) into one line on stderr and exit status 2, with no traceback and
 nothing half-written (outputs are written atomically by the library).

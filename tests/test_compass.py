@@ -185,7 +185,7 @@ def test_procedure1_converges_on_planted_rotations(init):
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(15)])
     res = align_sequence(images, CompassParams(m_initial=15, init=init))
     assert res.converged
-    assert 1 <= res.n_iter_initial <= 30
+    assert res.n_iter_initial in range(1, 31)
     # shifts relative to frame 0 are the planted ones, exactly (integers)
     rel = circ_diff(np.round(res.shifts), np.round(res.shifts[0]) + true - true[0], W)
     np.testing.assert_array_equal(rel, 0)
