@@ -48,6 +48,7 @@ class BuildParams:
     loop: LoopParams = field(default_factory=LoopParams)
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     max_gap: int = 3
+    calibration_frames: int = 400
     flat: bool = False
     flat_time_limit: float = 60.0
 
@@ -83,14 +84,20 @@ def motion_headings(headings: np.ndarray, odometry: np.ndarray | None) -> np.nda
     return wrap_angle(h[:-1] + np.where(moved, rel, 0.0))
 
 
-def aspect_errors(X: np.ndarray, spaces, params: ProjectionParams, rng) -> np.ndarray:
-    """Robust reconstruction error (mean squared residual over inliers) of every image
-    (rows of ``X`` (n, D)) in every aspect eigenspace: (n, A).  Computed with the same
-    robust projection the localizer applies to queries, so that the Bayesian layer is
-    calibrated on the error it will see."""
+def aspect_errors(X: np.ndarray, spaces, params: ProjectionParams, rng,
+                  max_frames: int | None = None) -> np.ndarray:
+    """Robust reconstruction error (mean squared residual over inliers) of the images (rows
+    of ``X`` (n, D)) in every aspect eigenspace: (n, A).  Computed with the same robust
+    projection the localizer applies to queries, so that the Bayesian layer is calibrated on
+    the error it will see.  With ``max_frames`` only that many evenly spaced frames are
+    scored (a calibration sample; the cost is otherwise n x A, quadratic in the path
+    length since the number of aspects grows with it); the other rows are NaN."""
     stack = EigenspaceStack.from_eigenspaces(spaces)
-    out = np.empty((X.shape[0], len(spaces)))
-    for i in range(X.shape[0]):
+    n = X.shape[0]
+    out = np.full((n, len(spaces)), np.nan)
+    rows = np.arange(n) if max_frames is None or max_frames >= n else np.unique(
+        np.round(np.linspace(0, n - 1, int(max_frames))).astype(int))
+    for i in rows:
         res = robust_project(X[i], stack, rng, params)
         out[i] = inlier_errors(res.residual, res.thetas)
     return out
@@ -189,7 +196,8 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     done("layout", t0)
 
     t0 = stage("calibration")
-    errors = aspect_errors(X, asp.eigenspaces, params.projection, r_calib)
+    errors = aspect_errors(X, asp.eigenspaces, params.projection, r_calib,
+                           params.calibration_frames)
     done("calibration", t0)
     bar.close()
     timings["total"] = time.perf_counter() - t_all

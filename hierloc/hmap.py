@@ -78,7 +78,7 @@ class HierarchicalMap:
     global_basis: np.ndarray           # (D, P)
     global_coeffs: np.ndarray          # (n, P)
     odometry: np.ndarray | None = None  # (n, 3) training odometry, if the dataset had it
-    aspect_errors: np.ndarray | None = None  # (n, A) robust error of every frame in every aspect
+    aspect_errors: np.ndarray | None = None  # (n, A) robust errors in every aspect (NaN: unscored)
     truth: np.ndarray | None = None     # (n, 3) ground-truth poses: display/evaluation only
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)

@@ -176,7 +176,8 @@ class _MapModel:
             if e.shape != (n, self.A):
                 raise HierlocError(f"map aspect_errors has shape {e.shape}, expected "
                                    f"({n}, {self.A})")
-            nt = self.nontrans
+            # rows outside the build's calibration sample are NaN (inf: no inliers)
+            nt = self.nontrans[np.isfinite(e[self.nontrans]).all(axis=1)]
             self.lik = ErrorLikelihood.calibrate(e[nt], self.aof[nt], outlier=params.outlier,
                                                  prior_width=params.prior_width)
 
