@@ -34,7 +34,12 @@ class LocalizeParams:
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
         a compass heading further than ``heading_gate`` columns from the prediction is not
-        believed and the best rotation inside the window is used (default 6; None disables).
+        believed and the best rotation inside the window is used (default None: off).  Off
+        by default because a teleport the detector misses then locks the compass onto the
+        old heading: with a gate of 6 (or 16) columns the filter took up to 105 frames to
+        re-localize after teleports in office, outdoor and campus runs with --kidnaps 4,
+        without it at most 4, at the same accuracy on runs without teleports (office,
+        outdoor) or 2 points lower (campus, 91.4 against 93.6%).
     gate_release : frames after a kidnap flag during which the gate is open (default 5).
 
     Robust coefficients:
@@ -65,7 +70,7 @@ class LocalizeParams:
     align_robust: bool = True
     align_candidates: int = 6
     heading_window: int = 2
-    heading_gate: float | None = 6.0
+    heading_gate: float | None = None
     gate_release: int = 5
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     n_particles: int = 300
