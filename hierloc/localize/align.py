@@ -130,13 +130,15 @@ class QueryAligner:
 
     # ------------------------------------------------------------------ API
     def align(self, image: np.ndarray, predicted: float | None = None, window: int = 0,
-              gate: float | None = None) -> tuple[np.ndarray, float, float]:
+              gate: float | None = None, gate_margin: float = 0.0
+              ) -> tuple[np.ndarray, float, float]:
         """Return ``(aligned image (H, W), shift (columns, float), heading (rad))``.
 
         ``predicted`` (columns, optional): a shift expected from the last heading and the
         odometry; the ``window`` columns either side of it are scored too.  With ``gate``, a
-        best rotation further than ``gate`` columns from the prediction is rejected and the
-        best one inside the window is taken instead.
+        best rotation further than ``gate`` columns from the prediction is kept only if its
+        score is below ``gate_margin`` times the best score inside the window (0: never, a
+        hard gate); otherwise the best one inside the window is taken.
         """
         img = np.asarray(image)
         r = self.residuals(img)
@@ -149,7 +151,9 @@ class QueryAligner:
             best = int(np.argmin(r))
             if gate is not None and predicted is not None and \
                     _circ(best - float(predicted), w) > gate:
-                best = int(win[int(np.argmin(r[win]))])
+                b_in = int(win[int(np.argmin(r[win]))])
+                if not r[best] < gate_margin * r[b_in]:
+                    best = b_in
             nb = r[[(best - 1) % w, best, (best + 1) % w]]
         else:
             cand = self.candidates(r, win)
@@ -159,7 +163,9 @@ class QueryAligner:
             if gate is not None and predicted is not None and \
                     _circ(best - float(predicted), w) > gate:
                 inwin = np.isin(cand, win)
-                best = int(cand[inwin][int(np.argmin(sc[inwin]))])
+                j = int(np.argmin(np.where(inwin, sc, np.inf)))
+                if not sc[order[0]] < gate_margin * sc[j]:
+                    best = int(cand[j])
             nbs = np.array([(best - 1) % w, best, (best + 1) % w])
             nb, _ = self.robust_scores(img, nbs, theta)
         denom = nb[0] - 2.0 * nb[1] + nb[2]

@@ -34,12 +34,13 @@ class LocalizeParams:
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
         a compass heading further than ``heading_gate`` columns from the prediction is not
-        believed and the best rotation inside the window is used (default None: off).  Off
-        by default because a teleport the detector misses then locks the compass onto the
-        old heading: with a gate of 6 (or 16) columns the filter took up to 105 frames to
-        re-localize after teleports in office, outdoor and campus runs with --kidnaps 4,
-        without it at most 4, at the same accuracy on runs without teleports (office,
-        outdoor) or 2 points lower (campus, 91.4 against 93.6%).
+        believed unless it scores below ``gate_margin`` times the best rotation inside the
+        window (default 6 columns; None disables).
+    gate_margin : default 0.65.  A hard gate (0) locked the compass onto the old heading
+        after a teleport the detector missed (up to 105 frames to re-localize on office,
+        97 on campus, with --kidnaps 4); no gate lost the occluded queries (filter at 45%
+        occlusion on office: 63% correct against 83% gated).  With 0.65: 83% at 45%, 58% at
+        60%, and every teleport on office, outdoor and campus recovered within 6 frames.
     gate_release : frames after a kidnap flag during which the gate is open (default 5).
 
     Robust coefficients:
@@ -70,7 +71,8 @@ class LocalizeParams:
     align_robust: bool = True
     align_candidates: int = 6
     heading_window: int = 2
-    heading_gate: float | None = None
+    heading_gate: float | None = 6.0
+    gate_margin: float = 0.65
     gate_release: int = 5
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     n_particles: int = 300

@@ -229,7 +229,8 @@ class Tracker:
             predicted = self.shift + turn * w / (2.0 * np.pi)
             if od is not None and self.since_flag > p.gate_release:
                 gate = p.heading_gate     # without odometry the turn is unknown: no gate
-        aligned, shift, heading = m.aligner.align(img, predicted, p.heading_window, gate)
+        aligned, shift, heading = m.aligner.align(img, predicted, p.heading_window, gate,
+                                                  p.gate_margin)
         x = aligned.reshape(-1)
         res, tq = self.owner.aspect_errors(x)
         err = inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" else tq
