@@ -84,9 +84,8 @@ def _say(s: str) -> None:
 
 
 def cmd_occlusion(args) -> int:
-    from hierloc._util import atomic_dir
     from hierloc.evaluate.common import parse_levels, parse_methods
-    from hierloc.evaluate.report import sweep_sections, write_html, write_json, write_markdown
+    from hierloc.evaluate.report import sweep_sections
     from hierloc.evaluate.sweep import SweepParams, run_sweep, write_sweep_figures
 
     out = _check_out(args.output)
@@ -95,15 +94,24 @@ def cmd_occlusion(args) -> int:
                          limit=args.limit, stride=args.stride)
     with _executor(args) as ex:
         rep = run_sweep(args.model, args.dataset, params, executor=ex, progress=_say)
-    with atomic_dir(out) as tmp:
-        write_sweep_figures(rep, tmp)
-        write_json(tmp / "report.json", rep)
-        secs = sweep_sections(rep)
-        write_markdown(tmp / "report.md", "Occlusion sweep", secs)
-        write_html(tmp / "report.html", "Occlusion sweep", secs)
+    _write_report(out, rep, "Occlusion sweep", write_sweep_figures, sweep_sections)
     _summary_sweep(rep)
     print(f"wrote {out}/report.md, report.html, report.json and the figures")
     return 0
+
+
+def _write_report(out, rep, title, write_figures, sections):
+    """One evaluation folder, written atomically: the figures, report.json (every plotted
+    number), report.md and report.html."""
+    from hierloc._util import atomic_dir
+    from hierloc.evaluate.report import write_html, write_json, write_markdown
+
+    with atomic_dir(out) as tmp:
+        write_figures(rep, tmp)
+        write_json(tmp / "report.json", rep)
+        secs = sections(rep)
+        write_markdown(tmp / "report.md", title, secs)
+        write_html(tmp / "report.html", title, secs)
 
 
 def _summary_sweep(rep):
@@ -119,10 +127,9 @@ def _summary_sweep(rep):
 
 
 def cmd_kidnapped(args) -> int:
-    from hierloc._util import atomic_dir
     from hierloc.evaluate.common import parse_methods
     from hierloc.evaluate.kidnapped import KidnapParams, run_kidnapped, write_kidnap_figures
-    from hierloc.evaluate.report import kidnap_sections, write_html, write_json, write_markdown
+    from hierloc.evaluate.report import kidnap_sections
 
     out = _check_out(args.output)
     params = KidnapParams(trials=args.trials, teleports=args.teleports, seed=args.seed,
@@ -130,12 +137,7 @@ def cmd_kidnapped(args) -> int:
                           limit=args.limit, stride=args.stride, min_piece=args.min_piece)
     with _executor(args) as ex:
         rep = run_kidnapped(args.model, args.dataset, params, executor=ex, progress=_say)
-    with atomic_dir(out) as tmp:
-        write_kidnap_figures(rep, tmp)
-        write_json(tmp / "report.json", rep)
-        secs = kidnap_sections(rep)
-        write_markdown(tmp / "report.md", "Kidnapped robot", secs)
-        write_html(tmp / "report.html", "Kidnapped robot", secs)
+    _write_report(out, rep, "Kidnapped robot", write_kidnap_figures, kidnap_sections)
     for m, s in rep["summary"].items():
         fr = s["frames_to_relocalize_median"]
         print(f"{m}: success {100 * s['success_rate']:.0f}% of {s['trials']} trials, "
@@ -147,20 +149,14 @@ def cmd_kidnapped(args) -> int:
 
 
 def cmd_layout(args) -> int:
-    from hierloc._util import atomic_dir
     from hierloc.evaluate.layout import LayoutParams, run_layout, write_layout_figure
-    from hierloc.evaluate.report import layout_sections, write_html, write_json, write_markdown
+    from hierloc.evaluate.report import layout_sections
 
     out = _check_out(args.output)
     params = LayoutParams(time_limit=args.time_limit, seed=args.seed, split=args.split)
     with _executor(args) as ex:
         rep = run_layout(args.dataset, params, executor=ex, progress=_say)
-    with atomic_dir(out) as tmp:
-        write_layout_figure(rep, tmp)
-        write_json(tmp / "report.json", rep)
-        secs = layout_sections(rep)
-        write_markdown(tmp / "report.md", "Layout timing", secs)
-        write_html(tmp / "report.html", "Layout timing", secs)
+    _write_report(out, rep, "Layout timing", write_layout_figure, layout_sections)
     s = rep["summary"]
     how = "capped" if s["flat_capped"] else s["flat_stopped"]
     print(f"hierarchical layout {s['hierarchical_layout_seconds']:.2f} s, flat layout "
@@ -171,9 +167,8 @@ def cmd_layout(args) -> int:
 
 
 def cmd_homing(args) -> int:
-    from hierloc._util import atomic_dir
     from hierloc.evaluate.homing import HomingParams, run_homing, write_homing_figures
-    from hierloc.evaluate.report import homing_sections, write_html, write_json, write_markdown
+    from hierloc.evaluate.report import homing_sections
     from hierloc.sim import world_names
 
     if args.world not in world_names():
@@ -183,12 +178,7 @@ def cmd_homing(args) -> int:
     params = HomingParams(seed=args.seed, pairs=args.pairs, max_steps=args.max_steps)
     with _executor(args) as ex:
         rep = run_homing(args.world, params, executor=ex, progress=_say)
-    with atomic_dir(out) as tmp:
-        write_homing_figures(rep, tmp)
-        write_json(tmp / "report.json", rep)
-        secs = homing_sections(rep)
-        write_markdown(tmp / "report.md", "Homing", secs)
-        write_html(tmp / "report.html", "Homing", secs)
+    _write_report(out, rep, "Homing", write_homing_figures, homing_sections)
     for k, v in rep["summary"].items():
         print(f"{k}: median final distance {v['median_final_distance']:.2f} m, within "
               f"{params.success_radius} m in {100 * v['success_rate']:.0f}% of {v['runs']} runs")
