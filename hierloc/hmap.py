@@ -28,7 +28,8 @@ import numpy as np
 
 from hierloc._util import HierlocError, atomic_file
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "Aspect", "BottomLevel", "HierarchicalMap"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "Aspect", "BottomLevel", "HierarchicalMap",
+           "connected_components", "shortest_path"]
 
 FORMAT = "hierloc-map"
 FORMAT_VERSION = 1
@@ -137,7 +138,7 @@ class HierarchicalMap:
             w = float(np.linalg.norm(self.top_positions[u] - self.top_positions[v])) or 1.0
             adj[int(u)].append((int(v), w))
             adj[int(v)].append((int(u), w))
-        return _dijkstra(adj, int(a), int(b), what=f"aspect {a} to aspect {b}")
+        return shortest_path(adj, int(a), int(b), what=f"aspect {a} to aspect {b}")
 
     def route_headings(self, route: list[int]) -> list[float]:
         """The heading (rad, map frame) to follow on each step of a route."""
@@ -172,7 +173,7 @@ class HierarchicalMap:
             w = float(np.linalg.norm(pos[u] - pos[v]))
             adj[int(u)].append((int(v), w))
             adj[int(v)].append((int(u), w))
-        path = _dijkstra(adj, idx[int(i)], idx[int(j)], what=f"frame {i} to frame {j}")
+        path = shortest_path(adj, idx[int(i)], idx[int(j)], what=f"frame {i} to frame {j}")
         return [int(asp.members[u]) for u in path]
 
     # ------------------------------------------------------------------ summary
@@ -308,7 +309,8 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def _components(n: int, links: np.ndarray) -> np.ndarray:
+def connected_components(n: int, links) -> np.ndarray:
+    """Component label of each of ``n`` nodes joined by ``links`` (k, 2) (union-find)."""
     parent = np.arange(n)
 
     def find(a):
@@ -328,7 +330,7 @@ def _bridges(n: int, links: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """Links joining the connected components of ``links`` into one: repeatedly the
     closest pair of nodes (in ``pos``) between the component of node 0 and the rest."""
     out = []
-    comp = _components(n, links)
+    comp = connected_components(n, links)
     while np.unique(comp).size > 1:
         inside = comp == comp[0]
         a, b = np.flatnonzero(inside), np.flatnonzero(~inside)
@@ -339,7 +341,10 @@ def _bridges(n: int, links: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=int).reshape(-1, 2)
 
 
-def _dijkstra(adj: dict[int, list[tuple[int, float]]], s: int, t: int, what: str) -> list[int]:
+def shortest_path(adj: dict[int, list[tuple[int, float]]], s: int, t: int, what: str,
+                  allowed=None) -> list[int]:
+    """Dijkstra from ``s`` to ``t`` over ``adj`` (node -> [(neighbour, cost)]), optionally
+    only through nodes with ``allowed[node]`` true; HierlocError "no path from <what>"."""
     dist = {s: 0.0}
     prev: dict[int, int] = {}
     heap = [(0.0, s)]
@@ -350,6 +355,8 @@ def _dijkstra(adj: dict[int, list[tuple[int, float]]], s: int, t: int, what: str
         if d > dist.get(u, np.inf):
             continue
         for v, w in adj[u]:
+            if allowed is not None and not allowed[v]:
+                continue
             nd = d + w
             if nd < dist.get(v, np.inf):
                 dist[v] = nd

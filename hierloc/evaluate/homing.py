@@ -38,7 +38,6 @@ Ground truth is used only to render, to score and to draw.
 
 from __future__ import annotations
 
-import heapq
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,6 +47,7 @@ import numpy as np
 from hierloc._util import HierlocError
 from hierloc.evaluate.common import jsonable, rng_of
 from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
+from hierloc.hmap import connected_components, shortest_path
 
 __all__ = ["HomingParams", "run_homing", "homing_task", "frame_path", "homing_vector",
            "plot_homing", "write_homing_figures"]
@@ -118,14 +118,6 @@ class HomingParams:
 # ---------------------------------------------------------------------------- planning
 
 
-def _find(parent: list, x: int) -> int:
-    """Union-find root with path halving."""
-    while parent[x] != x:
-        parent[x] = parent[parent[x]]
-        x = parent[x]
-    return x
-
-
 class _FrameGraph:
     """The map's planning graph at frame level, in metres (module docstring, step 3).
 
@@ -172,12 +164,12 @@ class _FrameGraph:
         for asp, bl in zip(hmap.aspects, hmap.bottom, strict=True):
             mem = np.array([pos_of_row[int(r)] for r in asp.members], dtype=np.int64)
             k = mem.size
-            parent = list(range(k))
+            links = []
             for arr, zero in ((bl.edges, False), (bl.merged, True), (bl.loop_pairs, True)):
                 for u, v in np.asarray(arr, dtype=np.int64).reshape(-1, 2):
                     add(mem[u], mem[v], zero)
-                    parent[_find(parent, int(u))] = _find(parent, int(v))
-            comp = np.array([_find(parent, i) for i in range(k)])
+                    links.append((int(u), int(v)))
+            comp = connected_components(k, np.array(links, dtype=np.int64).reshape(-1, 2))
             labels = np.unique(comp)
             if labels.size > 1:
                 C = np.asarray(asp.coeffs, float)
@@ -195,25 +187,10 @@ class _FrameGraph:
                     add(k, k + 1)
 
     def path(self, s: int, g: int, allowed=None) -> list[int] | None:
-        dist, prev, heap = {s: 0.0}, {}, [(0.0, s)]
-        while heap:
-            d, u = heapq.heappop(heap)
-            if u == g:
-                break
-            if d > dist.get(u, np.inf):
-                continue
-            for v, w in self.adj[u]:
-                if allowed is not None and not allowed[v]:
-                    continue
-                if d + w < dist.get(v, np.inf):
-                    dist[v], prev[v] = d + w, u
-                    heapq.heappush(heap, (d + w, v))
-        if g not in dist:
+        try:
+            return shortest_path(self.adj, s, g, "start to goal", allowed)
+        except HierlocError:
             return None
-        out = [g]
-        while out[-1] != s:
-            out.append(prev[out[-1]])
-        return out[::-1]
 
     def hops(self, path: list[int]) -> np.ndarray:
         out = np.zeros((max(len(path) - 1, 0), 2))
