@@ -59,7 +59,11 @@ class LocalizeParams:
     prior_width : prior width of its temperature calibration (default 1.0).
     motion : :class:`~hierloc.bayes.MotionNoise` of the particles.
     kidnap : :class:`~hierloc.bayes.KidnapParams` of the kidnap detector (default: its defaults
-        with ``threshold=0.2``, which flags a sustained drop one or two frames earlier).
+        with ``threshold=0.1``).  On the office / outdoor / campus test runs without
+        teleports 0.2 raised 10 / 26 / 38 false flags, 0.1 raises 5 / 16 / 5, with the same
+        or better correct aspect at 60% occlusion (58 / 77 / 45% against 58 / 65 / 45%) and
+        every teleport of the --kidnaps 4 runs recovered within 8 frames; 0.05 raised fewer
+        flags still but lost outdoor at 60% occlusion (18%).
     filter_error : ``"inlier"`` (default): the likelihood sees the mean squared residual over
         each aspect's inliers, the measure of the map's ``aspect_errors`` it is calibrated on;
         ``"truncated"``: the common-threshold truncated quadratic of ``hierarchy``.
@@ -81,7 +85,7 @@ class LocalizeParams:
     outlier: float = 0.01
     prior_width: float = 1.0
     motion: MotionNoise = field(default_factory=MotionNoise)
-    kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.2))
+    kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.1))
     filter_error: str = "inlier"
     implausible: float | None = None
 
