@@ -39,6 +39,7 @@ from hierloc.evaluate.common import (
     select_positions,
 )
 from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
+from hierloc.sim.paths import cut_and_shuffle as sim_cut_and_shuffle
 
 __all__ = ["KidnapParams", "run_kidnapped", "kidnap_task", "cut_and_shuffle", "shuffled_increments",
            "plot_belief", "write_kidnap_figures", "teleport_outcomes"]
@@ -91,9 +92,8 @@ class KidnapParams:
 
 def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
                     min_jump: float = 1.0, tries: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """Cut ``range(n)`` into ``k + 1`` pieces of >= ``min_piece`` frames and shuffle them so
-    no cut joins consecutive pieces; among ``tries`` draws keep the first whose every jump is
-    >= ``min_jump`` m (else the one with the largest smallest jump).
+    """The simulator's cut-and-shuffle of a run (:func:`hierloc.sim.paths.cut_and_shuffle`)
+    with an error that names this command's options.
 
     Returns (order (n,), teleport (n,) bool, True at the first frame after each cut).
     """
@@ -101,28 +101,7 @@ def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
         raise HierlocError(f"{k} teleports with pieces of >= {min_piece} frames need at least "
                            f"{(k + 1) * min_piece} frames, got {n}; use fewer teleports or a "
                            "smaller --stride")
-    best, best_jump = None, -1.0
-    for _ in range(tries):
-        free = n - (k + 1) * min_piece
-        cuts = np.sort(rng.integers(0, free + 1, size=k)) + min_piece * np.arange(1, k + 1)
-        bounds = np.r_[0, cuts, n]
-        pieces = [np.arange(bounds[i], bounds[i + 1]) for i in range(k + 1)]
-        perm = rng.permutation(k + 1)
-        if np.any(np.diff(perm) == 1):
-            continue
-        order = np.concatenate([pieces[p] for p in perm])
-        starts = np.cumsum([len(pieces[p]) for p in perm])[:-1]
-        jumps = np.hypot(*(xy[order[starts]] - xy[order[starts - 1]]).T)
-        if jumps.min() > best_jump:
-            best, best_jump = (order, starts), float(jumps.min())
-        if best_jump >= min_jump:
-            break
-    if best is None:
-        raise HierlocError(f"could not shuffle {k + 1} pieces without joining consecutive ones")
-    order, starts = best
-    flags = np.zeros(n, bool)
-    flags[starts] = True
-    return order, flags
+    return sim_cut_and_shuffle(n, k, rng, xy, min_piece, min_jump, tries)
 
 
 def shuffled_increments(inc: np.ndarray, order: np.ndarray) -> np.ndarray:

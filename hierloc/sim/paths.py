@@ -24,8 +24,8 @@ from hierloc._util import HierlocError, as_generator
 from hierloc.sim.render import Catadioptric, render_batch, render_catadioptric_batch
 from hierloc.sim.world import World, get_world
 
-__all__ = ["OdometryNoise", "PathParams", "SimRun", "simulate", "route_poses", "dead_reckon",
-           "wrap_angle"]
+__all__ = ["OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle", "simulate", "route_poses",
+           "dead_reckon", "wrap_angle"]
 
 
 def wrap_angle(a):
@@ -269,16 +269,23 @@ class SimRun:
                              meta=self.meta, image_format=image_format, bits=bits)
 
 
-def _kidnap_order(n: int, k: int, rng, poses: np.ndarray, min_piece: int,
-                  min_jump: float = 1.0):
-    """Cut range(n) into k+1 pieces and shuffle them so each cut is a real teleport."""
+def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
+                    min_jump: float = 1.0, tries: int = 300) -> tuple[np.ndarray, np.ndarray]:
+    """Cut ``range(n)`` into ``k + 1`` pieces of >= ``min_piece`` frames and shuffle them so
+    that no cut joins consecutive pieces: each cut is a real teleport.  Among ``tries`` draws
+    keep the first whose every jump (between positions ``xy[:, :2]``) is >= ``min_jump`` m,
+    else the one with the largest smallest jump.
+
+    Returns (order (n,), teleport (n,) bool, True at the first frame after each cut).
+    """
     if k == 0:
         return np.arange(n), np.zeros(n, bool)
     if n < (k + 1) * min_piece:
         raise HierlocError(
             f"kidnaps={k} needs at least {(k + 1) * min_piece} test frames, got {n}")
+    xy = np.asarray(xy)[:, :2]
     best, best_jump = None, -1.0
-    for _ in range(300):
+    for _ in range(tries):
         free = n - (k + 1) * min_piece
         cuts = np.sort(rng.integers(0, free + 1, size=k)) + min_piece * np.arange(1, k + 1)
         bounds = np.r_[0, cuts, n]
@@ -288,13 +295,14 @@ def _kidnap_order(n: int, k: int, rng, poses: np.ndarray, min_piece: int,
             continue
         order = np.concatenate([pieces[p] for p in perm])
         starts = np.cumsum([0] + [len(pieces[p]) for p in perm])[1:-1]
-        jumps = np.hypot(*(poses[order[starts], :2] - poses[order[starts - 1], :2]).T)
+        jumps = np.hypot(*(xy[order[starts]] - xy[order[starts - 1]]).T)
         if jumps.min() > best_jump:
             best, best_jump = (order, starts), jumps.min()
         if best_jump >= min_jump:
             break
     if best is None:
-        raise HierlocError(f"could not cut the test run into {k + 1} shuffled pieces")
+        raise HierlocError(f"could not shuffle {k + 1} pieces of the run without joining "
+                           "consecutive ones")
     order, starts = best
     flags = np.zeros(n, bool)
     flags[starts] = True
@@ -349,7 +357,7 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
             f"world {world.name!r}: the route passes {clear[i]:.2f} m from a surface at "
             f"({np.vstack([tr, te])[i, 0]:.2f}, {np.vstack([tr, te])[i, 1]:.2f}); keep it "
             "at least 0.1 m (better 0.4 m) away from walls and objects")
-    order, kid = _kidnap_order(len(te), int(kidnaps), g_cut, te, params.min_piece)
+    order, kid = cut_and_shuffle(len(te), int(kidnaps), g_cut, te, params.min_piece)
     te = te[order]
     s_te = s_te[order]
     g_o1, g_o2 = g_odo.spawn(2)
