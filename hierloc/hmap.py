@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hierloc._util import HierlocError, atomic_file
+from hierloc._util import HierlocError, atomic_file, write_json_atomic
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "Aspect", "BottomLevel", "HierarchicalMap",
-           "connected_components", "shortest_path"]
+           "connected_components", "shortest_path", "timings_path"]
 
 FORMAT = "hierloc-map"
 FORMAT_VERSION = 1
@@ -229,7 +229,12 @@ class HierarchicalMap:
         return {k: np.ascontiguousarray(v) for k, v in arr.items()}
 
     def save(self, path: str | Path) -> Path:
-        """Write the map atomically; the same map gives the same bytes."""
+        """Write the map atomically; the same map gives the same bytes.
+
+        The wall-clock timings of the build are the one thing two builds with the same seed
+        do not share, so they go to a sidecar ``<model>.timings.json`` (see
+        :func:`timings_path`) tied to the model by the SHA-256 of its JSON document; the model
+        file itself is byte for byte reproducible."""
         path = Path(path)
         arrays = self._arrays()
         for k, v in arrays.items():
@@ -238,20 +243,26 @@ class HierarchicalMap:
         doc = {
             "format": FORMAT, "version": FORMAT_VERSION,
             "image_shape": list(self.image_shape), "n_aspects": self.n_aspects,
-            "params": self.params, "timings": self.timings, "info": self.info,
+            "params": self.params, "info": self.info,
             "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape),
                            "sha256": hashlib.sha256(v.tobytes()).hexdigest()}
                        for k, v in arrays.items()},
         }
+        doc_bytes = json.dumps(doc, indent=1, sort_keys=True).encode()
         with atomic_file(path, "wb") as fh:
             with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_STORED) as zf:
-                for name, v in [("__model__.json", np.frombuffer(
-                        json.dumps(doc, indent=1, sort_keys=True).encode(), np.uint8))] + sorted(
+                for name, v in [("__model__.json", np.frombuffer(doc_bytes, np.uint8))] + sorted(
                         arrays.items()):
                     buf = io.BytesIO()
                     np.lib.format.write_array(buf, v, allow_pickle=False)
                     info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
                     zf.writestr(info, buf.getvalue())
+        side = timings_path(path)
+        if self.timings:
+            write_json_atomic(side, {"model_sha256": hashlib.sha256(doc_bytes).hexdigest(),
+                                     "timings": self.timings})
+        elif side.exists():
+            side.unlink()
         return path
 
     @classmethod
@@ -263,7 +274,8 @@ class HierarchicalMap:
             with np.load(path, allow_pickle=False) as z:
                 if "__model__.json" not in z.files:
                     raise HierlocError(f"{path}: not a hierloc model (no __model__.json)")
-                doc = json.loads(bytes(z["__model__.json"]).decode())
+                doc_bytes = bytes(z["__model__.json"])
+                doc = json.loads(doc_bytes.decode())
                 if doc.get("format") != FORMAT:
                     raise HierlocError(
                         f"{path}: not a hierloc model (format {doc.get('format')!r})")
@@ -301,8 +313,29 @@ class HierarchicalMap:
             global_mean=arrays["global_mean"], global_basis=arrays["global_basis"],
             global_coeffs=arrays["global_coeffs"], odometry=arrays.get("odometry"),
             aspect_errors=arrays.get("aspect_errors"), truth=arrays.get("truth"),
-            params=doc["params"], timings=doc["timings"], info=doc["info"],
+            params=doc["params"], info=doc["info"],
+            timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
         )
+
+
+def timings_path(model: str | Path) -> Path:
+    """The timings sidecar of a model file: ``office.hmap`` -> ``office.hmap.timings.json``."""
+    model = Path(model)
+    return model.with_name(model.name + ".timings.json")
+
+
+def _read_timings(model: Path, doc_bytes: bytes, default: dict) -> dict:
+    """The build timings from the sidecar, when it belongs to this very model file (a
+    sidecar left from an earlier model, or an unreadable one, is ignored: timings are
+    informational and never a reason to refuse a sound model)."""
+    try:
+        side = json.loads(timings_path(model).read_text())
+        if (side.get("model_sha256") == hashlib.sha256(doc_bytes).hexdigest()
+                and isinstance(side.get("timings"), dict)):
+            return dict(side["timings"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    return dict(default)
 
 
 def _wrap(a):

@@ -41,15 +41,35 @@ def test_plot(rooms_map, tmp_path, capsys):
     assert all((tmp_path / "plots" / n).read_bytes()[:4] == b"\x89PNG" for n in names)
 
 
-def test_same_seed_same_model(rooms_run, rooms_map, tmp_path, capsys):
+def test_same_seed_same_model_byte_for_byte(rooms_run, rooms_map, tmp_path, capsys):
+    # a second build, on two workers: the file is the same bytes, only the timings differ
     rc, _, err = run_cli(capsys, "build", rooms_run[0], "-o", tmp_path / "again.hmap",
-                         "--seed", "0")
+                         "--seed", "0", "--workers", "2")
     assert rc == 0, err
+    assert (tmp_path / "again.hmap").read_bytes() == rooms_map.read_bytes()
     a, b = HierarchicalMap.load(rooms_map), HierarchicalMap.load(tmp_path / "again.hmap")
-    for x, y in zip(a._arrays().items(), b._arrays().items(), strict=True):
-        assert x[0] == y[0]
-        np.testing.assert_array_equal(x[1], y[1])
-    assert a.params == b.params
+    assert set(a.timings) == set(b.timings) and a.timings["total"] > 0
+    rc, _, err = run_cli(capsys, "build", rooms_run[0], "-o", tmp_path / "other.hmap",
+                         "--seed", "1")
+    assert rc == 0, err
+    assert (tmp_path / "other.hmap").read_bytes() != rooms_map.read_bytes()
+
+
+def test_timings_sidecar_belongs_to_its_model(rooms_map, tmp_path):
+    from hierloc.hmap import timings_path
+
+    m = HierarchicalMap.load(rooms_map)
+    m.save(tmp_path / "m.hmap")
+    assert HierarchicalMap.load(tmp_path / "m.hmap").timings == m.timings
+    # a sidecar left over from another model is not taken for this one's timings
+    other = HierarchicalMap.load(rooms_map)
+    other.info = {**other.info, "dataset": "another"}
+    other.timings = {"total": 123.0}
+    other.save(tmp_path / "o.hmap")
+    timings_path(tmp_path / "o.hmap").replace(timings_path(tmp_path / "m.hmap"))
+    assert HierarchicalMap.load(tmp_path / "m.hmap").timings == {}
+    timings_path(tmp_path / "m.hmap").write_text("{not json")
+    assert HierarchicalMap.load(tmp_path / "m.hmap").timings == {}
 
 
 def test_check_loops_json(rooms_run, rooms_map, capsys):
