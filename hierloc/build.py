@@ -213,6 +213,9 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     ]
     info = {
         "dataset": str(dataset.name), "n_frames": int(n), "seed": int(seed),
+        **({} if dataset.raw_shape is None else {"source": {
+            "projection": str(dataset.meta.get("projection", "panoramic")),
+            "image_size": [int(v) for v in dataset.raw_shape]}}),
         "layout": "flat" if params.flat else "hierarchical",
         "compass_iterations": int(comp.n_iter_initial), "compass_converged": bool(
             comp.converged),

@@ -176,6 +176,24 @@ class HierarchicalMap:
         path = shortest_path(adj, idx[int(i)], idx[int(j)], what=f"frame {i} to frame {j}")
         return [int(asp.members[u]) for u in path]
 
+    def check_dataset(self, ds) -> None:
+        """Refuse a dataset whose camera does not match the map's: another projection, or
+        image files of another shape (H/W ratio off by more than 2%; a pure change of scale is
+        fine, every image is resized to the map's working size anyway).  Maps that do not
+        record their source (``info["source"]``) are not checked."""
+        src = self.info.get("source") if isinstance(self.info, dict) else None
+        if not src or ds.raw_shape is None:
+            return
+        proj = str(ds.meta.get("projection", "panoramic"))
+        if proj != src.get("projection", proj):
+            raise HierlocError(f"{ds.root}: {proj} images, but the map was built from "
+                               f"{src['projection']} images; build a map from this camera")
+        (h, w), (h0, w0) = ds.raw_shape, src["image_size"]
+        if abs((h / w) / (h0 / w0) - 1.0) > 0.02:
+            raise HierlocError(
+                f"{ds.root}: images are {w}x{h} (W x H), the map was built from {w0}x{h0} "
+                "images, another shape; build a map from this camera")
+
     # ------------------------------------------------------------------ summary
     def to_info(self) -> dict:
         """The JSON document of ``hierloc info --json``."""
@@ -270,12 +288,16 @@ class HierarchicalMap:
         path = Path(path)
         if not path.is_file():
             raise HierlocError(f"{path}: model file not found")
+        _check_container(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 if "__model__.json" not in z.files:
                     raise HierlocError(f"{path}: not a hierloc model (no __model__.json)")
                 doc_bytes = bytes(z["__model__.json"])
                 doc = json.loads(doc_bytes.decode())
+                if not isinstance(doc, dict):
+                    raise HierlocError(
+                        f"{path}: not a hierloc model (__model__.json is not a JSON object)")
                 if doc.get("format") != FORMAT:
                     raise HierlocError(
                         f"{path}: not a hierloc model (format {doc.get('format')!r})")
@@ -294,9 +316,21 @@ class HierarchicalMap:
                     arrays[k] = v
         except HierlocError:
             raise
-        except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError,
-                json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise HierlocError(f"{path}: unreadable or truncated model file ({exc})") from None
+        except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, TypeError,
+                AttributeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            what = "corrupt" if "CRC" in str(exc) else "unreadable or truncated"
+            raise HierlocError(f"{path}: {what} model file ({exc})") from None
+        try:
+            m = cls._from_arrays(path, doc, doc_bytes, arrays)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise HierlocError(f"{path}: inconsistent model file ({exc.__class__.__name__}: "
+                               f"{exc})") from None
+        _check_shapes(path, m)
+        return m
+
+    @classmethod
+    def _from_arrays(cls, path: Path, doc: dict, doc_bytes: bytes,
+                     arrays: dict) -> HierarchicalMap:
         aspects, bottom = [], []
         for i in range(int(doc["n_aspects"])):
             p = f"aspect{i:04d}/"
@@ -316,6 +350,52 @@ class HierarchicalMap:
             params=doc["params"], info=doc["info"],
             timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
         )
+
+
+def _check_container(path: Path) -> None:
+    """Refuse, before NumPy sees it, a file that is not a zip archive at all (a text file, a
+    bare ``.npy``, an empty file); a zip that breaks off is reported as truncated later."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise HierlocError(f"{path}: cannot read the model file ({exc.strerror})") from None
+    if not head:
+        raise HierlocError(f"{path}: empty model file (0 bytes)")
+    if head != b"PK\x03\x04":
+        raise HierlocError(f"{path}: not a hierloc model (not a NumPy .npz archive)")
+
+
+def _check_shapes(path: Path, m: HierarchicalMap) -> None:
+    """Arrays that passed their checksums must also fit together (a foreign or hand-made
+    file could pair a checksummed array with the wrong model)."""
+    def bad(what):
+        raise HierlocError(f"{path}: inconsistent model file ({what})")
+
+    if len(m.image_shape) != 2 or min(m.image_shape) < 1:
+        bad(f"image_shape {m.image_shape}")
+    d = int(m.image_shape[0]) * int(m.image_shape[1])
+    n = m.frames.shape[0] if m.frames.ndim == 1 else bad("frames is not 1-D")
+    for name in ("headings", "aspect_of_frame"):
+        if getattr(m, name).shape != (n,):
+            bad(f"{name} has shape {getattr(m, name).shape}, expected ({n},)")
+    if m.global_mean.shape != (d,) or m.global_basis.ndim != 2 or m.global_basis.shape[0] != d:
+        bad(f"global eigenspace of shape {m.global_mean.shape}, {m.global_basis.shape} for "
+            f"{m.image_shape[0]}x{m.image_shape[1]} images")
+    if m.global_coeffs.shape != (n, m.global_basis.shape[1]):
+        bad(f"global_coeffs has shape {m.global_coeffs.shape}")
+    if m.aspect_of_frame.size and int(m.aspect_of_frame.max()) >= m.n_aspects:
+        bad(f"aspect_of_frame names aspect {int(m.aspect_of_frame.max())} of {m.n_aspects}")
+    for a, bl in zip(m.aspects, m.bottom, strict=True):
+        k = a.members.shape[0] if a.members.ndim == 1 else bad(f"aspect {a.id} members")
+        if (a.mean.shape != (d,) or a.basis.ndim != 2 or a.basis.shape[0] != d
+                or a.coeffs.shape != (k, a.basis.shape[1])
+                or a.eigenvalues.shape != (a.basis.shape[1],)):
+            bad(f"aspect {a.id}: eigenspace arrays do not fit {k} members of {d} pixels")
+        if bl.positions.shape != (k, 2):
+            bad(f"aspect {a.id}: bottom positions of shape {bl.positions.shape}")
+    if m.top_positions.shape != (m.n_aspects, 2):
+        bad(f"top_positions has shape {m.top_positions.shape}")
 
 
 def timings_path(model: str | Path) -> Path:

@@ -126,3 +126,21 @@ def test_bad_models(rooms_map, tmp_path, capsys):
             rc, _, err = run_cli(capsys, *cmd, tmp_path / name, *extra)
             assert rc == 2 and err.count("\n") == 1 and name in err, err
     assert not (tmp_path / "p").exists()
+
+
+def test_localize_refuses_a_dataset_from_another_camera(rooms_map, tmp_path, capsys):
+    from hierloc.data import write_dataset
+    from tests.conftest import smooth_panoramas
+
+    m = HierarchicalMap.load(rooms_map)
+    assert m.info["source"] == {"projection": "panoramic", "image_size": [48, 192]}
+    imgs = (smooth_panoramas(4, (48, 96)) * 255).astype(np.uint8)
+    write_dataset(tmp_path / "other", imgs, split=["test"] * 4)
+    out = tmp_path / "loc.csv"
+    rc, _, err = run_cli(capsys, "localize", rooms_map, tmp_path / "other", "-o", out)
+    assert rc == 2 and "96x48" in err and "192x48" in err and not out.exists()
+    # the same camera at another resolution is only a change of scale: accepted
+    imgs = (smooth_panoramas(4, (24, 96)) * 255).astype(np.uint8)
+    write_dataset(tmp_path / "half", imgs, split=["test"] * 4)
+    rc, _, err = run_cli(capsys, "localize", rooms_map, tmp_path / "half", "-o", out)
+    assert rc == 0, err

@@ -82,6 +82,7 @@ def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
     hmap = HierarchicalMap.load(model_path)
     ds = read_dataset(dataset_path, size=tuple(hmap.image_shape), split=split,
                       progress=progress)
+    hmap.check_dataset(ds)
     ss = np.random.SeedSequence(int(seed))
     s_loc, s_occ = ss.spawn(2)
     loc = Localizer(hmap, method, rng=np.random.default_rng(s_loc), params=params)
