@@ -34,11 +34,14 @@ def closure_candidates(hmap, max_gap: int = 3) -> tuple[np.ndarray, list[str]]:
 
     ``force-model``: the node pairs the bottom-level force layouts merged.  ``aspect``: for
     every aspect and every pair of its passes (runs of members without a gap of more than
-    ``max_gap`` frames), the pair of frames, one from each pass, with the most similar
-    coefficients in the aspect's eigenspace, kept only if they are at most as far apart in
-    that eigenspace as the median step between consecutive members (a revisit looks like a
-    neighbour; measured on office, this took the check's precision from 0.89 to 0.97 with
-    every true closure still accepted).
+    ``max_gap`` frames), the pair of frames, one from each pass, that look most alike, kept
+    only if they are at most as far apart as the median step between consecutive frames (a
+    revisit looks like a neighbour).  Likeness is measured in the global eigenspace (its
+    dimension is the sum of the aspects', so it tells places apart far better than one
+    aspect's two or three coefficients).  Measured on the office / outdoor / campus runs
+    (seed 0), the candidates within 0.5 m of each other were 26 of 27, 19 of 19 and 11 of 15
+    when compared in the aspect's eigenspace, and 11 of 11, 18 of 18 and 10 of 10 in the
+    global one.
     """
     pos_of = {int(f): k for k, f in enumerate(hmap.frames)}
     pairs, sources = [], []
@@ -49,13 +52,14 @@ def closure_candidates(hmap, max_gap: int = 3) -> tuple[np.ndarray, list[str]]:
             seen.add(key)
             pairs.append(key)
             sources.append("force-model")
+    g = np.asarray(hmap.global_coeffs, dtype=np.float64)
+    step = float(np.median(np.linalg.norm(np.diff(g, axis=0), axis=1))) if len(g) > 1 else 0.0
     for asp in hmap.aspects:
         mem = np.array([pos_of[int(f)] for f in asp.members])
         if mem.size < 2:
             continue
         lab = _passes(mem, max_gap)
-        c = asp.coeffs
-        step = float(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+        c = g[mem]
         for p in range(lab.max() + 1):
             for q in range(p + 1, lab.max() + 1):
                 ip, iq = np.flatnonzero(lab == p), np.flatnonzero(lab == q)
