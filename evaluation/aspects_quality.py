@@ -83,7 +83,9 @@ def room_purity(aspect, regions):
 
 
 def representation(X, asp):
-    mes = float(np.mean(np.min(asp.mes.errors, axis=1) ** 2) / X.shape[1])
+    # every image in its best final aspect eigenspace (the eigenspaces the map stores)
+    errs = np.stack([es.errors(X) for es in asp.eigenspaces], axis=1)
+    mes = float(np.mean(errs.min(axis=1)) / X.shape[1])
     total_dim = int(asp.mes.dims.sum())
     storage_dim = int(asp.mes.dims.sum() + len(asp.mes.dims) - 1)
     out = {"mes_mean_sq_error_per_pixel": mes, "total_dim": total_dim}
