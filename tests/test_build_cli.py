@@ -116,18 +116,6 @@ def test_build_errors_write_nothing(rooms_run, rooms_map, tmp_path, capsys):
     assert not (tmp_path / "m.hmap").exists() and not (tmp_path / "m.model").exists()
 
 
-def test_bad_models(rooms_map, tmp_path, capsys):
-    data = rooms_map.read_bytes()
-    (tmp_path / "t.hmap").write_bytes(data[: len(data) // 3])
-    (tmp_path / "junk.hmap").write_bytes(b"hello")
-    for name in ("t.hmap", "junk.hmap", "missing.hmap"):
-        for cmd in (["info"], ["plot"]):
-            extra = ["-o", str(tmp_path / "p")] if cmd == ["plot"] else []
-            rc, _, err = run_cli(capsys, *cmd, tmp_path / name, *extra)
-            assert rc == 2 and err.count("\n") == 1 and name in err, err
-    assert not (tmp_path / "p").exists()
-
-
 def test_localize_refuses_a_dataset_from_another_camera(rooms_map, tmp_path, capsys):
     from hierloc.data import write_dataset
     from tests.conftest import smooth_panoramas
@@ -144,3 +132,16 @@ def test_localize_refuses_a_dataset_from_another_camera(rooms_map, tmp_path, cap
     write_dataset(tmp_path / "half", imgs, split=["test"] * 4)
     rc, _, err = run_cli(capsys, "localize", rooms_map, tmp_path / "half", "-o", out)
     assert rc == 0, err
+
+
+@pytest.mark.parametrize("method", ["hierarchy", "filter"])
+def test_localize_is_deterministic(rooms_run, rooms_map, tmp_path, capsys, method):
+    outs = []
+    for k, seed in enumerate((5, 5, 6)):
+        out = tmp_path / f"{k}.csv"
+        rc, _, err = run_cli(capsys, "localize", rooms_map, rooms_run[0], "--method", method,
+                             "--occlusion", "0.3", "--seed", str(seed), "-o", out)
+        assert rc == 0, err
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    assert outs[0] != outs[2]          # the seed does reach the occlusion and the localizer

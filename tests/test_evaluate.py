@@ -136,6 +136,11 @@ def test_sweep_seeding_does_not_depend_on_the_other_levels_or_the_executor(tiny)
     assert dk["curves"] == one["curves"]
     assert dk["per_trial"] == one["per_trial"]
     assert dk["profiles"] == one["profiles"]
+    # and on two local worker processes
+    with make_executor(2) as ex:
+        lp = run_sweep(tiny["model"], tiny["dataset"], _small((0.3,), ("global", "hierarchy")),
+                       executor=ex)
+    assert lp["curves"] == one["curves"] and lp["per_trial"] == one["per_trial"]
 
 
 # ---------------------------------------------------------------------------- kidnapped
