@@ -20,6 +20,7 @@ import hashlib
 import heapq
 import io
 import json
+import tokenize
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -317,7 +318,9 @@ class HierarchicalMap:
         except HierlocError:
             raise
         except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError, TypeError,
-                AttributeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+                AttributeError, NotImplementedError, SyntaxError, MemoryError,
+                tokenize.TokenError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            # (a damaged .npy header reaches NumPy's header parser: SyntaxError, TokenError)
             what = "corrupt" if "CRC" in str(exc) else "unreadable or truncated"
             raise HierlocError(f"{path}: {what} model file ({exc})") from None
         try:

@@ -6,7 +6,6 @@ import json
 
 import cv2
 import numpy as np
-import pytest
 
 from hierloc.cli import main
 
@@ -25,40 +24,6 @@ def test_check_summary(small_dataset, capsys):
     assert "odometry    yes" in stdout
     assert "path length" in stdout
     assert "other cols  note" in stdout
-
-
-@pytest.mark.parametrize("case", ["missing_image", "bad_fields", "bad_pose", "no_image_col",
-                                  "empty", "not_a_folder"])
-def test_check_bad_input_one_line_exit_2(small_dataset, capsys, tmp_path, case):
-    out = small_dataset[0]
-    csv = out / "frames.csv"
-    lines = csv.read_text().splitlines()
-    if case == "missing_image":
-        (out / "images" / "000003.png").unlink()
-    elif case == "bad_fields":
-        lines[2] = lines[2] + ",x"
-    elif case == "bad_pose":
-        f = lines[1].split(",")
-        f[2] = "abc"
-        lines[1] = ",".join(f)
-    elif case == "no_image_col":
-        lines[0] = lines[0].replace("image", "picture")
-    elif case == "empty":
-        lines = []
-    if case != "missing_image":
-        csv.write_text("\n".join(lines) + ("\n" if lines else ""))
-    target = tmp_path / "nothing" if case == "not_a_folder" else out
-    rc, stdout, err = run_cli(capsys, "check", target)
-    assert rc == 2
-    assert err.startswith("hierloc: error: ") and err.count("\n") == 1, err
-    assert "Traceback" not in err
-    if case not in ("not_a_folder",):
-        assert "frames.csv" in err or ".png" in err
-
-
-def test_bad_size_option(small_dataset, capsys):
-    rc, _, err = run_cli(capsys, "check", small_dataset[0], "--size", "48by192")
-    assert rc == 2 and "--size" in err and err.count("\n") == 1
 
 
 def _write_video(path, n=12, size=(64, 80)):

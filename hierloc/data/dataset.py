@@ -19,6 +19,7 @@ import csv
 import io
 import json
 import math
+import posixpath
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -206,9 +207,16 @@ def read_frames(root: str | Path) -> Dataset:
     path = root / "frames.csv"
     header, body = _read_csv(path)
     columns = {h: [r[j].strip() for r in body] for j, h in enumerate(header)}
+    first_row: dict[str, int] = {}
     for i, v in enumerate(columns["image"]):
         if not v:
             raise HierlocError(f"{path}: row {i} (line {i + 2}): empty 'image' field")
+        # one file is one capture: a repeated row would count the same view twice
+        key = posixpath.normpath(v.replace("\\", "/"))
+        if key in first_row:
+            raise HierlocError(f"{path}: row {i} (line {i + 2}): image {v} is already row "
+                               f"{first_row[key]} (each row must name its own image file)")
+        first_row[key] = i
     num = {c: _numeric(path, c, columns[c]) for c in _NUMERIC if c in columns}
 
     def group(names):
@@ -269,6 +277,8 @@ def read_dataset(
         img = read_image(ds.root / rel, where)
         if raw_shape is None:
             raw_shape = img.shape
+            if cal is not None:
+                cal.check_inside(raw_shape, f"{ds.root / 'dataset.json'}", f"image {rel}")
         elif img.shape != raw_shape:
             raise HierlocError(
                 f"{where}: image {rel} is {img.shape[1]}x{img.shape[0]}, "

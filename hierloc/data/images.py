@@ -17,6 +17,11 @@ at pixel ``u = cx + rho*cos(phi)``, ``v = cy - rho*sin(phi)`` (``v`` points down
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -80,6 +85,21 @@ class Calibration:
             )
         return cls(cx, cy, r0, r1, a0, clockwise)
 
+    def check_inside(self, shape: tuple[int, int], where: str = "dataset.json",
+                     what: str = "the image") -> None:
+        """Refuse a calibration whose mirror ring (the outer circle) reaches outside an
+        image of ``shape = (H, W)`` by more than one pixel: the unwrapped rows near the outer
+        radius would sample outside the image (black bands, silently)."""
+        h, w = int(shape[0]), int(shape[1])
+        r, tol = self.radius_outer, 1.0
+        if (self.cx - r < -0.5 - tol or self.cy - r < -0.5 - tol
+                or self.cx + r > w - 0.5 + tol or self.cy + r > h - 0.5 + tol):
+            raise HierlocError(
+                f"{where}: calibration center ({self.cx:g}, {self.cy:g}) with radius_outer "
+                f"{r:g} reaches outside the {w}x{h} (WxH) {what}; the mirror ring must lie "
+                "inside the image"
+            )
+
     def to_dict(self) -> dict:
         return {
             "center": [self.cx, self.cy],
@@ -90,16 +110,81 @@ class Calibration:
         }
 
 
+_DECODE_LOCK = threading.Lock()
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_JPEG_MAGIC = b"\xff\xd8"
+
+
+@contextlib.contextmanager
+def _decoder_messages():
+    """Collect what the C decoders (libpng, libjpeg, OpenCV's logger) print on file
+    descriptor 2 while the block runs; yields a list that receives the text afterwards.
+
+    libpng and libjpeg report damage they recover from (a CRC error in an ancillary chunk,
+    "Corrupt JPEG data: premature end of data segment") only by printing it, and the image
+    they return is then partly grey.  Capturing the descriptor both keeps those lines off
+    the user's terminal (one line per error, DATASET.md "Errors") and lets the reader refuse
+    such a file.  Falls back to no capture where descriptor 2 cannot be duplicated.
+    """
+    out: list[str] = []
+    with _DECODE_LOCK:
+        try:
+            saved = os.dup(2)
+        except OSError:
+            yield out
+            return
+        with tempfile.TemporaryFile() as sink:
+            with contextlib.suppress(Exception):
+                sys.stderr.flush()
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield out
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+            sink.seek(0)
+            out.append(sink.read().decode("utf-8", "replace"))
+
+
+def _structure_problem(data: bytes) -> str | None:
+    """What is wrong with the container, for damage the decoders accept silently."""
+    if data.startswith(_JPEG_MAGIC) and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        return "truncated JPEG (no end-of-image marker)"
+    if data.startswith(_PNG_MAGIC) and b"IEND" not in data[-16:]:
+        return "truncated PNG (no IEND chunk)"
+    return None
+
+
 def read_image(path: str | Path, where: str = "") -> np.ndarray:
-    """Read an image file (PNG/JPEG, 8/16 bit, grey or colour) as grey float32 in [0, 1]."""
+    """Read an image file (PNG/JPEG, 8/16 bit, grey or colour) as grey float32 in [0, 1].
+
+    Refused with :class:`HierlocError` naming the file: a missing or empty file, one that
+    is not PNG/JPEG, a truncated one, and one whose decoder reports damage (the message
+    quotes the decoder).
+    """
     path = Path(path)
     prefix = f"{where}: " if where else ""
     if not path.is_file():
         raise HierlocError(f"{prefix}image file not found: {path}")
-    data = np.fromfile(str(path), dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise HierlocError(f"{prefix}cannot read image file {path} ({exc.strerror})") from None
+    if not raw:
+        raise HierlocError(f"{prefix}empty image file (0 bytes): {path}")
+    problem = _structure_problem(raw)
+    if problem is not None:
+        raise HierlocError(f"{prefix}cannot read image ({problem}): {path}")
+    with _decoder_messages() as said:
+        img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    complaint = " ".join(" ".join(said).split())
     if img is None:
-        raise HierlocError(f"{prefix}cannot read image (corrupt or not PNG/JPEG): {path}")
+        why = f"; decoder: {complaint[:120]}" if complaint else ""
+        raise HierlocError(f"{prefix}cannot read image (corrupt or not PNG/JPEG{why}): {path}")
+    if complaint:
+        raise HierlocError(f"{prefix}cannot read image (corrupt: {complaint[:120]}): {path}")
+    if img.size == 0:
+        raise HierlocError(f"{prefix}cannot read image (no pixels): {path}")
     return to_grey_float(img)
 
 

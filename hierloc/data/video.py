@@ -72,6 +72,9 @@ def import_video(
                 if k % every == 0:
                     if frame.ndim == 3:
                         frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+                    if cal is not None and not rows:
+                        Calibration.from_dict(cal).check_inside(
+                            frame.shape, f"--calibration {calibration}", f"frames of {video}")
                     name = f"images/{len(rows):06d}.png"
                     if not cv2.imwrite(str(tmp / name), frame):
                         raise HierlocError(f"could not write {name}")

@@ -62,16 +62,20 @@ def rng_of(seq: np.random.SeedSequence) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seq))
 
 
-def select_positions(n: int, limit: int | None = None, stride: int = 1) -> np.ndarray:
-    """Positions ``0, stride, 2 stride, ...`` of ``n`` frames, at most ``limit`` of them."""
+def check_selection(limit: int | None = None, stride: int = 1) -> None:
+    """Validate ``--limit`` and ``--stride`` (HierlocError naming the option)."""
     if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
         raise HierlocError(f"--stride: expected a positive integer, got {stride!r}")
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer))
                               or limit < 1):
         raise HierlocError(f"--limit: expected a positive number of frames, got {limit!r}")
-    pos = np.arange(0, n, int(stride))
-    if limit is not None:
-        pos = pos[: int(limit)]
+
+
+def select_positions(n: int, limit: int | None = None, stride: int = 1) -> np.ndarray:
+    """Positions ``0, stride, 2 stride, ...`` of ``n`` frames, at most ``limit`` of them."""
+    check_selection(limit, stride)
+    stop = int(n) if limit is None else min(int(n), int(limit) * int(stride))
+    pos = np.arange(0, stop, int(stride))
     if pos.size == 0:
         raise HierlocError("no frames selected to evaluate")
     return pos

@@ -31,6 +31,7 @@ import numpy as np
 from hierloc._util import HierlocError
 from hierloc.evaluate.common import (
     check_methods,
+    check_selection,
     figure_data,
     jsonable,
     load_map,
@@ -87,7 +88,7 @@ class KidnapParams:
             raise HierlocError(f"radius must be > 0, got {self.radius!r}")
         if not (np.isfinite(self.min_jump) and self.min_jump >= 0):
             raise HierlocError(f"min_jump must be >= 0, got {self.min_jump!r}")
-        select_positions(10**9, self.limit, self.stride)
+        check_selection(self.limit, self.stride)
 
 
 def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,

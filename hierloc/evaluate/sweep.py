@@ -30,6 +30,7 @@ from hierloc._util import HierlocError
 from hierloc.evaluate.common import (
     check_levels,
     check_methods,
+    check_selection,
     figure_data,
     jsonable,
     load_map,
@@ -89,7 +90,7 @@ class SweepParams:
             raise HierlocError(f"--split: expected train or test, got {self.split!r}")
         if not (np.isfinite(self.radius) and self.radius > 0):
             raise HierlocError(f"radius must be > 0, got {self.radius!r}")
-        select_positions(10**9, self.limit, self.stride)   # validates limit and stride
+        check_selection(self.limit, self.stride)   # validates limit and stride
 
 
 # ---------------------------------------------------------------------------- tasks
