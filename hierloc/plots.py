@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hierloc._util import atomic_file  # noqa: E402
+from hierloc._util import HierlocError, atomic_file  # noqa: E402
 
 __all__ = ["save_figure", "plot_membership", "plot_hierarchy", "plot_aspects_on_path",
            "plot_map"]
@@ -127,12 +127,30 @@ def plot_aspects_on_path(hmap, truth_xy, path):
 
 
 def plot_map(hmap, out_dir, truth_xy=None) -> list[Path]:
-    """All map figures into ``out_dir``; returns the paths written."""
+    """All map figures into ``out_dir``; returns the paths written.
+
+    The figures are drawn into a temporary folder beside ``out_dir`` and moved in only when
+    all of them are done, so a failure leaves nothing half-written (other files already in
+    ``out_dir`` are kept)."""
+    import shutil
+    import tempfile
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_membership(hmap, out / "membership.png"),
-             plot_hierarchy(hmap, out / "hierarchy.png")]
-    if truth_xy is not None:
-        paths.append(plot_aspects_on_path(hmap, np.asarray(truth_xy)[:, :2],
-                                          out / "aspects_on_path.png"))
-    return paths
+    if out.exists() and not out.is_dir():
+        raise HierlocError(f"{out}: exists and is not a folder")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        drawn = [plot_membership(hmap, tmp / "membership.png"),
+                 plot_hierarchy(hmap, tmp / "hierarchy.png")]
+        if truth_xy is not None:
+            drawn.append(plot_aspects_on_path(hmap, np.asarray(truth_xy)[:, :2],
+                                              tmp / "aspects_on_path.png"))
+        out.mkdir(exist_ok=True)
+        paths = []
+        for p in drawn:
+            Path(p).replace(out / Path(p).name)
+            paths.append(out / Path(p).name)
+        return paths
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

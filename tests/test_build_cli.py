@@ -145,3 +145,18 @@ def test_localize_is_deterministic(rooms_run, rooms_map, tmp_path, capsys, metho
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
     assert outs[0] != outs[2]          # the seed does reach the occlusion and the localizer
+
+
+def test_plot_failure_leaves_nothing_half_written(rooms_map, tmp_path, capsys, monkeypatch):
+    import hierloc.plots as plots
+
+    def boom(*a, **k):
+        raise RuntimeError("drawing failed")
+
+    monkeypatch.setattr(plots, "plot_hierarchy", boom)
+    with pytest.raises(RuntimeError):
+        plots.plot_map(HierarchicalMap.load(rooms_map), tmp_path / "plots")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []       # no folder, no temp left
+    (tmp_path / "file").write_text("x")
+    rc, _, err = run_cli(capsys, "plot", rooms_map, "-o", tmp_path / "file")
+    assert rc == 2 and "not a folder" in err
