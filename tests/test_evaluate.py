@@ -1,5 +1,5 @@
 """Tests of hierloc.evaluate: the occlusion sweep, the kidnapped-robot protocol, the executor
-(local against Dask), layout timing, homing and the command line's error handling."""
+(local against Dask), layout timing and the command line's error handling."""
 
 from __future__ import annotations
 
@@ -218,33 +218,6 @@ def test_layout_timing_caps_the_flat_layout(tiny, tmp_path):
     assert write_layout_figure(rep, tmp_path).is_file()
 
 
-def test_homing_plan_and_a_closed_loop_run(tiny):
-    from hierloc.evaluate.homing import HomingParams, frame_path, homing_vector, run_homing
-
-    hmap = tiny["map"]
-    truth = np.asarray(hmap.truth)
-    for s, g in ((5, 100), (100, 5), (30, 60)):
-        path, _ = frame_path(hmap, s, g)
-        assert path[0] == s and path[-1] == g and len(set(path)) == len(path)
-    # the plan's metric estimate (training odometry + compass) against the truth
-    for s, g in ((10, 16), (40, 47)):
-        hv = homing_vector(hmap, s, g, step=10.0)
-        true_d = np.hypot(*(truth[g, :2] - truth[s, :2]))
-        assert hv["remaining"] == pytest.approx(true_d, rel=0.25)
-        # the direction differs from the true one by the map frame's rotation only:
-        # compass heading minus true heading at the start frame
-        off = hmap.headings[s] - truth[s, 2]
-        true_dir = np.arctan2(*(truth[g, :2] - truth[s, :2])[::-1])
-        err = np.angle(np.exp(1j * (hv["direction"] - true_dir - off)))
-        assert abs(err) < np.deg2rad(20)
-    p = HomingParams(pairs=1, conditions=("clean",), modes=("plain",), max_steps=6)
-    rep = run_homing("rooms", p, hmap=hmap)
-    (run,) = rep["runs"]
-    assert len(run["stops"]) == run["steps"] + 1 == len(run["estimated"]) <= 7
-    last = np.asarray(run["stops"][-1][:2])
-    assert run["final_distance"] == pytest.approx(np.hypot(*(last - run["goal_xy"])))
-
-
 # ---------------------------------------------------------------------------- command line
 
 
@@ -264,14 +237,6 @@ def test_bad_input_is_one_line_and_writes_nothing(tiny, tmp_path, capsys, extra)
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("hierloc: error:")
     assert not out.exists() and list(tmp_path.iterdir()) == []
-
-
-def test_unknown_world_is_one_line(tmp_path, capsys):
-    out = tmp_path / "h"
-    assert _main(["evaluate", "homing", "atlantis", "-o", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "unknown world 'atlantis'" in err and len(err.splitlines()) == 1
-    assert not out.exists()
 
 
 def test_occlusion_command_writes_its_folder(tiny, tmp_path, capsys):

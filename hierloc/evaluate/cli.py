@@ -251,8 +251,8 @@ def register(sub) -> None:
     c.add_argument("world", help="a simulated world: office, outdoor, campus or rooms")
     c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
     c.add_argument("--seed", type=_int("--seed", 0), default=0)
-    c.add_argument("--pairs", type=_int("--pairs", 1), default=3,
-                   help="start-goal pairs per condition (3)")
+    c.add_argument("--pairs", type=_int("--pairs", 1), default=6,
+                   help="start-goal pairs per condition (6)")
     c.add_argument("--max-steps", type=_int("--max-steps", 1), default=40)
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_homing)

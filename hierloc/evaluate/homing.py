@@ -25,15 +25,36 @@ path at least ``min_separation`` m away, facing anywhere) and loop:
    compass heading (merged nodes: none); the homing vector points at the frame ``step``
    metres ahead on that path (or at the goal when it is nearer), relative to the estimated
    heading.  Where an aspect's bottom-level graph falls apart into visits that loop closing
-   did not merge, each visit is linked to its nearest visit in appearance (steps whose plan
-   used such a link are counted as ``fallbacks``);
+   did not merge, each visit is linked to its nearest visit in appearance, but only where the
+   two views look as alike as neighbouring training frames of the aspect do (90th percentile
+   of its consecutive-frame distances; steps whose plan used such a link are counted as
+   ``fallbacks``).  An ungated link joined frames 3.8 m apart on ``rooms`` as one place, and
+   the robot shuttled between the two ends of it;
 4. turn and move ``step`` (0.7) m, or the estimated remaining distance when it is shorter
    (true motion with noise, stopped short of walls); odometry reports it with noise;
+5. the final approach (``approach``): the plan's positions are training frames, so it cannot
+   see a robot beside the training path or on the neighbouring pass of a revisit (measured
+   on ``rooms``: the plan said 0.08 m with 0.38 m to go).  So the current panorama is also
+   compared directly with the goal panorama (:class:`GoalView`: the goal's coefficients in the
+   global eigenspace against the current ones, plain or robust projection after the compass
+   alignment), the distance converted into metres with the slope measured on the map around
+   the goal (:func:`goal_slope`; on clean ``rooms`` this direct range matched the true
+   distance within ~0.05 m up to 0.6 m).  When that range is below ``approach_radius`` and
+   the plan agrees that the goal is near, the robot leaves the plan: it moves toward the goal
+   by the plan's direction, probes ``probe`` m sideways, and from then on moves to the goal
+   fitted to all ranges measured so far at their dead-reckoned (odometry) positions
+   (:func:`fit_goal`), at most ``approach_jump`` m a move, until it arrives (the range below
+   ``approach_arrive``, or the fitted goal that near and the range below ``approach_close``),
+   or has made ``approach_steps`` moves (stop there), or the range exceeds ``approach_exit``
+   (back to the plan);
 
-until the robot is localized at the goal frame or estimates it within ``arrive`` m of it, or
-``max_steps`` moves.  Reported: the final true distance to the goal per run; the path drawn
-like Fig. 5 (true stop points numbered, the matched training positions with the same numbers).
-Ground truth is used only to render, to score and to draw.
+Without the approach (or before it), the robot stops when it is localized at the goal frame or
+the plan estimates the goal within ``arrive`` m; at most ``max_steps`` moves.  Reported: the
+final true distance to the goal per run, why it stopped, and per stop the phase, the direct
+range and (scored with the ground truth) the matched frame's error and the compass heading's
+error; the path drawn like Fig. 5 (true stop points numbered, the matched training positions
+with the same numbers).  Ground truth is used only to render, to score and to draw, never to
+steer or to stop.
 """
 
 from __future__ import annotations
@@ -50,7 +71,7 @@ from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
 from hierloc.hmap import connected_components, shortest_path
 
 __all__ = ["HomingParams", "run_homing", "homing_task", "frame_path", "homing_vector",
-           "plot_homing", "write_homing_figures"]
+           "goal_slope", "GoalView", "fit_goal", "plot_homing", "write_homing_figures"]
 
 CONDITIONS = ("clean", "harsh")
 MODES = ("plain", "robust")
@@ -71,6 +92,15 @@ class HomingParams:
     turn_noise, dist_noise : true motion noise, rad and fraction (0.03, 0.03).
     odo_noise : odometry noise on the reported increments (fraction / rad, 0.02).
     robust_method : localization with the robust features on (``filter``).
+    approach : the final approach by direct comparison with the goal panorama (True; module
+        docstring, step 5).  approach_radius : enter it when the direct estimate of the
+        remaining distance is below this and the plan agrees the goal is near, m (0.6).
+    approach_exit : leave it (back to the plan) when the direct estimate exceeds this, m (1.2).
+    approach_arrive, approach_close : arrived when the direct estimate is below
+        ``approach_arrive`` (0.05 m), or the fitted goal is that near and the direct
+        estimate below ``approach_close`` (0.12 m).
+    approach_jump : longest move of the approach, m (0.5).  probe : the sideways probe, m
+        (0.15).  approach_steps : moves of one approach at most (12).
     n_test : test frames simulated (only the training run is used; 2).
     """
 
@@ -90,19 +120,34 @@ class HomingParams:
     dist_noise: float = 0.03
     odo_noise: float = 0.02
     robust_method: str = "filter"
+    approach: bool = True
+    approach_radius: float = 0.6
+    approach_exit: float = 1.2
+    approach_arrive: float = 0.05
+    approach_close: float = 0.12
+    approach_jump: float = 0.5
+    probe: float = 0.15
+    approach_steps: int = 12
     conditions: tuple = field(default=CONDITIONS)
     modes: tuple = field(default=MODES)
 
     def __post_init__(self):
-        for name, lo in (("seed", 0), ("pairs", 1), ("max_steps", 1)):
+        for name, lo in (("seed", 0), ("pairs", 1), ("max_steps", 1), ("approach_steps", 3)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise HierlocError(f"--{name.replace('_', '-')}: expected an integer >= {lo}, "
                                    f"got {v!r}")
-        for name in ("step", "success_radius", "arrive", "min_separation", "max_separation"):
+        for name in ("step", "success_radius", "arrive", "min_separation", "max_separation",
+                     "approach_radius", "approach_exit", "approach_arrive", "approach_close",
+                     "approach_jump",
+                     "probe"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise HierlocError(f"{name} must be > 0, got {v!r}")
+        if not isinstance(self.approach, (bool, np.bool_)):
+            raise HierlocError(f"approach must be True or False, got {self.approach!r}")
+        if self.approach_exit <= self.approach_radius:
+            raise HierlocError("approach_exit must exceed approach_radius")
         if self.max_separation <= self.min_separation:
             raise HierlocError("max_separation must exceed min_separation")
         if not 0 <= self.occlusion < 1:
@@ -129,8 +174,11 @@ class _FrameGraph:
     loop-candidate and appearance links join two views of one place: no displacement.
     """
 
+    APPEARANCE_QUANTILE = 0.9
+
     def __init__(self, hmap):
         self.hmap = hmap
+        self.rejected = 0
         n = int(hmap.frames.size)
         self.n = n
         od = np.asarray(hmap.odometry, float)
@@ -173,10 +221,20 @@ class _FrameGraph:
             labels = np.unique(comp)
             if labels.size > 1:
                 C = np.asarray(asp.coeffs, float)
+                e = np.asarray(bl.edges, dtype=np.int64).reshape(-1, 2)
+                cons = np.linalg.norm(C[e[:, 0]] - C[e[:, 1]], axis=1) if e.size else None
+                # a visit is linked to another only where two of their views look as alike
+                # as neighbouring training frames do (the 90th percentile of the aspect's
+                # consecutive-frame distances); otherwise the training sequence joins them
+                gate = (float(np.quantile(cons, self.APPEARANCE_QUANTILE))
+                        if cons is not None and cons.size else -np.inf)
                 for lab in labels:
                     inside, outside = np.flatnonzero(comp == lab), np.flatnonzero(comp != lab)
                     d = np.linalg.norm(C[inside][:, None] - C[outside][None], axis=2)
                     i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+                    if d[i, j] > gate:
+                        self.rejected += 1
+                        continue
                     p, q = int(mem[inside[i]]), int(mem[outside[j]])
                     add(p, q, zero=True)
                     self.appearance.add((min(p, q), max(p, q)))
@@ -257,6 +315,148 @@ def homing_vector(hmap, start_pos: int, goal_pos: int, step: float) -> dict:
             "remaining": remaining, "path": path, "fallback": fb}
 
 
+# ---------------------------------------------------------------------------- final approach
+
+
+def goal_slope(hmap, goal_pos: int, window: int = 10, near=(0.1, 0.8)) -> float:
+    """Appearance distance per metre around the goal, from the map alone: the median over the
+    training frames within ``window`` frames of the goal and ``near`` metres of training
+    odometry from it of ``|c_j - c_goal| / |odo_j - odo_goal|`` (global eigenspace
+    coefficients); the median over consecutive frames of the whole run where none qualifies."""
+    C = np.asarray(hmap.global_coeffs, float)
+    od = np.asarray(hmap.odometry, float)[:, :2]
+    g = int(goal_pos)
+    j = np.arange(max(g - window, 0), min(g + window + 1, C.shape[0]))
+    dm = np.hypot(*(od[j] - od[g]).T)
+    ok = (dm >= near[0]) & (dm <= near[1])
+    if ok.any():
+        return float(np.median(np.linalg.norm(C[j[ok]] - C[g], axis=1) / dm[ok]))
+    dm = np.hypot(*np.diff(od, axis=0).T)
+    dc = np.linalg.norm(np.diff(C, axis=0), axis=1)
+    ok = dm > 1e-6
+    if not ok.any():
+        raise HierlocError("the map's training odometry does not move")
+    return float(np.median(dc[ok] / dm[ok]))
+
+
+class GoalView:
+    """The goal panorama compared directly with the current one (module docstring, step 5).
+
+    Both in the map's global eigenspace: the goal's training coefficients against the current
+    panorama rolled to the map's reference heading (the localizer's compass heading) and
+    projected plainly (``robust=False``) or robustly (:func:`hierloc.subspace.robust_fast.
+    robust_project`, the robust features on).  :meth:`metres` turns the distance into metres
+    with :func:`goal_slope`.
+    """
+
+    def __init__(self, localizer, goal_pos: int, robust: bool, rng):
+        m = localizer.model
+        self.model = m
+        self.robust = bool(robust)
+        self.rng = rng
+        self.projection = localizer.params.projection
+        self.goal = np.asarray(m.g_coeffs[int(goal_pos)], float)
+        self.slope = max(goal_slope(localizer.map, goal_pos), 1e-9)
+
+    def distance(self, image, heading: float) -> float:
+        from hierloc.compass import shift_from_heading
+        from hierloc.subspace.robust_fast import robust_project
+
+        m = self.model
+        shift = int(round(float(shift_from_heading(heading, m.shape[1]))))
+        x = np.roll(np.asarray(image, np.float32), shift, axis=1).reshape(-1)
+        if self.robust:
+            c = robust_project(x, m.g_stack, self.rng, self.projection).coeffs[0]
+        else:
+            c = (x - m.g_mean) @ m.g_basis
+        return float(np.linalg.norm(np.asarray(c, float) - self.goal))
+
+    def metres(self, d: float) -> float:
+        return float(d) / self.slope
+
+
+def fit_goal(points, ranges, prior, prior_sigma: float = 0.5, floors=None,
+             res: float = 0.02, margin: float = 0.4, reach: float = 1.5) -> np.ndarray:
+    """Where the goal is, from ranges measured by appearance (module docstring, step 5).
+
+    ``points`` (n, 2): where the robot compared its view with the goal (dead-reckoned, m);
+    ``ranges`` (n,): the direct estimates of the distance to the goal there (m); ``prior``
+    (2,): the first guess.  Model ``range_i = sqrt(|p_i - g|^2 + c^2)`` (a floor ``c`` from
+    the noise of the comparison, one of ``floors``), weighted least squares with
+    ``sigma_i = 0.03 + 0.15 range_i`` plus a Gaussian prior of ``prior_sigma`` on ``g``;
+    minimized over a grid of ``res`` m around the last point (all candidates at once)."""
+    P = np.asarray(points, float).reshape(-1, 2)
+    r = np.asarray(ranges, float).reshape(-1)
+    prior = np.asarray(prior, float).reshape(2)
+    if P.shape[0] != r.size or r.size == 0:
+        raise HierlocError(f"fit_goal: {P.shape[0]} points and {r.size} ranges")
+    floors = np.linspace(0.0, 0.08, 5) if floors is None else np.asarray(floors, float)
+    half = min(float(r[-1]) + margin, reach)
+    ax = np.arange(-half, half + res / 2, res)
+    G = P[-1] + np.stack(np.meshgrid(ax, ax, indexing="ij"), axis=-1).reshape(-1, 2)
+    rho2 = ((G[:, None, :] - P[None]) ** 2).sum(-1)                       # (M, n)
+    model = np.sqrt(rho2[:, None, :] + floors[None, :, None] ** 2)       # (M, F, n)
+    sig = 0.03 + 0.15 * r
+    sse = (((r[None, None] - model) / sig[None, None]) ** 2).sum(-1).min(axis=1)
+    cost = sse + ((G - prior) ** 2).sum(-1) / prior_sigma ** 2
+    return G[int(np.argmin(cost))]
+
+
+class _Approach:
+    """State of one final approach: dead-reckoned points (odometry, a frame anchored at the
+    compass heading where it began), their direct range estimates and the goal's fit."""
+
+    def __init__(self, direction: float, heading: float, p: HomingParams):
+        self.p = p
+        self.u0 = float(direction)      # first direction (map frame at the start)
+        self.phi = float(heading)       # robot heading in the approach frame
+        self.xy = np.zeros(2)
+        self.points: list = []
+        self.ranges: list = []
+        self.prior = None
+        self.goal = None
+        self.moves = 0
+
+    def observe(self, r: float) -> None:
+        self.points.append(self.xy.copy())
+        self.ranges.append(float(r))
+        if self.prior is None:
+            self.prior = self.xy + r * np.array([np.cos(self.u0), np.sin(self.u0)])
+        if len(self.points) >= 3:
+            self.goal = fit_goal(self.points, self.ranges, self.prior)
+
+    def arrived(self) -> bool:
+        """The view matches the goal's (range below ``approach_arrive``), or the fit puts the
+        goal that near and the range is below ``approach_close``."""
+        p, r = self.p, self.ranges[-1]
+        if r < p.approach_arrive:
+            return True
+        return self.goal is not None and r < p.approach_close and \
+            float(np.hypot(*(self.goal - self.xy))) < p.approach_arrive
+
+    def next_move(self) -> tuple[float, float]:
+        """(direction in the approach frame, length) of the next move."""
+        p = self.p
+        n = len(self.points)
+        r = self.ranges[-1]
+        if n == 1:
+            return self.u0, float(np.clip(r, p.probe, p.approach_jump))
+        if n == 2:
+            # sideways, to the side the ranges so far put the goal (left without evidence)
+            d = self.points[1] - self.points[0]
+            base = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else self.u0
+            guess = fit_goal(self.points, self.ranges, self.prior) - self.xy
+            side = np.sign(np.cos(base) * guess[1] - np.sin(base) * guess[0]) or 1.0
+            return base + side * np.pi / 2, p.probe
+        v = self.goal - self.xy
+        return float(np.arctan2(v[1], v[0])), float(min(np.hypot(*v), p.approach_jump))
+
+    def moved(self, d_meas: float, t_meas: float) -> None:
+        self.phi += t_meas
+        self.xy = self.xy + d_meas * np.array([np.cos(self.phi), np.sin(self.phi)])
+        self.moves += 1
+
+
 # ---------------------------------------------------------------------------- one run
 
 
@@ -279,6 +479,13 @@ def _move(world, pose, turn, dist, rng, p: HomingParams):
     return new, reach, true_turn
 
 
+def _map_offset(hmap) -> float:
+    """Rotation of the map frame against the world (compass heading - true heading, circular
+    mean over the training frames): for scoring heading errors only."""
+    d = np.asarray(hmap.headings, float) - np.asarray(hmap.truth, float)[:, 2]
+    return float(np.angle(np.mean(np.exp(1j * d))))
+
+
 def homing_task(task: dict) -> dict:
     """One closed-loop run: condition, mode, pair (a picklable task)."""
     from hierloc.localize import LocalizeParams, Localizer
@@ -290,18 +497,24 @@ def homing_task(task: dict) -> dict:
     ci, mi, k = CONDITIONS.index(task["condition"]), MODES.index(task["mode"]), task["pair"]
     rng = rng_of(task_seed(p.seed, 6, ci, mi, k))
     r_render, r_perturb, r_motion, r_odo, r_loc = rng.spawn(5)
-    if task["mode"] == "plain":
+    robust = task["mode"] != "plain"
+    if not robust:
         loc = Localizer(hmap, "global", rng=r_loc, params=LocalizeParams(align_robust=False))
     else:
         loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams())
     pose = np.asarray(task["start"], float)
     goal_pos = int(task["goal_pos"])
-    goal_xy = np.asarray(hmap.truth, float)[goal_pos, :2]
     truth = np.asarray(hmap.truth, float)
+    goal_xy = truth[goal_pos, :2]
+    view = GoalView(loc, goal_pos, robust, r_loc.spawn(1)[0]) if p.approach else None
+    offset = _map_offset(hmap)
     pos_of_row = {int(r): q for q, r in enumerate(hmap.frames)}
     inc = None
     stops, est_xy, matched, fallbacks = [], [], [], 0
-    arrived = False
+    phases, direct, loc_err, head_err = [], [], [], []
+    approach: _Approach | None = None
+    approaches, approach_moves = 0, 0
+    arrived, reason = False, "max_steps"
     for step in range(p.max_steps + 1):
         img = render_panorama(world, *pose, size=tuple(hmap.image_shape), rng=r_render)
         if task["condition"] == "harsh":
@@ -313,28 +526,63 @@ def homing_task(task: dict) -> dict:
         stops.append(pose.tolist())
         est_xy.append(truth[mpos, :2].tolist())
         matched.append(int(est.matched_frame))
-        if mpos == goal_pos:
-            arrived = True
-            break
-        hv = homing_vector(hmap, mpos, goal_pos, p.step)
-        fallbacks += int(hv["fallback"])
-        if hv["remaining"] < p.arrive:
-            arrived = True
-            break
-        if step == p.max_steps:
-            break
-        turn = _wrap(hv["direction"] - est.heading)
-        pose_new, reach, true_turn = _move(world, pose, turn, hv["move"], r_motion, p)
+        # scoring only (ground truth): the matched frame's and the compass's errors
+        loc_err.append(float(np.hypot(*(truth[mpos, :2] - pose[:2]))))
+        head_err.append(_wrap(est.heading - offset - pose[2]))
+        r_dir = view.metres(view.distance(img, est.heading)) if view is not None else None
+        direct.append(r_dir)
+        if approach is not None and (r_dir > p.approach_exit
+                                     or approach.moves >= p.approach_steps):
+            if r_dir <= p.approach_exit:       # out of moves near the goal: stop here
+                arrived, reason = True, "approach_steps"
+                phases.append("approach")
+                break
+            approach = None                    # lost the goal's view: back to the plan
+        hv = None if mpos == goal_pos else homing_vector(hmap, mpos, goal_pos, p.step)
+        if approach is None and r_dir is not None and r_dir < p.approach_radius and \
+                (hv is None or hv["remaining"] < p.approach_radius + p.step):
+            direction = est.heading if hv is None or hv["remaining"] <= 0 else hv["direction"]
+            approach = _Approach(direction, est.heading, p)
+            approaches += 1
+        phases.append("plan" if approach is None else "approach")
+        if approach is not None:
+            approach.observe(r_dir)
+            if approach.arrived():
+                arrived, reason = True, "approach"
+                break
+            if step == p.max_steps:
+                break
+            direction, length = approach.next_move()
+            turn = _wrap(direction - approach.phi)
+        else:
+            if hv is None:
+                arrived, reason = True, "goal_frame"
+                break
+            fallbacks += int(hv["fallback"])
+            if hv["remaining"] < p.arrive:
+                arrived, reason = True, "arrive"
+                break
+            if step == p.max_steps:
+                break
+            turn = _wrap(hv["direction"] - est.heading)
+            length = hv["move"]
+        pose_new, reach, true_turn = _move(world, pose, turn, length, r_motion, p)
         d_meas = reach * (1 + r_odo.normal(0, p.odo_noise))
         t_meas = true_turn + r_odo.normal(0, p.odo_noise)
         inc = (d_meas * np.cos(t_meas), d_meas * np.sin(t_meas), t_meas)
+        if approach is not None:
+            approach.moved(d_meas, t_meas)
+            approach_moves += 1
         pose = pose_new
     final = float(np.hypot(*(pose[:2] - goal_xy)))
     return {"condition": task["condition"], "mode": task["mode"], "pair": k,
             "start": list(map(float, task["start"])), "goal_frame": int(hmap.frames[goal_pos]),
             "goal_xy": goal_xy.tolist(), "steps": len(stops) - 1, "arrived": arrived,
-            "final_distance": final, "success": bool(final <= p.success_radius),
-            "stops": stops, "estimated": est_xy, "matched": matched, "fallbacks": fallbacks}
+            "stop_reason": reason, "final_distance": final,
+            "success": bool(final <= p.success_radius), "stops": stops, "estimated": est_xy,
+            "matched": matched, "fallbacks": fallbacks, "phases": phases,
+            "direct_range": direct, "approaches": approaches, "approach_moves": approach_moves,
+            "matched_error": loc_err, "heading_error": head_err}
 
 
 # ---------------------------------------------------------------------------- the runs
