@@ -23,18 +23,12 @@ from hierloc.evaluate.sweep import SweepParams, run_sweep, write_sweep_figures
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """A small rooms run (120 train, 30 test frames), its dataset folder and its map."""
-    from hierloc.build import build_map
-    from hierloc.data import read_dataset
-    from hierloc.sim import simulate
+def tiny(rooms_run, rooms_map):
+    """The small rooms run of conftest (120 train, 30 test frames), its folder and its map."""
+    from hierloc.hmap import HierarchicalMap
 
-    root = tmp_path_factory.mktemp("evaluate")
-    run = simulate("rooms", seed=0, n_train=120, n_test=30)
-    ds_dir = run.write(root / "rooms")
-    hmap = build_map(read_dataset(ds_dir, split="train"), seed=0, progress=False)
-    model = hmap.save(root / "rooms.hmap")
-    return {"root": root, "dataset": ds_dir, "model": model, "map": hmap}
+    return {"root": rooms_map.parent, "dataset": rooms_run[0], "model": rooms_map,
+            "map": HierarchicalMap.load(rooms_map)}
 
 
 # ---------------------------------------------------------------------------- inputs

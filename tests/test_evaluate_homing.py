@@ -22,15 +22,11 @@ from hierloc.evaluate.homing import (
 
 
 @pytest.fixture(scope="module")
-def hmap(tmp_path_factory):
-    """The map of a small rooms training run (120 frames)."""
-    from hierloc.build import build_map
-    from hierloc.data import read_dataset
-    from hierloc.sim import simulate
+def hmap(rooms_map):
+    """The map of conftest's small rooms training run (120 frames)."""
+    from hierloc.hmap import HierarchicalMap
 
-    root = tmp_path_factory.mktemp("homing")
-    ds_dir = simulate("rooms", seed=0, n_train=120, n_test=2).write(root / "rooms")
-    return build_map(read_dataset(ds_dir, split="train"), seed=0, progress=False)
+    return HierarchicalMap.load(rooms_map)
 
 
 # ---------------------------------------------------------------------------- parameters
