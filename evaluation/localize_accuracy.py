@@ -25,7 +25,7 @@ from hierloc.hmap import HierarchicalMap
 from hierloc.localize import METHODS, Localizer, kidnap_report, score
 
 
-def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="noise", seed=0,
+def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const", seed=0,
              every=1):
     hmap = HierarchicalMap.load(map_path)
     ds = read_dataset(data_path, size=tuple(hmap.image_shape), split="test")
@@ -71,7 +71,8 @@ def main(argv=None):
     ap.add_argument("--kidnap-map", default=None, help="default: --map")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--occlusions", default="0,0.3,0.6")
-    ap.add_argument("--fill", default="noise")
+    ap.add_argument("--fill", default="const",
+                    help="occlusion fill: const (default, one grey per rectangle) or noise")
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--every", type=int, default=1, help="use every k-th test frame")
     ap.add_argument("--seed", type=int, default=0)

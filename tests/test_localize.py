@@ -288,7 +288,9 @@ def test_filter_prediction_matches_slow_loop(planted):
             for i in range(A):          # p'_i = sum_j p_j T[j, i]
                 for j in range(A):
                     prior[i] += prev[j] * T[j, i]
-            ll = tr.m.lik.log_likelihood(tr.last_errors)
+            lik = tr.m.lik
+            ll = lik.tempered_log_likelihood(tr.last_errors) if loc.params.temper else \
+                lik.log_likelihood(tr.last_errors)
             post = prior * np.exp(ll - ll.max())
             post /= post.sum()
             if not e.kidnapped:

@@ -380,6 +380,27 @@ class ErrorLikelihood:
             return np.zeros(e.shape)
         return self._log_lik(e, self.temperature, self.outlier)
 
+    def tempered_log_likelihood(self, errors) -> np.ndarray:
+        """:meth:`log_likelihood` at the temperature ``T * max(1, min(e) / median own error)``.
+
+        The temperature is in the units of the errors and was fitted on training images, which
+        their own aspect explains to about the median own error.  A frame explained much worse
+        (heavy occlusion: the best aspect's error ten times that) has error differences between
+        aspects that grow with its error level, and the calibrated temperature turns them into
+        near-certainty: measured on the office test run at 60% occlusion, mean winning
+        probability 0.97 for 74% right.  Scaling the temperature with the frame's error level
+        (errors in units of the frame's best error, as a training image is in units of its
+        own) gave 0.76 for 74% right and halved the log loss of the true aspect; a frame as
+        good as a training image keeps the calibrated temperature.  One frame's errors (A,).
+        """
+        e = self._check_errors(errors)
+        if self.n_aspects == 1:
+            return np.zeros(e.shape)
+        fin = e[np.isfinite(e)]
+        ref = float(np.median(self.own_errors))
+        f = max(1.0, float(fin.min()) / ref) if fin.size and ref > 0 else 1.0
+        return self._log_lik(e, self.temperature * f, self.outlier)
+
     def surprise(self, errors) -> float:
         """Fraction of training images whose own-aspect error is below this frame's best error.
 

@@ -55,6 +55,8 @@ class KidnapParams:
     implausible_patience : flag after this many consecutive implausible frames (default 3).
     implausible_inject : the recovery fraction used at least when flagged by implausibility
         (default 0.5).
+    patience : flag by the ratio only after it has stayed below ``threshold`` for this many
+        consecutive frames (default 1: at once); a sustained drop, not a dip of one frame.
     """
 
     alpha_slow: float = 0.01
@@ -62,6 +64,7 @@ class KidnapParams:
     threshold: float = 0.1
     implausible_patience: int = 3
     implausible_inject: float = 0.5
+    patience: int = 1
 
     def __post_init__(self):
         for name in ("alpha_slow", "alpha_fast", "threshold", "implausible_inject"):
@@ -78,10 +81,11 @@ class KidnapParams:
         if not self.alpha_slow < self.alpha_fast:
             raise HierlocError(f"KidnapParams: alpha_slow ({self.alpha_slow}) must be smaller "
                                f"than alpha_fast ({self.alpha_fast})")
-        p = self.implausible_patience
-        if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 1:
-            raise HierlocError(f"KidnapParams.implausible_patience: expected a positive integer,"
-                               f" got {p!r}")
+        for name in ("implausible_patience", "patience"):
+            p = getattr(self, name)
+            if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 1:
+                raise HierlocError(f"KidnapParams.{name}: expected a positive integer, got "
+                                   f"{p!r}")
 
 
 class KidnapDetector:
@@ -99,6 +103,7 @@ class KidnapDetector:
         self.log_w_fast = None
         self.n_steps = 0
         self._implausible_run = 0
+        self._low_run = 0
 
     @property
     def ratio(self) -> float:
@@ -134,7 +139,8 @@ class KidnapDetector:
         self.n_steps += 1
         self._implausible_run = self._implausible_run + 1 if implausible else 0
         r = self.ratio
-        by_ratio = r < p.threshold
+        self._low_run = self._low_run + 1 if r < p.threshold else 0
+        by_ratio = self._low_run >= p.patience
         by_plaus = self._implausible_run >= p.implausible_patience
         if not (by_ratio or by_plaus):
             return False, 0.0

@@ -18,6 +18,16 @@ costs the same at every rotation (as in :func:`hierloc.compass.align_to` with
 slower).  The winner's neighbours are scored too and a parabola through the three gives the
 sub-column shift.
 
+Heavy occlusion (60%) defeats both steps: the plain FFT residual is dominated by the occluders and
+the trimmed refits start from that corrupted plain fit (measured on the office test run, const
+fill: the true rotation among the 6 FFT candidates for 33% of the frames, the trimmed score over
+ALL rotations right for 23%).  :class:`MatchCompass` adds candidates that do not go through a
+least-squares fit at all: for every rotation and every aspect mean image the number of pixels
+whose grey level matches (the ``K1 |C|`` term of the MDL savings of seed 001 Sect. 3.2 with the
+aspect mean as the model), counted for all W rotations at once by FFT cross-correlation of
+grey-level indicator images; an occluded pixel simply does not count.  Its best rotation was
+right for 46-50% of the same frames, one of its 4 best local maxima for 64-67%.
+
 Convention (hierloc.compass): the aligned query is ``np.roll(image, round(shift), axis=1)``
 and the robot's heading in the map frame is ``heading_from_shift(shift, W)``.
 """
@@ -32,7 +42,7 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.compass import RotationScorer, heading_from_shift
 
-__all__ = ["QueryAligner"]
+__all__ = ["QueryAligner", "MatchCompass"]
 
 
 class QueryAligner:
@@ -184,3 +194,69 @@ def _wrap_cols(s: float, w: int) -> float:
 def _circ(d: float, w: int) -> float:
     """Circular distance in columns."""
     return abs(_wrap_cols(d, w))
+
+
+class MatchCompass:
+    """Rotation candidates from grey-level matches against the aspects' mean images.
+
+    For the template ``m_a`` (the mean image of aspect a) and a query ``y``, the score of the
+    rotation s is ``sum_pixels [bin(roll(y, s)) within spread bins of bin(m_a)]``, grey levels
+    quantized into ``n_bins`` bins over the templates' range: a count of compatible pixels,
+    insensitive to how wrong the others are.  All W rotations and all templates are scored at
+    once: rfft along the columns of the query's one-hot bin images (n_bins, H, W), one
+    batched product per frequency with the prepared template spectra, one inverse rfft.
+
+    Parameters
+    ----------
+    templates : (A, H, W) mean images (the aspects' means).
+    n_bins : grey-level bins (default 16).  spread : a template pixel accepts the query bins
+        within ``spread`` of its own (default 0).  row_step : use every ``row_step``-th row
+        (default 2; half the cost, same ranking in practice).
+    """
+
+    def __init__(self, templates, n_bins: int = 16, spread: int = 0, row_step: int = 2):
+        t = np.asarray(templates, dtype=np.float64)
+        if t.ndim != 3 or t.shape[0] < 1 or not np.all(np.isfinite(t)):
+            raise HierlocError(f"MatchCompass: expected finite templates (A, H, W), got shape "
+                               f"{t.shape}")
+        if isinstance(n_bins, bool) or not isinstance(n_bins, (int, np.integer)) or n_bins < 2:
+            raise HierlocError(f"MatchCompass: n_bins must be an integer >= 2, got {n_bins!r}")
+        if isinstance(spread, bool) or not isinstance(spread, (int, np.integer)) or spread < 0:
+            raise HierlocError(f"MatchCompass: spread must be an integer >= 0, got {spread!r}")
+        self.shape = (t.shape[1], t.shape[2])
+        self.n_bins = int(n_bins)
+        self._rows = np.arange(0, t.shape[1], max(1, int(row_step)))
+        t = t[:, self._rows]
+        self.lo = float(t.min())
+        self.span = max(float(t.max()) - self.lo, 1e-12)
+        A, h, w = t.shape
+        bt = self._bins(t)
+        onehot = np.zeros((A, self.n_bins, h, w))
+        for d in range(-int(spread), int(spread) + 1):
+            np.put_along_axis(onehot, np.clip(bt + d, 0, self.n_bins - 1)[:, None], 1.0, axis=1)
+        G = np.fft.rfft(onehot, axis=-1).reshape(A, self.n_bins * h, -1)     # (A, Q, F)
+        self._G = np.ascontiguousarray(G.transpose(2, 0, 1))                # (F, A, Q)
+
+    def _bins(self, x):
+        b = ((x - self.lo) * (self.n_bins / self.span)).astype(np.int64)
+        return np.clip(b, 0, self.n_bins - 1)
+
+    def scores(self, image) -> np.ndarray:
+        """(A, W) matching pixels of template a at every rotation s (``np.roll(image, s)``)."""
+        img = np.asarray(image)
+        if img.shape != self.shape:
+            raise HierlocError(f"MatchCompass: expected an image {self.shape}, got {img.shape}")
+        y = img[self._rows]
+        h, w = y.shape
+        oh = np.zeros((self.n_bins, h, w))
+        np.put_along_axis(oh, self._bins(y)[None], 1.0, axis=0)
+        F = np.conj(np.fft.rfft(oh, axis=-1)).reshape(self.n_bins * h, -1)  # (Q, F)
+        C = np.matmul(self._G, F.T[:, :, None])[..., 0]                    # (F, A)
+        return np.fft.irfft(C.T, n=w, axis=-1)
+
+    def candidates(self, image, n: int) -> np.ndarray:
+        """The ``n`` best circular local maxima of the best template's score (rotations)."""
+        best = self.scores(image).max(axis=0)
+        is_max = (best >= np.roll(best, 1)) & (best >= np.roll(best, -1))
+        mx = np.flatnonzero(is_max)
+        return mx[np.argsort(-best[mx], kind="stable")][: max(1, int(n))]

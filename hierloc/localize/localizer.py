@@ -38,10 +38,16 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
-from hierloc.localize.align import QueryAligner
+from hierloc.compass import heading_from_shift
+from hierloc.localize.align import MatchCompass, QueryAligner
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
-from hierloc.subspace.robust_fast import robust_project, truncated_errors
+from hierloc.subspace.robust_fast import (
+    common_inlier_errors,
+    inlier_errors,
+    robust_project,
+    truncated_errors,
+)
 
 __all__ = ["Estimate", "Localizer", "odometry_increments", "check_method", "check_occlusion",
            "check_fill"]
@@ -164,6 +170,11 @@ class _MapModel:
         B, dims = pad_bases([a.basis for a in hmap.aspects])
         self.stack = EigenspaceStack(np.stack([a.mean for a in hmap.aspects]), B, dims)
         self.dims = dims
+        self.matcher = None
+        if params.match_candidates > 0:
+            self.matcher = MatchCompass(self.stack.means.reshape(self.A, *self.shape),
+                                        n_bins=params.match_bins)
+        self.match_level = None     # inlier error level of MatchCompass acceptance
         self.a_coeffs = [np.asarray(a.coeffs, dtype=np.float64).reshape(a.members.size, -1)
                          for a in hmap.aspects]
         self.a_sq = [np.einsum("ij,ij->i", c, c) for c in self.a_coeffs]
@@ -180,6 +191,8 @@ class _MapModel:
             nt = self.nontrans[np.isfinite(e[self.nontrans]).all(axis=1)]
             self.lik = ErrorLikelihood.calibrate(e[nt], self.aof[nt], outlier=params.outlier,
                                                  prior_width=params.prior_width)
+            if params.match_accept is not None and nt.size:
+                self.match_level = float(np.quantile(e[nt, self.aof[nt]], params.match_accept))
 
     # ------------------------------------------------------------------ helpers
     def nearest(self, c: np.ndarray, C: np.ndarray, sq: np.ndarray) -> tuple[int, np.ndarray]:
@@ -283,10 +296,10 @@ class Localizer:
         if self.method == "filter":
             return self._tracker.step(img, od)
         m = self.model
+        if self.method == "hierarchy":
+            return self._hierarchy(img)
         aligned, _, heading = m.aligner.align(img)
         x = aligned.reshape(-1)
-        if self.method == "hierarchy":
-            return self._hierarchy(x, heading)
         if self.method == "global":
             c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
         else:
@@ -308,13 +321,55 @@ class Localizer:
 
     def aspect_errors(self, x: np.ndarray):
         """Robust projection of an aligned image vector into every aspect and its errors
-        (truncated quadratic, common threshold): ``(ProjectionResult, errors (A,))``."""
+        (``LocalizeParams.aspect_error``): ``(ProjectionResult, errors (A,))``."""
         res = robust_project(x, self.model.stack, self.rng, self.params.projection)
+        how = self.params.aspect_error
+        if how == "common":
+            return res, common_inlier_errors(res.residual, res.thetas)
+        if how == "inlier":
+            return res, inlier_errors(res.residual, res.thetas)
         return res, truncated_errors(res.residual, float(res.thetas.min()))
 
-    def _hierarchy(self, x: np.ndarray, heading: float) -> Estimate:
+    def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
+                          gate_margin: float = 0.0):
+        """Compass, then robust projection into every aspect, jointly over the rotations.
+
+        The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
+        and the ``match_candidates`` rotations of :class:`MatchCompass` are each robustly
+        projected into every aspect; the rotation whose best aspect has the least error wins
+        (seed 000 Appendix A: the rotation of least reconstruction error; Sect. 3.2: the
+        aspect of least robust error).  A compass rotation whose best aspect explains the view
+        as well as the training images are explained (``match_accept``) is kept as it is.
+        Returns ``(shift, heading, ProjectionResult, errors)``.
+        """
         m = self.model
-        res, err = self.aspect_errors(x)
+        aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
+        w = self.shape[1]
+        base = int(round(shift)) % w
+        res, err = self.aspect_errors(aligned.reshape(-1))
+        if m.matcher is None:
+            return shift, heading, res, err
+        if m.match_level is not None and \
+                float(np.min(inlier_errors(res.residual, res.thetas))) <= m.match_level:
+            return shift, heading, res, err
+        best = float(np.min(err))
+        for c in m.matcher.candidates(img, self.params.match_candidates):
+            c = int(c)
+            if min((c - base) % w, (base - c) % w) <= 1:
+                continue
+            if gate is not None and predicted is not None:
+                d = abs(float(w / 2.0 - np.mod(w / 2.0 - (c - float(predicted)), w)))
+                if d > gate:
+                    continue
+            r2, e2 = self.aspect_errors(np.roll(img, c, axis=1).reshape(-1))
+            if float(np.min(e2)) < best:
+                best, res, err = float(np.min(e2)), r2, e2
+                shift, heading = float(c), float(heading_from_shift(c, w))
+        return shift, heading, res, err
+
+    def _hierarchy(self, img: np.ndarray) -> Estimate:
+        m = self.model
+        _, heading, res, err = self.align_and_project(img)
         a = int(np.argmin(err))
         c = res.coeffs[a, : m.dims[a]]
         loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])

@@ -20,6 +20,8 @@ __all__ = ["METHODS", "FILLS", "LocalizeParams"]
 METHODS = ("global", "global-robust", "hierarchy", "filter")
 #: occlusion fills of hierloc.sim.occlude
 FILLS = ("const", "noise")
+#: ways of comparing the aspects' robust residuals (LocalizeParams.aspect_error)
+ASPECT_ERRORS = ("common", "truncated", "inlier")
 
 
 @dataclass(frozen=True)
@@ -42,11 +44,26 @@ class LocalizeParams:
         occlusion on office: 63% correct against 83% gated).  With 0.65: 83% at 45%, 58% at
         60%, and every teleport on office, outdoor and campus recovered within 6 frames.
     gate_release : frames after a kidnap flag during which the gate is open (default 5).
+    match_candidates : ``hierarchy`` and ``filter``: rotations proposed by
+        :class:`~hierloc.localize.align.MatchCompass` (grey-level matches against the aspects'
+        mean images) besides the compass's own; each is robustly projected into every aspect
+        and the (rotation, aspect) of least error wins (default 2; 0: the compass alone).
+    match_bins : grey-level bins of the MatchCompass (default 16).
+    match_accept : the compass's rotation is kept without looking at the MatchCompass ones when
+        its best aspect's inlier error is below this quantile of the training images' own
+        errors (the map's ``aspect_errors``; default 0.9: a view explained as well as a
+        training image needs no other rotation; clean queries cost nothing extra).  None:
+        always look.
 
     Robust coefficients:
     projection : :class:`~hierloc.subspace.robust_fast.ProjectionParams` of the robust
         projections into the aspects' eigenspaces (``hierarchy``, ``filter``) and into the
         global eigenspace (``global-robust``).
+    aspect_error : how ``hierarchy`` compares the aspects' robust residuals: ``"common"``
+        (default; :func:`~hierloc.subspace.robust_fast.common_inlier_errors`, the mean squared
+        residual over the pixels that are inliers in every aspect), ``"truncated"`` (the
+        truncated quadratic with the smallest threshold) or ``"inlier"`` (each aspect over its
+        own inliers).
 
     Filter (``method="filter"``):
     n_particles : particles inside the MAP aspect (default 300).
@@ -63,10 +80,16 @@ class LocalizeParams:
         teleports 0.2 raised 10 / 26 / 38 false flags, 0.1 raises 5 / 16 / 5, with the same
         or better correct aspect at 60% occlusion (58 / 77 / 45% against 58 / 65 / 45%) and
         every teleport of the --kidnaps 4 runs recovered within 8 frames; 0.05 raised fewer
-        flags still but lost outdoor at 60% occlusion (18%).
+        flags still but lost outdoor at 60% occlusion (18%).  ``patience=3`` (a sustained
+        drop): the office --kidnaps 4 run flagged 2 frames instead of 8, every teleport still
+        recovered within 2 frames.
     filter_error : ``"inlier"`` (default): the likelihood sees the mean squared residual over
         each aspect's inliers, the measure of the map's ``aspect_errors`` it is calibrated on;
-        ``"truncated"``: the common-threshold truncated quadratic of ``hierarchy``.
+        ``"truncated"``: the error of ``hierarchy`` (``aspect_error``).
+    temper : the filter's aspect likelihood is
+        :meth:`~hierloc.bayes.ErrorLikelihood.tempered_log_likelihood` (temperature scaled by
+        the frame's best error over the training images' median own error; default True), so
+        that a heavily occluded frame does not rule aspects out as a clean one would.
     implausible : ``ErrorLikelihood.surprise`` above this marks a frame implausible for the
         detector (default None: off; occluded frames are all "surprising").
     """
@@ -78,15 +101,21 @@ class LocalizeParams:
     heading_gate: float | None = 6.0
     gate_margin: float = 0.65
     gate_release: int = 5
+    match_candidates: int = 2
+    match_bins: int = 16
+    match_accept: float | None = 0.9
     projection: ProjectionParams = field(default_factory=ProjectionParams)
+    aspect_error: str = "common"
     n_particles: int = 300
     inject_fraction: float = 0.0
     transition_floor: float = 1e-3
     outlier: float = 0.01
     prior_width: float = 1.0
     motion: MotionNoise = field(default_factory=MotionNoise)
-    kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.1))
+    kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.1,
+                                                                      patience=3))
     filter_error: str = "inlier"
+    temper: bool = True
     implausible: float | None = None
 
     def __post_init__(self):
@@ -97,7 +126,8 @@ class LocalizeParams:
             return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
 
         for name, lo in (("compass_dim", 1), ("align_candidates", 1), ("heading_window", 0),
-                         ("gate_release", 0), ("n_particles", 1)):
+                         ("gate_release", 0), ("n_particles", 1), ("match_candidates", 0),
+                         ("match_bins", 2)):
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
         if not isinstance(self.align_robust, (bool, np.bool_)):
@@ -114,8 +144,15 @@ class LocalizeParams:
             bad(f"outlier must be in [0, 1), got {self.outlier!r}")
         if not (np.isfinite(self.prior_width) and self.prior_width > 0):
             bad(f"prior_width must be > 0, got {self.prior_width!r}")
+        if self.match_accept is not None and not 0 <= self.match_accept <= 1:
+            bad(f"match_accept must be in [0, 1] or None, got {self.match_accept!r}")
+        if self.aspect_error not in ASPECT_ERRORS:
+            bad(f"aspect_error must be one of {', '.join(ASPECT_ERRORS)}, got "
+                f"{self.aspect_error!r}")
         if self.filter_error not in ("inlier", "truncated"):
             bad(f"filter_error must be 'inlier' or 'truncated', got {self.filter_error!r}")
+        if not isinstance(self.temper, (bool, np.bool_)):
+            bad(f"temper must be True or False, got {self.temper!r}")
         if self.implausible is not None and not 0 < self.implausible <= 1:
             bad(f"implausible must be in (0, 1] or None, got {self.implausible!r}")
         for name, cls in (("projection", ProjectionParams), ("motion", MotionNoise),

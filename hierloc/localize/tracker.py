@@ -8,7 +8,9 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
 
 1. heading: the compass alignment of :mod:`hierloc.localize.align`, with the shift predicted
    from the last heading and the odometry turn always among the re-scored rotations, and (while
-   tracking) a gate that refuses a compass jump of more than ``heading_gate`` columns;
+   tracking) a gate that refuses a compass jump of more than ``heading_gate`` columns; the
+   rotations of :class:`~hierloc.localize.align.MatchCompass` inside the gate compete by their
+   robust aspect errors (:meth:`Localizer.align_and_project`);
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
@@ -229,17 +231,16 @@ class Tracker:
             predicted = self.shift + turn * w / (2.0 * np.pi)
             if od is not None and self.since_flag > p.gate_release:
                 gate = p.heading_gate     # without odometry the turn is unknown: no gate
-        aligned, shift, heading = m.aligner.align(img, predicted, p.heading_window, gate,
-                                                  p.gate_margin)
-        x = aligned.reshape(-1)
-        res, tq = self.owner.aspect_errors(x)
+        shift, heading, res, tq = self.owner.align_and_project(img, predicted, p.heading_window,
+                                                               gate, p.gate_margin)
         err = inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" else tq
         self.last_errors = err
         # 2. top level
         dist = None if od is None else float(np.hypot(od[0], od[1]))
         self.transition.set_row(*self._path_row(dist))
         self.af.predict(dist)
-        self.af.update(m.lik.log_likelihood(err))
+        self.af.update(m.lik.tempered_log_likelihood(err) if p.temper
+                       else m.lik.log_likelihood(err))
         ev = float(self.af.last_log_evidence_ratio)
         a = self.af.map_estimate
         # 3. bottom level inside the MAP aspect

@@ -41,7 +41,7 @@ from hierloc._util import HierlocError
 from hierloc.subspace.robust import EigenspaceStack
 
 __all__ = ["ProjectionParams", "ProjectionResult", "robust_project", "truncated_errors",
-           "inlier_errors"]
+           "inlier_errors", "common_inlier_errors"]
 
 
 @dataclass(frozen=True)
@@ -228,3 +228,24 @@ def inlier_errors(residual: np.ndarray, thetas: np.ndarray) -> np.ndarray:
     ok = n > 0
     out[ok] = sq[ok] / n[ok]
     return out
+
+
+def common_inlier_errors(residual: np.ndarray, thetas: np.ndarray, min_pixels: int = 16
+                         ) -> np.ndarray:
+    """Errors of the eigenspaces compared on ONE pixel set: the mean squared residual over the
+    pixels that are inliers (``|r| < theta_a``) of every row of ``residual`` (A, D).
+
+    :func:`inlier_errors` averages each eigenspace over its own inliers (different pixel sets:
+    an eigenspace that rejects the hard pixels looks better), :func:`truncated_errors` over all
+    pixels with one threshold (under heavy occlusion ``min theta`` is set by one eigenspace's
+    fit and the outlier count dominates).  Here every eigenspace is judged on the same pixels,
+    those no candidate calls occluded.  Fewer than ``min_pixels`` common inliers: falls back to
+    :func:`truncated_errors` with the smallest threshold.
+    """
+    th = np.asarray(thetas, dtype=residual.dtype)[:, None]
+    common = (np.abs(residual) < th).all(axis=0)
+    n = int(common.sum())
+    if n < max(1, int(min_pixels)):
+        return truncated_errors(residual, float(np.min(thetas)))
+    r = residual[:, common]
+    return np.einsum("ij,ij->i", r, r, dtype=np.float64) / n

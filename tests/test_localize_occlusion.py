@@ -1,0 +1,164 @@
+"""Tests of the occlusion-robust pieces of hierloc.localize (MatchCompass, joint rotation and
+aspect choice, common-pixel-set errors, tempered likelihood, sustained kidnap drops)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hierloc._util import HierlocError
+from hierloc.bayes import ErrorLikelihood, KidnapDetector, KidnapParams
+from hierloc.localize import LocalizeParams, Localizer
+from hierloc.localize.align import MatchCompass
+from hierloc.subspace.robust_fast import common_inlier_errors, truncated_errors
+from tests.test_localize import SHAPE, _build_planted, _queries
+
+
+@pytest.fixture(scope="module")
+def planted():
+    return _build_planted()
+
+
+def _occlude_const(img, rng, frac):
+    """Grey rectangles over ~frac of the image (a test-local occluder)."""
+    out = img.copy()
+    h, w = img.shape
+    covered = np.zeros(img.shape, bool)
+    while covered.mean() < frac:
+        rh, rw = int(rng.integers(h // 3, h)), int(rng.integers(w // 8, w // 3))
+        r0, c0 = int(rng.integers(0, h - rh + 1)), int(rng.integers(0, w))
+        cols = (c0 + np.arange(rw)) % w
+        out[r0:r0 + rh][:, cols] = rng.uniform(0, 1)
+        covered[r0:r0 + rh][:, cols] = True
+    return out
+
+
+def test_match_compass_scores_equal_brute_force_counts():
+    rng = np.random.default_rng(0)
+    T = rng.random((3, 8, 24))
+    for spread in (0, 1):
+        mc = MatchCompass(T, n_bins=8, spread=spread, row_step=1)
+        y = rng.random((8, 24))
+        S = mc.scores(y)
+        b = mc._bins
+        ref = np.array([[(np.abs(b(np.roll(y, s, axis=1)) - b(T[a])) <= spread).sum()
+                         for s in range(24)] for a in range(3)])
+        assert np.allclose(S, ref, atol=1e-9)
+
+
+def test_match_compass_finds_rotation_under_heavy_occlusion():
+    rng = np.random.default_rng(1)
+    T = np.stack([rng.random((12, 48)) for _ in range(4)])
+    mc = MatchCompass(T, n_bins=16)
+    hits = 0
+    for _ in range(20):
+        a, s = int(rng.integers(4)), int(rng.integers(48))
+        q = _occlude_const(np.roll(T[a], -s, axis=1), rng, 0.6)
+        sc = mc.scores(q)
+        hits += int(np.argmax(sc.max(axis=0)) == s) * int(np.argmax(sc[:, s]) == a)
+        assert s in mc.candidates(q, 4)
+    assert hits >= 18
+
+
+def test_match_compass_bad_input():
+    with pytest.raises(HierlocError):
+        MatchCompass(np.zeros((4, 4)))
+    with pytest.raises(HierlocError):
+        MatchCompass(np.zeros((1, 4, 4)), n_bins=1)
+    with pytest.raises(HierlocError):
+        MatchCompass(np.zeros((1, 4, 4))).scores(np.zeros((4, 5)))
+
+
+def test_common_inlier_errors_oracle_and_fallback():
+    rng = np.random.default_rng(2)
+    R = rng.normal(0, 0.1, size=(3, 500)).astype(np.float32)
+    th = np.array([0.15, 0.2, 0.1])
+    e = common_inlier_errors(R, th)
+    ref = []
+    common = [i for i in range(500) if all(abs(R[a, i]) < th[a] for a in range(3))]
+    for a in range(3):
+        ref.append(sum(float(R[a, i]) ** 2 for i in common) / len(common))
+    assert np.allclose(e, ref, rtol=1e-5)
+    # no common inlier: the truncated quadratic with the smallest threshold
+    R2 = np.array([[0.0, 5.0], [5.0, 0.0]], np.float32)
+    assert np.allclose(common_inlier_errors(R2, np.array([1.0, 1.0])),
+                       truncated_errors(R2, 1.0))
+
+
+def test_common_pixel_set_ignores_pixels_one_aspect_rejects():
+    """An aspect that rejects the hard pixels is not rewarded for it (inlier errors are)."""
+    r_good = np.full(100, 0.01, np.float32)
+    r_bad = np.full(100, 0.05, np.float32)
+    r_bad[:50] = 0.001          # fits half the image very well, the other half rejected
+    r_bad[50:] = 0.5
+    R = np.stack([r_good, r_bad])
+    th = np.array([0.1, 0.1])
+    e_common = common_inlier_errors(R, th, min_pixels=1)
+    assert e_common[1] < e_common[0]         # on the common pixels the bad one fits better ...
+    # ... and that is the honest comparison: both judged on the same 50 pixels
+    assert np.isclose(e_common[0], 0.01 ** 2, rtol=1e-4)
+
+
+def test_tempered_likelihood_is_scale_invariant_above_training_level():
+    rng = np.random.default_rng(3)
+    n, a = 60, 3
+    lab = rng.integers(0, a, n)
+    e = rng.uniform(1.0, 2.0, (n, a))
+    e[np.arange(n), lab] = rng.uniform(0.2, 0.6, n)
+    lik = ErrorLikelihood.calibrate(e, lab)
+    ref = float(np.median(lik.own_errors))
+    clean = np.array([0.5 * ref, 1.5, 2.0])           # as good as a training image: unchanged
+    assert np.allclose(lik.tempered_log_likelihood(clean), lik.log_likelihood(clean))
+    x = np.array([0.3, 0.5, 0.9])
+    for c in (10.0, 100.0):
+        big = c * x
+        f = big.min() / ref
+        assert np.allclose(lik.tempered_log_likelihood(big), lik.log_likelihood(big / f))
+    # heavily degraded frames are judged less confidently than the raw calibration would
+    p_t = np.exp(lik.tempered_log_likelihood(100 * x))
+    p_r = np.exp(lik.log_likelihood(100 * x))
+    assert p_t.max() < p_r.max()
+    assert np.all(np.isfinite(lik.tempered_log_likelihood(np.array([np.inf, 1.0, np.inf]))))
+    assert np.all(np.isfinite(lik.tempered_log_likelihood(np.full(3, np.inf))))
+
+
+def test_kidnap_patience_needs_sustained_drop():
+    one = KidnapDetector(KidnapParams(threshold=0.1, patience=1))
+    three = KidnapDetector(KidnapParams(threshold=0.1, patience=3))
+    # alpha_fast 0.5: the ratio halves per frame of much lower evidence, < 0.1 at the 4th
+    stream = [0.0] * 30 + [-8.0] * 4 + [0.0] * 30 + [-8.0] * 8
+    f1 = [one.step(e)[0] for e in stream]
+    f3 = [three.step(e)[0] for e in stream]
+    assert f1[30:40] == [False] * 3 + [True] + [False] * 6     # a dip of four frames
+    assert not any(f3[30:40])
+    assert any(f3[64:72])                              # a sustained drop still flags
+    first1 = 64 + f1[64:].index(True)
+    first3 = 64 + f3[64:].index(True)
+    assert first1 == 67 and first3 == first1 + 2
+    with pytest.raises(HierlocError):
+        KidnapParams(patience=0)
+
+
+def test_hierarchy_with_match_candidates_beats_compass_alone_under_occlusion(planted):
+    pl, hmap = planted
+    imgs, asp, shifts, _ = _queries(pl, n=30, seed=11)
+    rng = np.random.default_rng(12)
+    occ = np.stack([_occlude_const(im, rng, 0.55) for im in imgs])
+    res = {}
+    for n in (0, 3):
+        loc = Localizer(hmap, "hierarchy", rng=0, params=LocalizeParams(match_candidates=n))
+        est = [loc.step(im) for im in occ]
+        w = SHAPE[1]
+        got = np.array([e.heading for e in est]) * w / (2 * np.pi)
+        d = np.abs((got - shifts + w / 2) % w - w / 2)
+        res[n] = (np.mean(d <= 1.5), np.mean([e.aspect for e in est] == asp))
+    assert res[3][0] >= res[0][0]
+    assert res[3][1] >= res[0][1]
+    assert res[3][1] >= 0.6
+
+
+def test_new_params_validated():
+    for bad in (dict(match_candidates=-1), dict(match_bins=1), dict(aspect_error="x"),
+                dict(temper="yes")):
+        with pytest.raises(HierlocError):
+            LocalizeParams(**bad)
