@@ -129,3 +129,17 @@ def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
     if not (4 <= h <= 4096 and 4 <= w <= 4096):
         raise HierlocError(f"{option}: height and width must be in [4, 4096], got {text!r}")
     return h, w
+
+
+def one_blas_thread():
+    """A context in which BLAS runs on one thread.  hierloc's matrices are small (a few
+    hundred rows, or one image against a basis), and BLAS threads only contend: on a loaded
+    2-core machine a localization step took 229 ms multi-threaded against 8.8 ms on one
+    thread, with the same result.  Uses threadpoolctl when it is installed (it is a core
+    dependency); otherwise does nothing."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - optional
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+

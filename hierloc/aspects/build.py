@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hierloc._util import HierlocError
-from hierloc.aspects.grow import MESResult, _one_blas_thread, multiple_eigenspaces
+from hierloc._util import HierlocError, one_blas_thread
+from hierloc.aspects.grow import MESResult, multiple_eigenspaces
 from hierloc.aspects.params import AspectParams
 from hierloc.aspects.transitional import (
     aspect_eigenspaces,
@@ -76,7 +76,7 @@ def build_aspects(images, params: AspectParams | None = None, rng=None) -> Aspec
     raw, r, eta = transitional_fields(mes.errors)
     aof, old = relabel_by_first_appearance(raw)
     dims = mes.dims[old]
-    with _one_blas_thread():
+    with one_blas_thread():
         spaces = aspect_eigenspaces(X, aof, dims)
     members = [np.flatnonzero(aof == j) for j in range(old.size)]
     t = dict(mes.timings)

@@ -59,14 +59,13 @@ restricted to the global space.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from hierloc._util import HierlocError, as_generator
+from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.aspects.params import AspectParams
 from hierloc.aspects.select import savings, select_hypotheses
 from hierloc.subspace import Eigenspace
@@ -83,17 +82,6 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------- input
-def _one_blas_thread():
-    """Limit BLAS to one thread while growing: the matrices are small, and threads only
-    contend (on a loaded 2-core machine a 100 x 100 eigh took seconds multi-threaded).
-    Uses threadpoolctl when it is installed; otherwise does nothing."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - optional
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
-
-
 def _as_matrix(X) -> np.ndarray:
     try:
         A = np.asarray(X, dtype=np.float64)
@@ -524,7 +512,7 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
         sigma2 = estimate_noise(ws, params.noise)
     t1 = time.perf_counter()
     n = A.shape[0]
-    with _one_blas_thread():
+    with one_blas_thread():
         hyps, stats = grow_hypotheses(ws, params, sigma2)
         t["grow"] = time.perf_counter() - t1
         t2 = time.perf_counter()

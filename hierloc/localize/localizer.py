@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from hierloc._util import HierlocError, as_generator
+from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
 from hierloc.compass import heading_from_shift
 from hierloc.localize.align import MatchCompass, QueryAligner
@@ -416,9 +416,10 @@ class Localizer:
         it = range(n)
         if progress:
             it = tqdm(it, desc=f"localize ({self.method})", unit="frame", leave=False)
-        for k in it:
-            img = imgs[k]
-            if occlusion > 0:
-                img, _ = occlude(img, occlusion, occ_rng, fill)
-            out.append(self.step(img, None if inc is None or k == 0 else inc[k]))
+        with one_blas_thread():
+            for k in it:
+                img = imgs[k]
+                if occlusion > 0:
+                    img, _ = occlude(img, occlusion, occ_rng, fill)
+                out.append(self.step(img, None if inc is None or k == 0 else inc[k]))
         return out
