@@ -9,7 +9,9 @@ Sections (each also runnable alone from its own script in this folder):
 - ``layout``: hierarchical vs flat force layout to a stable solution — seed 000 Fig. 9;
 - ``build``: map build time per frame at 300 and 1,200 frames and the cost exponent;
 - ``localize``: frames per second of each localization method (when built);
-- ``sim``: simulator panoramas per second.
+- ``sim``: simulator panoramas per second;
+- ``online``: per-frame cost of online mapping (median ms at 48x192) and its slope in the
+  number of frames seen — seed 001 Sec. 3.3.
 
     .venv/bin/python evaluation/bench.py [--quick] [--json] [--only compass,subspace,...]
 
@@ -28,7 +30,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-SECTIONS = ("compass", "subspace", "layout", "build", "localize", "sim")
+SECTIONS = ("compass", "subspace", "layout", "build", "localize", "sim", "online")
 QUICK_SKIP = ("build",)      # minutes even at its smallest size
 
 

@@ -160,6 +160,13 @@ def cmd_build(args) -> int:
     from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
 
+    if getattr(args, "online", False):
+        from hierloc.online.cli import cmd_build_online
+
+        return cmd_build_online(args)
+    if getattr(args, "trace", None) is not None:
+        raise HierlocError("--trace needs --online (the batch build has no per-frame trace)")
+
     if args.output.suffix != ".hmap":
         raise HierlocError(f"-o: a model file name ends in .hmap, got {args.output}")
     ds = read_dataset(args.dataset, size=args.size, split=args.split,
@@ -172,6 +179,12 @@ def cmd_build(args) -> int:
     print(summarize_map(m))
     print(f"wrote {args.output}")
     return 0
+
+
+def _cmd_extend(args) -> int:
+    from hierloc.online.cli import cmd_extend
+
+    return cmd_extend(args)
 
 
 def summarize_map(m) -> str:
@@ -349,7 +362,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=_pos_int("--workers"), default=1,
                    help="processes for the bottom-level layouts")
     c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
+    c.add_argument("--online", action="store_true",
+                   help="map the frames one at a time (incremental eigenspaces, seed 001 3.3)")
+    c.add_argument("--trace", type=Path, default=None,
+                   help="with --online: TRACE.csv of frame,aspect,revisit_of,seconds")
     c.set_defaults(func=cmd_build)
+
+    c = sub.add_parser("extend", help="augment a model with a new run (online mapping)")
+    c.add_argument("model", type=Path)
+    c.add_argument("dataset", type=Path)
+    c.add_argument("-o", "--output", type=Path, required=True, help="MODEL2.hmap to write")
+    c.add_argument("--split", choices=("train", "test"), default="train")
+    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--trace", type=Path, default=None,
+                   help="TRACE.csv of frame,aspect,revisit_of,seconds of the new frames")
+    c.set_defaults(func=_cmd_extend)
 
     c = sub.add_parser("info", help="summary of a model file")
     c.add_argument("model", type=Path)

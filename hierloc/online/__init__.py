@@ -1,0 +1,17 @@
+"""hierloc.online: mapping while localizing, and extending a map with a new run.
+
+Seed 001, Section 3.3 (incremental eigenspaces used "from the very first moment of the
+exploration", images discarded once encoded, the model segmented into submodels by a multiple
+eigenspace growing procedure) on the hierarchical map of seed 000 (Sections 2.1-2.3, Appendix
+A), and seed 000's future work (Sect. 4: augmenting an existing map with novel information).
+
+    from hierloc.online import OnlineMapper, OnlineParams, build_online, extend_map
+    hmap, trace = build_online(read_dataset("run", split="train"), OnlineParams(), seed=0)
+"""
+
+from hierloc.online.build import build_online, extend_map, run_dataset, source_of_dataset, to_map
+from hierloc.online.mapper import FrameResult, OnlineMapper
+from hierloc.online.params import OnlineParams
+
+__all__ = ["FrameResult", "OnlineMapper", "OnlineParams", "build_online", "extend_map",
+           "run_dataset", "source_of_dataset", "to_map"]

@@ -1,0 +1,165 @@
+"""Parameters of the online mapper (seed 001, Section 3.3; seed 000, Sections 2.1-2.3).
+
+The growth thresholds and the MDL weights are those of the batch multiple eigenspaces
+(:class:`hierloc.aspects.AspectParams`: ``theta1``, ``theta2``, ``max_dim``, ``k1``, ``k2``,
+``k3``, same meaning, in units of the noise variance ``sigma^2``), the layouts use the batch
+force model (:class:`hierloc.topology.ForceParams`, :class:`hierloc.topology.LoopParams`), the
+compass the batch compass parameters (:class:`hierloc.compass.CompassParams`) and the robust
+projection the localizer's (:class:`hierloc.subspace.robust_fast.ProjectionParams`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, is_dataclass
+
+import numpy as np
+
+from hierloc._util import HierlocError
+from hierloc.aspects import AspectParams
+from hierloc.compass import CompassParams
+from hierloc.subspace.robust_fast import ProjectionParams
+from hierloc.topology import ForceParams, LoopParams
+
+__all__ = ["OnlineParams"]
+
+_STORE = ("float16", "float32", "float64")
+
+
+@dataclass(frozen=True)
+class OnlineParams:
+    """Parameters of :class:`hierloc.online.OnlineMapper` (documented defaults).
+
+    compass, aspects, force, loop, projection : the batch stages' parameter sets (above).
+    global_dim : dimension of the global incremental eigenspace of all aligned frames: the
+        compass reference, the space in which candidates and revisits are screened, and the
+        map's global eigenspace (default 60; measured revisit precision / recall at factor 1.5:
+        outdoor 1.0 / 0.75 with 20, 1.0 / 0.985 with 40; campus 0.85 / 0.32 with 40, 0.955 /
+        0.94 with 60).
+    compass_dim : eigenimages of the global eigenspace the compass scores rotations against
+        (default 12, as the batch compass).
+    compass_refresh : the compass's FFT tables of the global eigenspace are rebuilt every this
+        many frames (default 10; 1 = every frame as in Appendix A.1).
+    stored_global_dim : eigenimages of the global eigenspace written into the model
+        (default 6, for the model to stay under a quarter of the raw pixels; the localizer's
+        query alignment and the global baselines then run with 6 dimensions).
+    guard_dim : extra eigenimages every aspect's incremental eigenspace keeps beyond its model
+        dimension, so that the members' energy in the next direction is known when the
+        dimension is to be raised (default 1).
+    screen_k : nearest frames (global coefficients) whose aspects are candidates (default 8).
+    n_candidates : at most this many candidate aspects are robust-projected per frame, the
+        current aspect always among them (default 3).
+    robust : localize each frame among the candidates by robust errors (default True); the
+        growth tests always use the plain reconstruction error (as the batch growth).
+    revisit_gap : a frame may be recognized as an earlier frame only if that one is more than
+        this many frames older (the recent window; default 60).
+    revisit_factor : ... and only if it is at most this many times as far (global
+        coefficients) as consecutive frames are (default 1.5) ...
+    revisit_window : ... measured as the median distance of the last this many consecutive
+        pairs (default 10).
+    revisit_shift_window : the revisit is searched over the rotations within this many columns
+        of the compass's shift (default 8, 15 degrees at W = 192: the compass drifts between
+        visits), and ...
+    revisit_heading_sigma_deg : ... its rotation, a heading measurement against the revisited
+        frame, is fused into the compass with this standard deviation (degrees; default 1.0;
+        None: not used).
+    revisit_priority : a recognized revisit is learned into the revisited frame's aspect when
+        that explains it by the growth measures (or can be raised to), before the current
+        aspect and the other candidates are considered (default True).
+    revisit_theta_scale : for that, theta1 and theta2 are multiplied by this (default 2.0;
+        measured on outdoor: revisit pairs in one aspect 0.73 -> 0.86, hierarchy aspect accuracy
+        0.893 -> 0.923).
+    noise_window : consecutive-frame differences kept for the noise estimate ``sigma^2`` (half
+        their median per-pixel squared difference, as ``AspectParams.noise="sequence"``;
+        default 200).
+    merge_every : besides at every aspect change, try merging the current aspect with its
+        candidates every this many frames (default 25).
+    relayout_every : re-anneal the bottom-level layouts of the aspects that changed every this
+        many frames (0: only when the map is written; default 0).
+    calibration_every : every this many frames (default 2) the frame's robust errors in its
+        ``calibration_aspects`` nearest aspects are recorded (the calibration of the Bayesian
+        layer; other aspects get the plain error of the frame's reconstruction).
+    calibration_aspects : default 8.
+    max_gap : largest frame gap joined by a bottom-level edge (default 3, as the batch).
+    store_dtype : dtype of the mean images and eigenimages written into the model: "float16"
+        (default; 8-bit input pixels are coarser than its resolution), "float32", "float64".
+    """
+
+    compass: CompassParams = field(default_factory=CompassParams)
+    aspects: AspectParams = field(default_factory=AspectParams)
+    force: ForceParams = field(default_factory=ForceParams)
+    loop: LoopParams = field(default_factory=LoopParams)
+    projection: ProjectionParams = field(default_factory=ProjectionParams)
+    global_dim: int = 60
+    compass_dim: int = 12
+    compass_refresh: int = 10
+    stored_global_dim: int = 6
+    guard_dim: int = 1
+    screen_k: int = 8
+    n_candidates: int = 3
+    robust: bool = True
+    revisit_gap: int = 60
+    revisit_factor: float = 1.5
+    revisit_window: int = 10
+    revisit_priority: bool = True
+    revisit_shift_window: int = 8
+    revisit_heading_sigma_deg: float | None = 1.0
+    revisit_theta_scale: float = 2.0
+    noise_window: int = 200
+    merge_every: int = 25
+    relayout_every: int = 0
+    calibration_every: int = 2
+    calibration_aspects: int = 8
+    max_gap: int = 3
+    store_dtype: str = "float16"
+
+    def __post_init__(self):
+        def bad(name, want):
+            raise HierlocError(f"OnlineParams: {name} must be {want}, got "
+                               f"{getattr(self, name)!r}")
+
+        for name, typ in (("compass", CompassParams), ("aspects", AspectParams),
+                          ("force", ForceParams), ("loop", LoopParams),
+                          ("projection", ProjectionParams)):
+            if not isinstance(getattr(self, name), typ):
+                bad(name, f"a {typ.__name__}")
+        for name, lo in (("global_dim", 1), ("compass_dim", 1), ("compass_refresh", 1),
+                         ("stored_global_dim", 1),
+                         ("guard_dim", 0), ("screen_k", 1), ("n_candidates", 1),
+                         ("revisit_gap", 1), ("revisit_window", 1),
+                         ("revisit_shift_window", 0),
+                         ("noise_window", 2), ("merge_every", 1),
+                         ("relayout_every", 0), ("calibration_every", 1),
+                         ("calibration_aspects", 1), ("max_gap", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                bad(name, f"an integer >= {lo}")
+        if self.compass_dim > self.global_dim:
+            bad("compass_dim", f"<= global_dim ({self.global_dim})")
+        if self.stored_global_dim > self.global_dim:
+            bad("stored_global_dim", f"<= global_dim ({self.global_dim})")
+        for name in ("revisit_factor", "revisit_theta_scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    np.isfinite(v) and v > 0):
+                bad(name, "a finite number > 0")
+        v = self.revisit_heading_sigma_deg
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not (np.isfinite(v) and v > 0)):
+            bad("revisit_heading_sigma_deg", "None or a finite number > 0")
+        for name in ("robust", "revisit_priority"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                bad(name, "True or False")
+        if self.store_dtype not in _STORE:
+            bad("store_dtype", f"one of {_STORE}")
+
+    def to_dict(self) -> dict:
+        def plain(v):
+            if is_dataclass(v):
+                return {k: plain(x) for k, x in asdict(v).items()}
+            if isinstance(v, (list, tuple)):
+                return [plain(x) for x in v]
+            if isinstance(v, np.generic):
+                return v.item()
+            return v
+
+        return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}

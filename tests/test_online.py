@@ -1,0 +1,189 @@
+"""Online mapper (hierloc.online): memory, energy accounting, merges, revisits, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hierloc._util import HierlocError
+from hierloc.online import OnlineMapper, OnlineParams, build_online
+from hierloc.online.mapper import _add_tracked, _Aspect
+from hierloc.subspace.incremental import IncrementalEigenspace
+from tests.conftest import smooth_panoramas
+
+SHAPE = (24, 96)
+
+
+def _place_run(n_per: int = 30, seed: int = 0):
+    """Three passes: place P (a slow blend of two panoramas), place Q, place P again (the same
+    blend, new noise).  Returns the images (3 n_per, H, W) and the place of every frame."""
+    rng = np.random.default_rng(seed)
+    base = smooth_panoramas(4, SHAPE, seed=seed + 3)
+    s = np.linspace(0.0, 1.0, n_per)[:, None, None]
+    p = (1 - s) * base[0] + s * base[1]
+    q = (1 - s) * base[2] + s * base[3]
+    imgs = np.concatenate([p, q, p]).astype(np.float32)
+    imgs += rng.normal(0, 0.004, imgs.shape).astype(np.float32)
+    odo = np.zeros((imgs.shape[0], 3))
+    odo[:, 0] = np.arange(imgs.shape[0]) * 0.1
+    return imgs, odo, np.repeat([0, 1, 0], n_per)
+
+
+def _arrays(obj, seen=None):
+    """Every numpy array reachable from ``obj`` (attributes, dicts, lists, deques)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        yield obj
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            yield from _arrays(v, seen)
+    elif isinstance(obj, (list, tuple, set)) or type(obj).__name__ == "deque":
+        for v in obj:
+            yield from _arrays(v, seen)
+    elif hasattr(obj, "__dict__") and not isinstance(obj, np.random.Generator):
+        yield from _arrays(vars(obj), seen)
+
+
+def test_mapper_holds_no_image_buffer():
+    imgs, odo, _ = _place_run()
+    m = OnlineMapper(SHAPE, OnlineParams(), rng=0)
+    for k, (img, o) in enumerate(zip(imgs, odo, strict=True)):
+        m.add(img, o, k)
+    D = SHAPE[0] * SHAPE[1]
+    cap = m.params.global_dim + 1
+    for a in _arrays(m):
+        # no stack of images, in either layout; bases have a bounded number of columns
+        if a.ndim == 3:   # (m, H, W) in any axis order
+            s = a.shape
+            assert D not in (s[0] * s[1], s[1] * s[2], s[0] * s[2]), s
+        assert not (a.ndim == 2 and a.shape[-1] == D and a.shape[0] > 1), a.shape
+        if a.ndim == 2 and a.shape[0] == D:
+            assert a.shape[1] <= cap, a.shape
+        assert a.ndim <= 3
+    # single images: the aspects' means, the global mean and the previous aligned frame
+    assert sum(1 for a in _arrays(m) if a.ndim == 1 and a.size == D) <= len(m.aspects) + 2
+
+
+def test_energy_accounting_matches_the_images():
+    """Truncated incremental eigenspace: kept scatter + tracked loss = the true scatter."""
+    rng = np.random.default_rng(4)
+    X = smooth_panoramas(25, SHAPE, seed=9).reshape(25, -1).astype(np.float64)
+    X += rng.normal(0, 0.01, X.shape)
+    A = _Aspect(IncrementalEigenspace(max_dim=2), 1, 0.0)
+    for x in X:
+        _add_tracked(A, x)
+    true = float(((X - A.inc.mean_) ** 2).sum())
+    np.testing.assert_allclose(A.energy() + A.lost, true, rtol=1e-9)
+    np.testing.assert_allclose(A.inc.mean_, X.mean(axis=0), atol=1e-12)
+    # and xi at p is the scatter the model does not hold
+    w = A.inc.eigenvalues_ * A.inc.n_seen_
+    np.testing.assert_allclose(A.xi(0), true, rtol=1e-9)
+    np.testing.assert_allclose(A.xi(1), true - w[0], rtol=1e-9)
+
+
+def test_merge_of_two_halves_of_one_subspace():
+    """Two aspects holding images of one affine line merge into one whose mean is the mean
+    of all images and whose first eigenimage spans the line."""
+    rng = np.random.default_rng(2)
+    base = smooth_panoramas(2, SHAPE, seed=5).reshape(2, -1).astype(np.float64)
+    t = rng.uniform(-1, 1, 40)
+    X = base[0] + t[:, None] * (base[1] - base[0])[None] * 0.05
+    X += rng.normal(0, 1e-4, X.shape)
+    m = OnlineMapper(SHAPE, OnlineParams(), rng=0)
+    for half in (X[:20], X[20:]):
+        a = m._new_aspect()
+        A = m.aspects[a]
+        A.p, A.inc.max_dim = 1, 2
+        for x in half:
+            _add_tracked(A, x)
+            m._place(a, len(m.rows), -1)
+            m.rows.append(len(m.rows))
+            m.aspect_of.append(a)
+            m.source_of.append(0)
+            m._cs.append(m._cs[-1])
+            m._sn.append(m._sn[-1])
+    sig2 = float(np.var(np.diff(X, axis=0)) / 2)
+    gone = m._try_merge(0, 1, sig2)
+    assert gone == 1 and list(m.aspects) == [0] and m.alias == {1: 0}
+    A = m.aspects[0]
+    np.testing.assert_allclose(A.inc.mean_, X.mean(axis=0), atol=1e-9)
+    u = (base[1] - base[0]) / np.linalg.norm(base[1] - base[0])
+    assert abs(float(A.inc.basis_[:, 0] @ u)) > 0.999
+    assert A.members == list(range(40)) and A.inc.coeffs_.shape[1] == 40
+    # coefficients are those of the images (in the merged basis)
+    c = A.inc.basis_[:, :1].T @ (X - A.inc.mean_).T
+    np.testing.assert_allclose(A.inc.coeffs_[:1], c, atol=1e-6)
+    # two unrelated places do not merge
+    m2 = OnlineMapper(SHAPE, OnlineParams(), rng=0)
+    Y = smooth_panoramas(2, SHAPE, seed=11).reshape(2, -1).astype(np.float64)
+    for y in Y:
+        a = m2._new_aspect()
+        for _ in range(3):
+            _add_tracked(m2.aspects[a], y + rng.normal(0, 1e-3, y.shape))
+            m2.aspects[a].members.append(len(m2.rows))
+            m2.aspects[a].pos.append([0.0, 0.0])
+            m2.rows.append(len(m2.rows))
+            m2.aspect_of.append(a)
+    assert m2._try_merge(0, 1, 1e-6) is None
+
+
+def test_revisit_recognized_and_learned_into_the_same_aspect():
+    imgs, odo, place = _place_run()
+    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    res = [m.add(img, o, k) for k, (img, o) in enumerate(zip(imgs, odo, strict=True))]
+    n = imgs.shape[0] // 3
+    claims = np.array([r.revisit_of for r in res])
+    # nothing claimed on the first two passes (nothing old enough looks alike)
+    assert np.all(claims[: 2 * n] == -1)
+    third = np.arange(2 * n, 3 * n)
+    got = claims[third]
+    assert np.mean(got >= 0) >= 0.8
+    # a claim names the same spot of the first pass (same blend weight, +-2 frames)
+    ok = got >= 0
+    assert np.all(np.abs(got[ok] - (third[ok] - 2 * n)) <= 2)
+    # the third pass is learned into the first pass's aspect(s)
+    final = [m.resolve(a) for a in m.aspect_of]
+    first = {final[k] for k in range(n)}
+    assert np.mean([final[k] in first for k in third]) >= 0.8
+    assert not {final[k] for k in range(n, 2 * n)} & first
+
+
+def test_same_seed_same_map_and_errors():
+    imgs, odo, _ = _place_run(n_per=15)
+
+    class DS:
+        root = "planted"
+        name = "planted"
+        images = imgs
+        odometry = odo
+        poses = None
+        index = np.arange(imgs.shape[0])
+        raw_shape = None
+        meta: dict = {}
+
+        def __len__(self):
+            return imgs.shape[0]
+
+    a, ta = build_online(DS(), OnlineParams(), seed=3)
+    b, tb = build_online(DS(), OnlineParams(), seed=3)
+    for (ka, va), (kb, vb) in zip(a._arrays().items(), b._arrays().items(), strict=True):
+        assert ka == kb
+        np.testing.assert_array_equal(va, vb)
+    assert [r[:3] for r in ta] == [r[:3] for r in tb]
+    assert a.aspects[0].basis.dtype == np.float16 and a.global_coeffs.dtype == np.float32
+    m = OnlineMapper(SHAPE, rng=0)
+    with pytest.raises(HierlocError, match="expected a 24x96"):
+        m.add(np.zeros((5, 5)), None, 0)
+    with pytest.raises(HierlocError, match="NaN"):
+        m.add(np.full(SHAPE, np.nan), None, 0)
+    with pytest.raises(HierlocError, match="odometry"):
+        m.add(imgs[0], [0, 1], 0)
+    with pytest.raises(HierlocError, match="index"):
+        m.add(imgs[0], None, -1)
+    with pytest.raises(HierlocError, match="revisit_factor"):
+        OnlineParams(revisit_factor=0)
+    with pytest.raises(HierlocError, match="store_dtype"):
+        OnlineParams(store_dtype="int8")
