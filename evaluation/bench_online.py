@@ -5,7 +5,9 @@ the frames of a simulated run one at a time; per frame it aligns (compass), scre
 robust-projects into the candidate aspects, detects the revisit and learns the frame.  Reported:
 median / p90 per-frame milliseconds, the medians of consecutive blocks of frames, and the slope
 of a least-squares line through (frame number, ms) in ms per 1000 frames (flat = cost does not
-grow with the frames seen).  The final layout and the map's assembly are timed apart.
+grow with the frames seen), over all frames and after the first ``warmup`` (200) frames, in
+which the eigenspaces reach their largest dimensions.  The final layout and the map's assembly
+are timed apart.
 
     .venv/bin/python evaluation/bench_online.py [--quick] [--world campus] [--json]
 
@@ -26,7 +28,7 @@ import numpy as np
 
 
 def bench_online(world: str = "campus", split: str | None = None, seed: int = 0,
-                 data: Path | None = None, block: int = 200) -> dict:
+                 data: Path | None = None, block: int = 200, warmup: int = 200) -> dict:
     """Per-frame cost of the online mapper on a simulated run (module docstring)."""
     from hierloc.data import read_dataset
     from hierloc.online import OnlineMapper, OnlineParams, run_dataset, to_map
@@ -50,6 +52,10 @@ def bench_online(world: str = "campus", split: str | None = None, seed: int = 0,
     ms = np.array([r.seconds for r in res]) * 1000.0
     k = np.arange(ms.size)
     slope = float(np.polyfit(k, ms, 1)[0] * 1000.0)
+    # the eigenspaces reach their largest dimensions in the first frames (the global one has
+    # global_dim = 60); the cost after that warm-up is the one that has to stay flat
+    warm = min(warmup, ms.size - 2)
+    slope_warm = float(np.polyfit(k[warm:], ms[warm:], 1)[0] * 1000.0)
     blocks = [float(np.median(ms[i:i + block])) for i in range(0, ms.size, block)]
     if tmp is not None:
         tmp.cleanup()
@@ -57,6 +63,8 @@ def bench_online(world: str = "campus", split: str | None = None, seed: int = 0,
             "image_shape": list(ds.images.shape[1:]),
             "median_ms": float(np.median(ms)), "p90_ms": float(np.quantile(ms, 0.9)),
             "max_ms": float(ms.max()), "slope_ms_per_1000_frames": slope,
+            "warmup_frames": int(warm), "slope_ms_per_1000_frames_after_warmup": slope_warm,
+            "median_ms_after_warmup": float(np.median(ms[warm:])),
             f"block_medians_ms_per_{block}_frames": blocks,
             "frames_seconds": t_frames, "to_map_seconds": t_map,
             "aspects": hmap.n_aspects, "revisits": int(hmap.info["n_revisits"])}
