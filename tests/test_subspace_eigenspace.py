@@ -154,3 +154,17 @@ def test_argument_errors():
     with pytest.raises(HierlocError):
         Eigenspace(np.zeros(4), np.zeros((3, 1)), np.zeros(1))
     assert as_image_matrix(np.zeros((2, 3, 4))).shape == (2, 12)
+
+
+def test_fix_signs_matches_the_argmax_abs_definition():
+    from hierloc.subspace.eigenspace import fix_signs
+
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        B = rng.integers(-3, 4, size=(7, 4)).astype(float)   # small integers: many ties
+        ref = np.sign(B[np.argmax(np.abs(B), axis=0), np.arange(4)])
+        ref[ref == 0] = 1.0
+        C = rng.normal(size=(4, 5))
+        got_b, got_c = fix_signs(B, C)
+        np.testing.assert_array_equal(got_b, B * ref)
+        np.testing.assert_array_equal(got_c, C * ref[:, None])
