@@ -162,3 +162,23 @@ def test_new_params_validated():
                 dict(temper="yes")):
         with pytest.raises(HierlocError):
             LocalizeParams(**bad)
+
+
+def test_a_clearly_better_rotation_outside_the_gate_frees_a_wrong_prediction(planted):
+    pl, hmap = planted
+    imgs, _, shifts, _ = _queries(pl, n=12, seed=21)
+    w = SHAPE[1]
+    found = {}
+    for need in (0.0, 0.6):
+        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(match_outside_gate=need))
+        ok = []
+        for im, s in zip(imgs, shifts, strict=True):
+            wrong = (float(s) + w / 2) % w                  # the prediction is half a turn off
+            shift, *_ = loc.align_and_project(im, predicted=wrong, window=2, gate=6.0,
+                                              gate_margin=0.0)
+            ok.append(abs((shift - s + w / 2) % w - w / 2) <= 1.5)
+        found[need] = np.mean(ok)
+    assert found[0.0] <= 0.2            # a hard gate keeps the wrong heading
+    assert found[0.6] >= 0.8            # the true rotation is clearly better: it wins
+    with pytest.raises(HierlocError):
+        LocalizeParams(match_outside_gate=1.5)

@@ -339,7 +339,9 @@ class Localizer:
         projected into every aspect; the rotation whose best aspect has the least error wins
         (seed 000 Appendix A: the rotation of least reconstruction error; Sect. 3.2: the
         aspect of least robust error).  A compass rotation whose best aspect explains the view
-        as well as the training images are explained (``match_accept``) is kept as it is.
+        as well as the training images are explained (``match_accept``) is kept as it is; a
+        candidate outside the filter's heading gate has to be clearly better
+        (``match_outside_gate``).
         Returns ``(shift, heading, ProjectionResult, errors)``.
         """
         m = self.model
@@ -357,12 +359,15 @@ class Localizer:
             c = int(c)
             if min((c - base) % w, (base - c) % w) <= 1:
                 continue
+            need = 1.0
             if gate is not None and predicted is not None:
                 d = abs(float(w / 2.0 - np.mod(w / 2.0 - (c - float(predicted)), w)))
                 if d > gate:
-                    continue
+                    need = self.params.match_outside_gate
+                    if need <= 0:
+                        continue
             r2, e2 = self.aspect_errors(np.roll(img, c, axis=1).reshape(-1))
-            if float(np.min(e2)) < best:
+            if float(np.min(e2)) < best * need:
                 best, res, err = float(np.min(e2)), r2, e2
                 shift, heading = float(c), float(heading_from_shift(c, w))
         return shift, heading, res, err

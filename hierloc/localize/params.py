@@ -54,6 +54,12 @@ class LocalizeParams:
         errors (the map's ``aspect_errors``; default 0.9: a view explained as well as a
         training image needs no other rotation; clean queries cost nothing extra).  None:
         always look.
+    match_outside_gate : ``filter``: a MatchCompass rotation outside the heading gate wins
+        only when its least error is below this fraction of the best error so far (default
+        0.6).  The gate holds the filter's predicted heading, and the MatchCompass is the way
+        out when that prediction has gone wrong; a hard gate kept the filter locked on a
+        wrong heading (outdoor, 60% occlusion: 61% correct aspect; office 77%), no gate let
+        look-alike rotations in (office 69%, outdoor 91%); 0.6: office 80%, outdoor 90%.
 
     Robust coefficients:
     projection : :class:`~hierloc.subspace.robust_fast.ProjectionParams` of the robust
@@ -104,6 +110,7 @@ class LocalizeParams:
     match_candidates: int = 2
     match_bins: int = 16
     match_accept: float | None = 0.9
+    match_outside_gate: float = 0.6
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     aspect_error: str = "common"
     n_particles: int = 300
@@ -144,6 +151,8 @@ class LocalizeParams:
             bad(f"outlier must be in [0, 1), got {self.outlier!r}")
         if not (np.isfinite(self.prior_width) and self.prior_width > 0):
             bad(f"prior_width must be > 0, got {self.prior_width!r}")
+        if not 0 <= self.match_outside_gate <= 1:
+            bad(f"match_outside_gate must be in [0, 1], got {self.match_outside_gate!r}")
         if self.match_accept is not None and not 0 <= self.match_accept <= 1:
             bad(f"match_accept must be in [0, 1] or None, got {self.match_accept!r}")
         if self.aspect_error not in ASPECT_ERRORS:
