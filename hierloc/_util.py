@@ -143,3 +143,24 @@ def one_blas_thread():
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")
 
+
+def params_dict(params) -> dict:
+    """A frozen parameter dataclass (nested ones included) as plain JSON-ready values: the
+    ``params`` a model stores."""
+    from dataclasses import asdict, is_dataclass
+
+    import numpy as np
+
+    def plain(v):
+        if is_dataclass(v):
+            return {k: plain(x) for k, x in asdict(v).items()}
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        if isinstance(v, np.generic):
+            return v.item()
+        return v
+
+    return {k: plain(getattr(params, k)) for k in params.__dataclass_fields__}
+

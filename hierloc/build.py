@@ -20,12 +20,12 @@ Ground truth is never read here.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm import tqdm
 
-from hierloc._util import HierlocError, as_generator
+from hierloc._util import HierlocError, as_generator, params_dict
 from hierloc.aspects import AspectParams, build_aspects
 from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
@@ -53,18 +53,7 @@ class BuildParams:
     flat_time_limit: float = 60.0
 
     def to_dict(self) -> dict:
-        def plain(v):
-            if is_dataclass(v):
-                return {k: plain(x) for k, x in asdict(v).items()}
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [plain(x) for x in v]
-            if isinstance(v, np.generic):
-                return v.item()
-            return v
-
-        return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}
+        return params_dict(self)
 
 
 def motion_headings(headings: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:

@@ -10,11 +10,11 @@ projection the localizer's (:class:`hierloc.subspace.robust_fast.ProjectionParam
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from hierloc._util import HierlocError
+from hierloc._util import HierlocError, params_dict
 from hierloc.aspects import AspectParams
 from hierloc.compass import CompassParams
 from hierloc.subspace.robust_fast import ProjectionParams
@@ -153,13 +153,4 @@ class OnlineParams:
             bad("store_dtype", f"one of {_STORE}")
 
     def to_dict(self) -> dict:
-        def plain(v):
-            if is_dataclass(v):
-                return {k: plain(x) for k, x in asdict(v).items()}
-            if isinstance(v, (list, tuple)):
-                return [plain(x) for x in v]
-            if isinstance(v, np.generic):
-                return v.item()
-            return v
-
-        return {k: plain(getattr(self, k)) for k in self.__dataclass_fields__}
+        return params_dict(self)
