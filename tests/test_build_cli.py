@@ -160,3 +160,21 @@ def test_plot_failure_leaves_nothing_half_written(rooms_map, tmp_path, capsys, m
     (tmp_path / "file").write_text("x")
     rc, _, err = run_cli(capsys, "plot", rooms_map, "-o", tmp_path / "file")
     assert rc == 2 and "not a folder" in err
+
+
+def test_a_closed_output_pipe_is_not_an_error(rooms_map, capsys, monkeypatch):
+    import io
+    import sys
+
+    from hierloc.cli import main
+
+    class ClosedPipe(io.TextIOBase):
+        def write(self, s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def fileno(self):
+            raise io.UnsupportedOperation("no descriptor")
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["info", str(rooms_map)]) == 0           # `hierloc info M | head` stops early
+    assert capsys.readouterr().err == ""
