@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, parse_size
+from hierloc.cli_args import int_at_least
 
 __all__ = ["main", "build_parser"]
 
@@ -34,29 +35,6 @@ def _size(text: str) -> tuple[int, int]:
         return parse_size(text, "--size")
     except HierlocError as exc:
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--size: ")) from None
-
-
-def _nonneg_int(name: str):
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {v}")
-        return v
-
-    return conv
-
-
-def _pos_int(name: str):
-    def conv(text: str) -> int:
-        v = _nonneg_int(name)(text)
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-
-    return conv
 
 
 # ---------------------------------------------------------------------------- commands
@@ -325,18 +303,19 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("simulate", help="simulate a run of a built-in world into a dataset")
     c.add_argument("world", help="office, outdoor, campus or rooms")
     c.add_argument("out", type=Path)
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     c.add_argument("--size", type=_size, default=(48, 192), help="panorama size HxW (48x192)")
     c.add_argument("--catadioptric", action="store_true",
                    help="write raw mirror images plus their calibration")
-    c.add_argument("--kidnaps", type=_nonneg_int("--kidnaps"), default=0,
+    c.add_argument("--kidnaps", type=int_at_least("--kidnaps", 0), default=0,
                    help="teleport the robot K times in the test run")
     c.set_defaults(func=cmd_simulate)
 
     c = sub.add_parser("import-video", help="frames of a video file into a dataset folder")
     c.add_argument("video", type=Path)
     c.add_argument("out", type=Path)
-    c.add_argument("--every", type=_pos_int("--every"), default=1, help="keep every N-th frame")
+    c.add_argument("--every", type=int_at_least("--every", 1), default=1,
+                   help="keep every N-th frame")
     c.add_argument("--calibration", type=Path, default=None,
                    help="JSON with the catadioptric calibration (DATASET.md keys)")
     c.set_defaults(func=cmd_import_video)
@@ -349,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--aligned", type=Path, default=None,
                    help="also write the aligned panoramas as a dataset folder")
     c.add_argument("--robust", action="store_true", help="robust re-scoring (occlusions)")
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
     c.set_defaults(func=cmd_compass)
 
@@ -357,10 +336,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("dataset", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="MODEL.hmap to write")
     c.add_argument("--split", choices=("train", "test"), default="train")
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     c.add_argument("--flat", action="store_true",
                    help="one flat layout of all frames instead of the hierarchy")
-    c.add_argument("--workers", type=_pos_int("--workers"), default=1,
+    c.add_argument("--workers", type=int_at_least("--workers", 1), default=1,
                    help="processes for the bottom-level layouts")
     c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
     c.add_argument("--online", action="store_true",
@@ -374,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("dataset", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="MODEL2.hmap to write")
     c.add_argument("--split", choices=("train", "test"), default="train")
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     c.add_argument("--trace", type=Path, default=None,
                    help="TRACE.csv of frame,aspect,revisit_of,seconds of the new frames")
     c.set_defaults(func=_cmd_extend)
@@ -399,8 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cover this fraction of each image with random rectangles")
     c.add_argument("--occlusion-fill", choices=("const", "noise"), default="const",
                    help="one random grey level per rectangle (default) or random pixels")
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
-    c.add_argument("--limit", type=_pos_int("--limit"), default=None,
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
+    c.add_argument("--limit", type=int_at_least("--limit", 1), default=None,
                    help="stop after N frames")
     c.add_argument("-o", "--output", type=Path, required=True, help="OUT.csv to write")
     c.set_defaults(func=cmd_localize)
@@ -408,9 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check-loops", help="check the map's loop closures in a gtsam pose graph")
     c.add_argument("model", type=Path)
     c.add_argument("dataset", type=Path, help="the dataset the model was built from")
-    c.add_argument("--inject-false", type=_nonneg_int("--inject-false"), default=0,
+    c.add_argument("--inject-false", type=int_at_least("--inject-false", 0), default=0,
                    help="add N false closures to measure how well they are rejected")
-    c.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0)
     c.add_argument("--json", action="store_true", help="print the JSON document")
     c.add_argument("-o", "--output", type=Path, default=None,
                    help="folder for report.json and the figure")

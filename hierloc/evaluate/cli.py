@@ -9,39 +9,14 @@ bad input into one line on stderr and exit status 2 (``HierlocError``, handled b
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from hierloc._util import HierlocError
+from hierloc.cli_args import float_above as _float
+from hierloc.cli_args import int_at_least as _int
 
 __all__ = ["register", "register_demo", "cmd_occlusion", "cmd_kidnapped", "cmd_layout",
            "cmd_homing", "cmd_demo"]
-
-
-def _int(name: str, lo: int):
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {lo}, got {v}")
-        return v
-
-    return conv
-
-
-def _float(name: str, lo: float):
-    def conv(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not v > lo:
-            raise argparse.ArgumentTypeError(f"{name} must be > {lo:g}, got {v:g}")
-        return v
-
-    return conv
 
 
 def _exec_opts(c, default_workers: int = 1):
