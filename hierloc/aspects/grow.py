@@ -69,6 +69,7 @@ from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.aspects.params import AspectParams
 from hierloc.aspects.select import savings, select_hypotheses
 from hierloc.subspace import Eigenspace
+from hierloc.subspace.eigenspace import complete_basis
 
 __all__ = [
     "Hypothesis",
@@ -220,29 +221,13 @@ def _fit_exact(Zc: np.ndarray, p: int) -> np.ndarray:
         good = nrm > 1e-12 * max(1.0, float(nrm.max(initial=0.0)))
         U = U[:, good] / nrm[good]
         if U.shape[1] < p:  # rank-deficient members: complete deterministically
-            U = _complete(U, p)
+            U = complete_basis(U, p - U.shape[1], rows=range(U.shape[0]))
         else:
             U, _ = np.linalg.qr(U)
     else:
         w, V = np.linalg.eigh(Zc.T @ Zc)
         U = V[:, ::-1][:, :p]
     return _fix(U)
-
-
-def _complete(U: np.ndarray, p: int) -> np.ndarray:
-    k = U.shape[0]
-    Q = U
-    for r in range(k):
-        if Q.shape[1] == p:
-            break
-        e = np.zeros(k)
-        e[r] = 1.0
-        for _ in range(2):
-            e = e - Q @ (Q.T @ e)
-        nrm = np.linalg.norm(e)
-        if nrm > 1e-6:
-            Q = np.column_stack([Q, e / nrm])
-    return Q
 
 
 def _fit(Y: np.ndarray, S: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:

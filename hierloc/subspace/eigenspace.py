@@ -271,14 +271,17 @@ def mdl_description_length(eigenvalues, n: int, D: int,
     return data + model
 
 
-def _complete_basis(U: np.ndarray, extra: int) -> np.ndarray:
-    """Append ``extra`` orthonormal columns orthogonal to ``U`` (deterministic)."""
+def complete_basis(U: np.ndarray, extra: int, rows=None) -> np.ndarray:
+    """Append ``extra`` orthonormal columns orthogonal to ``U`` (deterministic): unit vectors
+    tried in the order ``rows`` (default: rows of ``U`` with the least energy first), each
+    orthogonalized twice against the columns so far and kept when it has not vanished."""
+    if rows is None:
+        rows = np.argsort(np.einsum("ij,ij->i", U, U), kind="stable")
     D = U.shape[0]
-    rows = np.argsort(np.einsum("ij,ij->i", U, U), kind="stable")
-    cols = []
     Q = U
+    added = 0
     for r in rows:
-        if len(cols) == extra:
+        if added >= extra:
             break
         e = np.zeros(D)
         e[r] = 1.0
@@ -286,9 +289,8 @@ def _complete_basis(U: np.ndarray, extra: int) -> np.ndarray:
             e = e - Q @ (Q.T @ e)
         nrm = np.linalg.norm(e)
         if nrm > 1e-6:
-            e = e / nrm
-            cols.append(e)
-            Q = np.column_stack([Q, e])
+            Q = np.column_stack([Q, e / nrm])
+            added += 1
     return Q
 
 
@@ -365,7 +367,7 @@ def fit_eigenspace(X, dim: int | None = None, energy: float | None = None,
     else:
         U = V[:, :k].copy()
     if dim > k:
-        U = _complete_basis(U, dim - k)
+        U = complete_basis(U, dim - k)
     ev = np.concatenate([lam[:k], np.zeros(dim - k)])
     U, _ = fix_signs(U)
     coeffs = U.T @ C.T
