@@ -8,15 +8,13 @@ import pytest
 
 from hierloc._util import HierlocError
 from hierloc.bayes import (
-    AppearanceLikelihood,
     AspectFilter,
     ErrorLikelihood,
     KidnapDetector,
     KidnapParams,
-    ParticleFilter,
-    ParticleParams,
     TransitionModel,
 )
+from tests.test_bayes_particles import planted_corridor
 
 
 def stream(rng, n, sd, drop_at=None, drop=0.0):
@@ -161,18 +159,8 @@ def run_kidnapped_corridor(seed, use_detector):
     period, so no appearance alias of the new place is near the old belief) at frame 30.
     Returns the position errors (layout units) and the frames flagged."""
     rng = np.random.default_rng(seed)
-    m, scale, phi = 60, 0.25, 0.3
-    s = np.arange(m, dtype=float)
-    u = np.array([np.cos(phi), np.sin(phi)])
-    off = np.array([3.0, -2.0])
-
-    def app(x):
-        x = np.asarray(x, float)
-        return np.stack([np.cos(x / 4), np.sin(x / 4), x / 60], axis=-1)
-
-    proj = app(s)
-    pf = ParticleFilter(ParticleParams(n_particles=400))
-    pf.seed_from_frames(s[:, None] * u + off, rng, appearance=AppearanceLikelihood.calibrate(proj))
+    phi = 0.3
+    u, off, app, proj, pf, scale = planted_corridor(rng, phi)
     det = KidnapDetector()
     x, err, flags = 2.0, [], []
     for t in range(60):

@@ -180,15 +180,10 @@ def test_estimate_oracle():
 # ----------------------------------------------------------------------- convergence
 
 
-def run_corridor(seed, interp="nearest", steps=40, phi=0.3):
-    """Planted 1-D corridor of 60 training frames (1 layout unit = 0.25 m apart) along the
-    direction phi of the map frame; the appearance (projection) of a place at corridor
-    coordinate s is a helix (cos s/4, sin s/4, s/60) that repeats every ~25 frames, observed
-    with noise 0.4 (more than the 0.28 spacing of neighbouring projections).  The robot drives
-    0.25 m per frame forward with a compass heading phi.  Returns the filter's position error
-    per frame and the single-frame nearest-projection error (layout units)."""
-    rng = np.random.default_rng(seed)
-    m, scale = 60, 0.25
+def planted_corridor(rng, phi, interp="nearest", m=60, scale=0.25):
+    """The corridor of :func:`run_corridor`: map-frame direction ``u`` and offset ``off``, the
+    appearance function, the training projections, and a filter seeded over its frames (from
+    ``rng``); returns ``(u, off, app, proj, pf, scale)``."""
     s = np.arange(m, dtype=float)
     u = np.array([np.cos(phi), np.sin(phi)])
     off = np.array([3.0, -2.0])
@@ -200,6 +195,18 @@ def run_corridor(seed, interp="nearest", steps=40, phi=0.3):
     proj = app(s)
     pf = ParticleFilter(ParticleParams(n_particles=400, interpolation=interp))
     pf.seed_from_frames(s[:, None] * u + off, rng, appearance=AppearanceLikelihood.calibrate(proj))
+    return u, off, app, proj, pf, scale
+
+
+def run_corridor(seed, interp="nearest", steps=40, phi=0.3):
+    """Planted 1-D corridor of 60 training frames (1 layout unit = 0.25 m apart) along the
+    direction phi of the map frame; the appearance (projection) of a place at corridor
+    coordinate s is a helix (cos s/4, sin s/4, s/60) that repeats every ~25 frames, observed
+    with noise 0.4 (more than the 0.28 spacing of neighbouring projections).  The robot drives
+    0.25 m per frame forward with a compass heading phi.  Returns the filter's position error
+    per frame and the single-frame nearest-projection error (layout units)."""
+    rng = np.random.default_rng(seed)
+    u, off, app, proj, pf, scale = planted_corridor(rng, phi, interp)
     x, err, single = 5.0, [], []
     for _ in range(steps):
         x += (0.25 + rng.normal(0, 0.02)) / scale
