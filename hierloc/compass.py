@@ -101,6 +101,7 @@ __all__ = [
     "rotation_residuals_batch",
     "shift_from_heading",
     "wrap_angle",
+    "wrap_shift",
     "write_headings_csv",
 ]
 
@@ -128,7 +129,7 @@ def shift_from_heading(heading, width: int):
     return wrap_angle(heading) * int(width) / (2.0 * np.pi)
 
 
-def _wrap_shift(shift, width: int):
+def wrap_shift(shift, width: int):
     """Shifts (columns) wrapped to ``(-W/2, W/2]``."""
     w = float(width)
     out = w / 2.0 - np.mod(w / 2.0 - np.asarray(shift, dtype=np.float64), w)
@@ -448,7 +449,7 @@ def best_shifts(residuals, refine: bool = True) -> tuple[np.ndarray, np.ndarray]
     r = np.atleast_2d(np.asarray(residuals, dtype=np.float64))
     b = np.argmin(r, axis=-1)
     off = refine_shifts(r, b) if refine else np.zeros(r.shape[0])
-    return _wrap_shift(b + off, r.shape[-1]), b
+    return wrap_shift(b + off, r.shape[-1]), b
 
 
 # ----------------------------------------------------------------------------- robust re-scoring
@@ -523,7 +524,7 @@ def _robust_choice(
     off = 0.0
     if params.refine and np.all(np.isfinite(nb)):
         off = float(refine_shifts(nb, 1)[0])
-    return _wrap_shift(best + off, w), best, float(errors[best])
+    return wrap_shift(best + off, w), best, float(errors[best])
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -798,7 +799,7 @@ def _choose(image, mean, basis, params, rng, column=0, prior=None) -> tuple[floa
     r = sc._score(image[None], None if weights is None else np.array([int(column)]))[0]
     rr = r
     if prior is not None:
-        dist = np.abs(_wrap_shift(np.arange(w) - prior[0], w))
+        dist = np.abs(wrap_shift(np.arange(w) - prior[0], w))
         rr = np.where(dist <= prior[1], r, np.inf)
     if params.robust:
         out = _robust_choice(
@@ -807,8 +808,8 @@ def _choose(image, mean, basis, params, rng, column=0, prior=None) -> tuple[floa
     else:
         b = int(np.argmin(rr))
         off = float(refine_shifts(r, b)[0]) if params.refine else 0.0
-        out = (_wrap_shift(b + off, w), b, float(r[b]))
-    if prior is not None and abs(_wrap_shift(out[1] - prior[0], w)) > prior[1] - 1.0:
+        out = (wrap_shift(b + off, w), b, float(r[b]))
+    if prior is not None and abs(wrap_shift(out[1] - prior[0], w)) > prior[1] - 1.0:
         return float("nan"), out[1], out[2]
     return out
 
@@ -824,12 +825,12 @@ def _increment(prev, image, params, column, half) -> tuple[float, bool]:
     weights = column_weights(w, "travel", params.weight_floor, params.increment_weight_power)
     sc = RotationScorer(prev.ravel(), np.zeros((prev.size, 0)), image.shape, False, weights)
     r = sc._score(image[None], np.array([int(column)]))[0]
-    dist = np.abs(_wrap_shift(np.arange(w), w))
+    dist = np.abs(wrap_shift(np.arange(w), w))
     b = int(np.argmin(np.where(dist <= half, r, np.inf)))
-    inside = abs(_wrap_shift(b, w)) <= half - 1.0
+    inside = abs(wrap_shift(b, w)) <= half - 1.0
     if not inside:
         b = int(np.argmin(r))
-    return float(_wrap_shift(b + refine_shifts(r, b)[0], w)), inside
+    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), inside
 
 
 def _check_motion_inputs(n, odometry_dtheta, travel_azimuth):
@@ -903,10 +904,10 @@ def align_sequence(
     resid = np.zeros(n)
     int_shifts[:m], offs, resid[:m], n_iter, converged = _procedure1(imgs[:m], params, cols[:m])
     # unwrapped float shifts (columns) of the first M frames, frame 0 near 0
-    shifts[:m] = _wrap_shift(int_shifts[:m] + offs, w)
+    shifts[:m] = wrap_shift(int_shifts[:m] + offs, w)
     if m > 1:
         shifts[:m] = shifts[0] + np.concatenate(
-            [[0.0], np.cumsum(_wrap_shift(np.diff(shifts[:m]), w))]
+            [[0.0], np.cumsum(wrap_shift(np.diff(shifts[:m]), w))]
         )
 
     inc = _new_incremental(params.max_dim)
@@ -942,7 +943,7 @@ def align_sequence(
                 imgs[i], inc.mean_, inc.basis_, params, gen, cols[i], (x_p[i], half)
             )
             if np.isfinite(z):
-                z = x_p[i] + _wrap_shift(z - x_p[i], w)
+                z = x_p[i] + wrap_shift(z - x_p[i], w)
                 gain = p_p[i] / (p_p[i] + r_meas)
                 x_f[i] = x_p[i] + gain * (z - x_p[i])
                 p_f[i] = (1.0 - gain) * p_p[i]
@@ -955,7 +956,7 @@ def align_sequence(
     if prior and params.smooth:
         for i in range(n - 2, m - 1, -1):
             shifts[i] = x_f[i] + p_f[i] / p_p[i + 1] * (shifts[i + 1] - x_p[i + 1])
-    shifts = _wrap_shift(shifts, w)
+    shifts = wrap_shift(shifts, w)
     aligned = np.empty((n, h, w), dtype=np.float32)
     for i in range(n):
         aligned[i] = np.roll(imgs[i], int(np.round(shifts[i])), axis=1)
@@ -990,7 +991,7 @@ def align_to(
     mean, basis = _as_eigenspace(mean, basis, img.shape)
     gen = as_generator(rng) if params.robust else None
     shift, _, res = _choose(img, mean, basis, params, gen)
-    shift = _wrap_shift(shift, img.shape[1])
+    shift = wrap_shift(shift, img.shape[1])
     return shift, heading_from_shift(shift, img.shape[1]), res
 
 

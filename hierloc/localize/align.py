@@ -40,7 +40,7 @@ import numpy as np
 from scipy.special import erfinv
 
 from hierloc._util import HierlocError
-from hierloc.compass import RotationScorer, heading_from_shift
+from hierloc.compass import RotationScorer, heading_from_shift, wrap_shift
 
 __all__ = ["QueryAligner", "MatchCompass"]
 
@@ -181,19 +181,14 @@ class QueryAligner:
         denom = nb[0] - 2.0 * nb[1] + nb[2]
         off = 0.5 * (nb[0] - nb[2]) / denom if denom > 0 else 0.0
         off = float(np.clip(off, -0.5, 0.5))
-        shift = _wrap_cols(best + off, w)
+        shift = wrap_shift(best + off, w)
         aligned = np.roll(img, best, axis=1)
         return aligned, float(shift), float(heading_from_shift(shift, w))
 
 
-def _wrap_cols(s: float, w: int) -> float:
-    """Columns wrapped to (-W/2, W/2]."""
-    return float(w / 2.0 - np.mod(w / 2.0 - s, w))
-
-
 def _circ(d: float, w: int) -> float:
     """Circular distance in columns."""
-    return abs(_wrap_cols(d, w))
+    return abs(wrap_shift(d, w))
 
 
 class MatchCompass:

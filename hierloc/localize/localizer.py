@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
-from hierloc.compass import heading_from_shift
+from hierloc.compass import heading_from_shift, wrap_shift
 from hierloc.localize.align import MatchCompass, QueryAligner
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
@@ -361,7 +361,7 @@ class Localizer:
                 continue
             need = 1.0
             if gate is not None and predicted is not None:
-                d = abs(float(w / 2.0 - np.mod(w / 2.0 - (c - float(predicted)), w)))
+                d = abs(wrap_shift(c - float(predicted), w))
                 if d > gate:
                     need = self.params.match_outside_gate
                     if need <= 0:

@@ -79,11 +79,11 @@ from hierloc.aspects.select import savings
 from hierloc.compass import (
     RotationScorer,
     _increment,
-    _wrap_shift,
     column_weights,
     heading_from_shift,
     refine_shifts,
     wrap_angle,
+    wrap_shift,
 )
 from hierloc.online.params import OnlineParams
 from hierloc.subspace.eigenspace import fix_signs
@@ -410,7 +410,7 @@ class OnlineMapper:
         p_p = self._p_f + q
         z = self._choose(sc, img, col, (x_p, half))
         if np.isfinite(z):
-            z = x_p + _wrap_shift(z - x_p, w)
+            z = x_p + wrap_shift(z - x_p, w)
             gain = p_p / (p_p + r_meas)
             self._x_f = x_p + gain * (z - x_p)
             self._p_f = (1.0 - gain) * p_p
@@ -441,13 +441,13 @@ class OnlineMapper:
         r = sc._score(img[None].astype(np.float64), cols)[0]
         rr = r
         if prior is not None:
-            dist = np.abs(_wrap_shift(np.arange(w) - prior[0], w))
+            dist = np.abs(wrap_shift(np.arange(w) - prior[0], w))
             rr = np.where(dist <= prior[1], r, np.inf)
         b = int(np.argmin(rr))
         off = float(refine_shifts(r, b)[0]) if self.params.compass.refine else 0.0
-        if prior is not None and abs(_wrap_shift(b - prior[0], w)) > prior[1] - 1.0:
+        if prior is not None and abs(wrap_shift(b - prior[0], w)) > prior[1] - 1.0:
             return float("nan")
-        return float(_wrap_shift(b + off, w))
+        return float(wrap_shift(b + off, w))
 
     # ------------------------------------------------------------------ one frame
     def add(self, image, odom_row=None, index: int | None = None, truth=None) -> FrameResult:
@@ -476,7 +476,7 @@ class OnlineMapper:
         t = len(self.rows)
         first_of_run = t == self._run_start
         rev, shift = self._revisit(img, shift, t)
-        heading = float(heading_from_shift(_wrap_shift(self._x_f, w), w))
+        heading = float(heading_from_shift(wrap_shift(self._x_f, w), w))
         x = np.roll(img, shift, axis=1).reshape(-1).astype(np.float64)
         # motion heading of the previous frame (now that this one's odometry is known)
         if not first_of_run:
