@@ -49,19 +49,23 @@ def _arrays(obj, seen=None):
 
 def test_mapper_holds_no_image_buffer():
     imgs, odo, _ = _place_run()
-    m = OnlineMapper(SHAPE, OnlineParams(), rng=0)
+    params = OnlineParams(global_dim=8, compass_dim=8)
+    m = OnlineMapper(SHAPE, params, rng=0)
     for k, (img, o) in enumerate(zip(imgs, odo, strict=True)):
         m.add(img, o, k)
     D = SHAPE[0] * SHAPE[1]
-    cap = m.params.global_dim + 1
+    # an incremental eigenspace of dimension p keeps at most 2 (p + 1) + 9 orthonormal
+    # storage directions (hierloc.subspace.incremental); the largest p is global_dim
+    dims = [params.global_dim] + [A.inc.dim for A in m.aspects.values()]
+    cap = 2 * (max(dims) + 1) + 9
+    assert imgs.shape[0] > cap            # a stack of the run's images would exceed it
     for a in _arrays(m):
-        # no stack of images, in either layout; bases have a bounded number of columns
+        # no stack of images, in either layout; bases have a bounded number of vectors
         if a.ndim == 3:   # (m, H, W) in any axis order
             s = a.shape
             assert D not in (s[0] * s[1], s[1] * s[2], s[0] * s[2]), s
-        assert not (a.ndim == 2 and a.shape[-1] == D and a.shape[0] > 1), a.shape
-        if a.ndim == 2 and a.shape[0] == D:
-            assert a.shape[1] <= cap, a.shape
+        if a.ndim == 2 and D in a.shape:
+            assert a.size // D <= cap, a.shape
         assert a.ndim <= 3
     # single images: the aspects' means, the global mean and the previous aligned frame
     assert sum(1 for a in _arrays(m) if a.ndim == 1 and a.size == D) <= len(m.aspects) + 2

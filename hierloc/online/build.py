@@ -36,6 +36,7 @@ from hierloc._util import HierlocError, as_generator
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.online.mapper import OnlineMapper
 from hierloc.online.params import OnlineParams
+from hierloc.subspace.eigenspace import fix_signs
 
 __all__ = ["build_online", "extend_map", "to_map", "source_of_dataset", "run_dataset"]
 
@@ -200,10 +201,11 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
         A = mapper.aspects[a]
         inc = A.inc
         mem = np.asarray(A.members, dtype=np.int64)
+        basis, coeffs = fix_signs(inc.basis_[:, :A.p], inc.coeffs_[:A.p])
         aspects.append(Aspect(k, rows[mem], inc.mean_.astype(st),
-                              np.ascontiguousarray(inc.basis_[:, :A.p]).astype(st),
+                              np.ascontiguousarray(basis).astype(st),
                               np.asarray(inc.eigenvalues_[:A.p], np.float64),
-                              np.ascontiguousarray(inc.coeffs_[:A.p].T).astype(np.float32)))
+                              np.ascontiguousarray(coeffs.T).astype(np.float32)))
         lay = A.layout or {"positions": np.asarray(A.pos, float),
                            "merged": np.zeros((0, 2), np.int64),
                            "loops": np.zeros((0, 2), np.int64)}
@@ -255,6 +257,7 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
             errs[t] = row
     g = mapper.glob
     k = min(p.stored_global_dim, g.dim)
+    g_basis, g_coeffs = fix_signs(g.basis_[:, :k], g.coeffs_[:k])
     od = None if any(o is None for o in mapper.odometry) else np.stack(mapper.odometry)
     tru = truth
     if tru is None and mapper.truth and all(v is not None for v in mapper.truth):
@@ -279,8 +282,8 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
         aspects=aspects, top_edges=top_edges, top_headings=top_head,
         top_positions=np.asarray(top_pos, np.float64), bottom=bottoms,
         global_mean=g.mean_.astype(st),
-        global_basis=np.ascontiguousarray(g.basis_[:, :k]).astype(st),
-        global_coeffs=np.ascontiguousarray(g.coeffs_[:k].T).astype(np.float32),
+        global_basis=np.ascontiguousarray(g_basis).astype(st),
+        global_coeffs=np.ascontiguousarray(g_coeffs.T).astype(np.float32),
         odometry=od, aspect_errors=errs.astype(np.float16 if st == np.float16 else np.float32),
         params={"online": p.to_dict()}, timings=timings, info=info, truth=tru,
     )

@@ -155,13 +155,12 @@ def _add_tracked(asp: _Aspect, x: np.ndarray) -> np.ndarray:
     inc = asp.inc
     n = inc.n_seen_
     if n == 0:
-        inc.add(x)
-        return inc.coeffs_[:, -1]
+        return inc.add(x)
     d = x - inc.mean_
     before = asp.energy() + n / (n + 1.0) * float(d @ d)
-    inc.add(x)
+    a = inc.add(x)
     asp.lost += max(before - asp.energy(), 0.0)
-    return inc.coeffs_[:, -1]
+    return a
 
 
 class OnlineMapper:
@@ -427,7 +426,7 @@ class OnlineMapper:
         if sc is None or self._sc_age >= self.params.compass_refresh or sc.dim != k:
             wts = column_weights(self.shape[1], params.weighting, params.weight_floor,
                                  params.weight_power)
-            sc = RotationScorer(g.mean_, g.basis_[:, :k], self.shape, False, wts)
+            sc = RotationScorer(g.mean_, g.leading_basis(k), self.shape, False, wts)
             self._sc, self._sc_age = sc, 0
         self._sc_age += 1
         return sc
@@ -500,11 +499,10 @@ class OnlineMapper:
         cand: list[int] = []
         if g.n_seen_ > 0:
             dg = x - g.mean_
-            y = g.basis_.T @ dg
+            y = g.project(x)
             e2 = max(float(dg @ dg) - float(y @ y), 0.0)
-            C = g.coeffs_
-            if C.shape[1]:
-                dist = np.sqrt(np.maximum(((C - y[:, None]) ** 2).sum(axis=0), 0.0))
+            if g.n_seen_:
+                dist = np.sqrt(g.sq_distances(y)[0])
                 if not first_of_run:
                     self._cons.append(float(dist[-1]))
                 k = min(p.screen_k, dist.size)
@@ -652,9 +650,8 @@ class OnlineMapper:
         shifts = (shift + offs) % w
         cols = (np.arange(w)[None, :] - shifts[:, None]) % w                 # roll by s
         Xs = img[:, cols].transpose(1, 0, 2).reshape(offs.size, -1).astype(np.float64)
-        Ys = (Xs - g.mean_) @ g.basis_                                       # (S, k)
-        C = g.coeffs_[:, :lim]
-        d2 = (Ys * Ys).sum(axis=1)[:, None] + (C * C).sum(axis=0)[None, :] - 2.0 * (Ys @ C)
+        Ys = g.project_many(Xs)                                              # (S, k)
+        d2 = g.sq_distances(Ys, upto=lim)
         si, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
         dist = math.sqrt(max(float(d2[si, j]), 0.0))
         local = list(self._cons)[-p.revisit_window:]
@@ -674,10 +671,9 @@ class OnlineMapper:
     def _calib_pool(self, y) -> list[int]:
         """The aspects of the frames nearest in the global space (calibration sample)."""
         out: list[int] = []
-        if y is None or self.glob.coeffs_.shape[1] == 0:
+        if y is None or self.glob.n_seen_ == 0:
             return out
-        C = self.glob.coeffs_
-        dist = ((C - y[:, None]) ** 2).sum(axis=0)
+        dist = self.glob.sq_distances(y)[0]
         order = np.argsort(dist, kind="stable")
         want = self.params.calibration_aspects
         for j in order[: 40 * want]:
