@@ -497,21 +497,21 @@ class OnlineMapper:
         # ---- screening and revisit in the global coefficient space
         g = self.glob
         cand: list[int] = []
+        dist = None
         if g.n_seen_ > 0:
             dg = x - g.mean_
             y = g.project(x)
             e2 = max(float(dg @ dg) - float(y @ y), 0.0)
-            if g.n_seen_:
-                dist = np.sqrt(g.sq_distances(y)[0])
-                if not first_of_run:
-                    self._cons.append(float(dist[-1]))
-                k = min(p.screen_k, dist.size)
-                near = np.argpartition(dist, k - 1)[:k]
-                near = near[np.argsort(dist[near], kind="stable")]
-                for j in near:
-                    a = self.resolve(self.aspect_of[int(j)])
-                    if a >= 0 and a not in cand:
-                        cand.append(a)
+            dist = np.sqrt(g.sq_distances(y)[0])
+            if not first_of_run:
+                self._cons.append(float(dist[-1]))
+            k = min(p.screen_k, dist.size)
+            near = np.argpartition(dist, k - 1)[:k]
+            near = near[np.argsort(dist[near], kind="stable")]
+            for j in near:
+                a = self.resolve(self.aspect_of[int(j)])
+                if a >= 0 and a not in cand:
+                    cand.append(a)
         else:
             e2 = 0.0
         if self._cur is not None:
@@ -539,7 +539,7 @@ class OnlineMapper:
         if cand and (p.robust or calib_now):
             pool = list(cand)
             if calib_now:
-                for a in self._calib_pool(y if g.n_seen_ else None):
+                for a in self._calib_pool(dist):
                     if a not in pool:
                         pool.append(a)
             errs = self._robust(x, pool)
@@ -668,15 +668,17 @@ class OnlineMapper:
             shift = int(np.round(self._x_f)) % w
         return int(j), shift
 
-    def _calib_pool(self, y) -> list[int]:
-        """The aspects of the frames nearest in the global space (calibration sample)."""
+    def _calib_pool(self, dist) -> list[int]:
+        """The aspects of the frames nearest in the global space (calibration sample), from
+        the frame's distances ``dist`` to all earlier frames (None: none yet)."""
         out: list[int] = []
-        if y is None or self.glob.n_seen_ == 0:
+        if dist is None or dist.size == 0:
             return out
-        dist = self.glob.sq_distances(y)[0]
-        order = np.argsort(dist, kind="stable")
         want = self.params.calibration_aspects
-        for j in order[: 40 * want]:
+        top = min(40 * want, dist.size)
+        near = np.argpartition(dist, top - 1)[:top]
+        order = near[np.argsort(dist[near], kind="stable")]
+        for j in order:
             a = self.resolve(self.aspect_of[int(j)])
             if a >= 0 and a not in out:
                 out.append(a)
