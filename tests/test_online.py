@@ -155,8 +155,8 @@ def test_revisit_recognized_and_learned_into_the_same_aspect():
     assert not {final[k] for k in range(n, 2 * n)} & first
 
 
-def test_same_seed_same_map_and_errors():
-    imgs, odo, _ = _place_run(n_per=15)
+def _dataset(imgs, odo):
+    """A minimal in-memory dataset of the planted frames."""
 
     class DS:
         root = "planted"
@@ -171,8 +171,41 @@ def test_same_seed_same_map_and_errors():
         def __len__(self):
             return imgs.shape[0]
 
-    a, ta = build_online(DS(), OnlineParams(), seed=3)
-    b, tb = build_online(DS(), OnlineParams(), seed=3)
+    return DS()
+
+
+def test_loaded_online_map_regains_a_full_global_eigenspace():
+    """An online model stores only ``stored_global_dim`` global eigenimages; a mapper that
+    continues it rebuilds up to ``global_dim`` from the frames' aspect reconstructions, and
+    then recognizes a third pass over the first place."""
+    imgs, odo, _ = _place_run()
+    n = imgs.shape[0] // 3
+    params = OnlineParams(stored_global_dim=2, revisit_gap=20)
+    hmap, _ = build_online(_dataset(imgs[:2 * n], odo[:2 * n]), params, seed=0)
+    assert hmap.global_basis.shape[1] == 2
+    m = OnlineMapper(SHAPE, params, rng=0, init_map=hmap)
+    g = m.glob
+    assert 2 < g.dim <= params.global_dim
+    # every old frame's global reconstruction is its reconstruction by its aspect's model
+    rec = g.reconstruct_training()
+    for asp in hmap.aspects:
+        pos = np.flatnonzero(hmap.aspect_of_frame == asp.id)
+        own = asp.mean.astype(np.float64) + asp.coeffs.astype(np.float64) @ \
+            asp.basis.astype(np.float64).T
+        scale = np.abs(own).max()
+        assert np.abs(rec[pos] - own).max() <= 1e-6 * scale
+    res = [m.add(img, o, 2 * n + k) for k, (img, o) in
+           enumerate(zip(imgs[2 * n:], odo[2 * n:], strict=True))]
+    got = np.array([r.revisit_of for r in res])
+    assert np.mean(got >= 0) >= 0.8
+    ok = got >= 0
+    assert np.all(np.abs(got[ok] - np.arange(n)[ok]) <= 2)
+
+
+def test_same_seed_same_map_and_errors():
+    imgs, odo, _ = _place_run(n_per=15)
+    a, ta = build_online(_dataset(imgs, odo), OnlineParams(), seed=3)
+    b, tb = build_online(_dataset(imgs, odo), OnlineParams(), seed=3)
     for (ka, va), (kb, vb) in zip(a._arrays().items(), b._arrays().items(), strict=True):
         assert ka == kb
         np.testing.assert_array_equal(va, vb)

@@ -343,8 +343,41 @@ class OnlineMapper:
             t[0] += s * math.cos(hd)
             t[1] += s * math.sin(hd)
             t[2] += 1
+        if n and gb.shape[1] < p.global_dim:
+            self._global_from_reconstructions(hmap, gb, gc)
         self.n_old = n
         self._diffs.extend([])
+
+    def _global_from_reconstructions(self, hmap, gb, gc):
+        """A global eigenspace of up to ``global_dim`` dimensions for a loaded map that stores
+        fewer (an online map keeps ``stored_global_dim``): the PCA of every old frame's
+        reconstruction by its aspect (mean plus eigenimages; by the stored global eigenimages
+        when it has none).  The reconstructions span at most the global eigenimages and the
+        aspects' means and eigenimages, so the PCA runs in that span's coordinates."""
+        gm = self.glob.mean_
+        aspects = list(self.aspects.values())
+        M = np.column_stack([gb] + [np.column_stack([A.inc.mean_ - gm, A.inc.basis_[:, :A.p]])
+                                    for A in aspects])
+        Q, Rq = np.linalg.qr(M)
+        dq = np.abs(np.diag(Rq))
+        Q = Q[:, dq > 1e-10 * max(1.0, float(dq.max(initial=0.0)))]
+        n = len(self.rows)
+        Z = (gc @ (gb.T @ Q))                                        # global reconstructions
+        for A in aspects:
+            if A.members:
+                c = A.inc.coeffs_[:A.p]
+                Z[A.members] = (Q.T @ (A.inc.mean_ - gm)) + (Q.T @ A.inc.basis_[:, :A.p] @ c).T
+        mu = Z.mean(axis=0)
+        B = Z - mu
+        w, V = np.linalg.eigh(B.T @ B)
+        w, V = np.clip(w[::-1], 0.0, None), V[:, ::-1]
+        k = min(self.params.global_dim, int(np.count_nonzero(w > w[0] * 1e-12)) if w.size else 0)
+        g = self.glob
+        g.mean_ = gm + Q @ mu
+        g.basis_ = Q @ V[:, :k]
+        g.coeffs_ = (B @ V[:, :k]).T
+        g.eigenvalues_ = w[:k] / n
+        g.n_seen_ = n
 
     # ------------------------------------------------------------------ checks
     def _check(self, image, odom_row, index):
