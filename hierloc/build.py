@@ -35,7 +35,7 @@ from hierloc.subspace.robust_fast import ProjectionParams, inlier_errors, robust
 from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout
 from hierloc.topology import hierarchical_layout as _hier_layout
 
-__all__ = ["BuildParams", "build_map", "motion_headings", "aspect_errors"]
+__all__ = ["BuildParams", "build_map", "motion_headings", "aspect_errors", "own_errors"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,19 @@ def aspect_errors(X: np.ndarray, spaces, params: ProjectionParams, rng,
     for i in rows:
         res = robust_project(X[i], stack, rng, params)
         out[i] = inlier_errors(res.residual, res.thetas)
+    return out
+
+
+def own_errors(X: np.ndarray, spaces, members) -> np.ndarray:
+    """Plain reconstruction error (mean squared residual per pixel) of every training image in
+    its own aspect's eigenspace, (n,), NaN for transitional frames: how well the aspects
+    explain clean views of their places (the localizer's test of whether a query's plain
+    projection can be trusted for the nearest training projection, seed 000 Sect. 3.2)."""
+    out = np.full(X.shape[0], np.nan)
+    for es, idx in zip(spaces, members, strict=True):
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size:
+            out[idx] = es.errors(X[idx]) / X.shape[1]
     return out
 
 
@@ -187,6 +200,7 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     t0 = stage("calibration")
     errors = aspect_errors(X, asp.eigenspaces, params.projection, r_calib,
                            params.calibration_frames)
+    own = own_errors(X, asp.eigenspaces, asp.members)
     done("calibration", t0)
     bar.close()
     timings["total"] = time.perf_counter() - t_all
@@ -220,7 +234,8 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
         global_basis=np.asarray(glob.basis, np.float64),
         global_coeffs=np.asarray(glob.coeffs, np.float64).T,
         odometry=None if dataset.odometry is None else np.asarray(dataset.odometry, float),
-        aspect_errors=errors, params=params.to_dict(), timings=timings, info=info,
+        aspect_errors=errors, own_errors=own, params=params.to_dict(), timings=timings,
+        info=info,
         # kept for figures and evaluation only; nothing above read it
         truth=None if dataset.poses is None else np.asarray(dataset.poses, float),
     )

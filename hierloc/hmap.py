@@ -81,6 +81,7 @@ class HierarchicalMap:
     global_coeffs: np.ndarray          # (n, P)
     odometry: np.ndarray | None = None  # (n, 3) training odometry, if the dataset had it
     aspect_errors: np.ndarray | None = None  # (n, A) robust errors in every aspect (NaN: unscored)
+    own_errors: np.ndarray | None = None     # (n,) plain error in the own aspect (NaN: none)
     truth: np.ndarray | None = None     # (n, 3) ground-truth poses: display/evaluation only
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
@@ -237,6 +238,8 @@ class HierarchicalMap:
             arr["odometry"] = self.odometry
         if self.aspect_errors is not None:
             arr["aspect_errors"] = self.aspect_errors
+        if self.own_errors is not None:
+            arr["own_errors"] = self.own_errors
         if self.truth is not None:
             arr["truth"] = self.truth
         for a, bl in zip(self.aspects, self.bottom, strict=True):
@@ -349,8 +352,8 @@ class HierarchicalMap:
             top_positions=arrays["top_positions"], bottom=bottom,
             global_mean=arrays["global_mean"], global_basis=arrays["global_basis"],
             global_coeffs=arrays["global_coeffs"], odometry=arrays.get("odometry"),
-            aspect_errors=arrays.get("aspect_errors"), truth=arrays.get("truth"),
-            params=doc["params"], info=doc["info"],
+            aspect_errors=arrays.get("aspect_errors"), own_errors=arrays.get("own_errors"),
+            truth=arrays.get("truth"), params=doc["params"], info=doc["info"],
             timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
         )
 
@@ -387,6 +390,8 @@ def _check_shapes(path: Path, m: HierarchicalMap) -> None:
             f"{m.image_shape[0]}x{m.image_shape[1]} images")
     if m.global_coeffs.shape != (n, m.global_basis.shape[1]):
         bad(f"global_coeffs has shape {m.global_coeffs.shape}")
+    if m.own_errors is not None and m.own_errors.shape != (n,):
+        bad(f"own_errors has shape {m.own_errors.shape}, expected ({n},)")
     if m.aspect_of_frame.size and int(m.aspect_of_frame.max()) >= m.n_aspects:
         bad(f"aspect_of_frame names aspect {int(m.aspect_of_frame.max())} of {m.n_aspects}")
     for a, bl in zip(m.aspects, m.bottom, strict=True):

@@ -33,6 +33,31 @@ def test_build_info_json(rooms_run, rooms_map, capsys):
     assert rc == 0 and "aspects" in out
 
 
+def test_own_errors_are_the_members_plain_errors(rooms_run, rooms_map):
+    """The model's own_errors: each member's plain per-pixel error in its aspect's stored
+    eigenspace (recomputed here from the compass-aligned training images), NaN exactly on the
+    transitional frames."""
+    from hierloc.compass import shift_from_heading
+    from hierloc.data import read_dataset
+
+    hm = HierarchicalMap.load(rooms_map)
+    ds = read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))
+    own = hm.own_errors
+    assert own.shape == (hm.frames.size,)
+    assert np.array_equal(np.isnan(own), hm.aspect_of_frame < 0)
+    w = hm.image_shape[1]
+    row = {int(r): i for i, r in enumerate(ds.index)}
+    for asp in hm.aspects:
+        pos = np.flatnonzero(hm.aspect_of_frame == asp.id)
+        X = np.stack([np.roll(ds.images[row[int(hm.frames[k])]],
+                              int(round(shift_from_heading(hm.headings[k], w))) % w, axis=1)
+                      .ravel() for k in pos]).astype(np.float64)
+        U = asp.basis.astype(np.float64)
+        d = X - asp.mean.astype(np.float64)
+        e = ((d - (d @ U) @ U.T) ** 2).mean(axis=1)
+        np.testing.assert_allclose(own[pos], e, rtol=2e-3, atol=1e-7)
+
+
 def test_plot(rooms_map, tmp_path, capsys):
     rc, out, err = run_cli(capsys, "plot", rooms_map, "-o", tmp_path / "plots")
     assert rc == 0, err
