@@ -58,8 +58,9 @@ def kidnapped(map_path, data_path, seed=0, occlusion=0.0):
     print(f"kidnap  teleports {rep['n_teleports']}  recovery frames {rep['recovery_frames']}"
           f"  all recovered {rep['all_recovered']}"
           f"  right away {100 * rep['correct_rate_away']:.1f}%"
-          f" (aspect {100 * rep['correct_aspect_rate_away']:.1f}%)  flags {rep['flags']}",
-          flush=True)
+          f" (aspect {100 * rep['correct_aspect_rate_away']:.1f}%)  flags {rep['flags']}"
+          f" ({len(rep['flags']) - len(rep['flags_away'])} within 10 frames of a teleport,"
+          f" {len(rep['flags_away'])} away)", flush=True)
     return rep
 
 

@@ -277,7 +277,7 @@ def test_filter_prediction_matches_slow_loop(planted):
                 for target in (s[mem[near[i]]] + d, s[mem[near[i]]] - d):
                     j = int(np.argmin(np.abs(s - target)))
                     row[tr.path_aspect[j]] += 0.5 * w[i]
-            base = tr.transition_base(d)[a]
+            base = tr.walk.matrix(d)[a]             # the graph walk without the floor
         e = loc.step(imgs[k], od)
         if prev is not None:
             T = tr.transition_base(d).copy()
@@ -293,8 +293,10 @@ def test_filter_prediction_matches_slow_loop(planted):
                 lik.log_likelihood(tr.last_errors)
             post = prior * np.exp(ll - ll.max())
             post /= post.sum()
-            if not e.kidnapped:
-                assert np.allclose(e.aspect_posterior, post, atol=1e-9)
+            # the default kidnap test never flattens the belief: it is the plain prediction
+            assert np.allclose(e.aspect_posterior, post, atol=1e-9)
+        # the kidnap posterior's parts add up to the same belief
+        assert np.allclose(tr.kidnap.belief, e.aspect_posterior, atol=1e-9)
         prev = e.aspect_posterior
 
 
@@ -315,6 +317,9 @@ def test_filter_kidnapping_flag_and_recovery(planted):
     assert rep["all_recovered"], rep
     assert rep["correct_aspect_rate_away"] >= 0.95
     assert not any(e.kidnapped for e in est[:20])
+    # the teleport (aspect 2 to aspect 0, not neighbours) is flagged once, at once
+    flags = [k for k, e in enumerate(est) if e.kidnapped]
+    assert len(flags) == 1 and 20 <= flags[0] <= 22, flags
     # a run without teleports raises no flag
     imgs2, _, _, poses2 = _queries(pl, n=60, seed=2)
     est2 = Localizer(hmap, "filter", rng=0).run(_dataset(imgs2, poses2))

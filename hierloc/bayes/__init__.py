@@ -8,12 +8,13 @@ reconstruction error, the position by the nearest training projection):
 * :mod:`.aspect_filter`: discrete Bayes filter over the aspects of the top-level graph
   (odometry transitions, calibrated likelihoods of the robust errors);
 * :mod:`.particles`: particle filter in the current aspect's bottom-level layout;
-* :mod:`.kidnap`: augmented-MCL kidnap detection and recovery fractions;
+* :mod:`.kidnap`: the posterior of a recent teleport under the aspect filter's own model
+  (:class:`KidnapPosterior`), and augmented-MCL kidnap detection and recovery fractions;
 * :mod:`.resample`: correct, seeded resamplers and log-weight arithmetic.
 """
 
 from hierloc.bayes.aspect_filter import AspectFilter, ErrorLikelihood, TransitionModel
-from hierloc.bayes.kidnap import KidnapDetector, KidnapParams
+from hierloc.bayes.kidnap import KidnapDetector, KidnapParams, KidnapPosterior
 from hierloc.bayes.particles import (
     NO_NOISE,
     AppearanceLikelihood,
@@ -45,6 +46,7 @@ __all__ = [
     "ErrorLikelihood",
     "KidnapDetector",
     "KidnapParams",
+    "KidnapPosterior",
     "MotionNoise",
     "ParticleEstimate",
     "ParticleFilter",

@@ -180,6 +180,16 @@ class TransitionModel:
         t = b + self.floor
         return t / t.sum(axis=1, keepdims=True)
 
+    @property
+    def kidnap_prior(self) -> float:
+        """Probability per frame that the robot arrives through the floor: ``A floor / (1 +
+        A floor)``, spread evenly over the A aspects (every row of :meth:`matrix` holds
+        ``floor / (1 + A floor)`` in every entry from the floor; its rows before the floor sum
+        to one).  :class:`AspectFilter` splits its prediction into this "teleported anywhere"
+        part and the graph walk to compute the posterior probability of a kidnapping."""
+        a = self.n_aspects
+        return a * self.floor / (1.0 + a * self.floor)
+
     def log_matrix(self, distance=None) -> np.ndarray:
         """``log(matrix(distance))`` (``-inf`` where an entry is 0, possible only at floor 0)."""
         with np.errstate(divide="ignore"):
@@ -445,6 +455,13 @@ class AspectFilter:
     ``last_log_evidence_ratio`` is that minus ``max_a log L_a`` (<= 0: how much worse the
     predicted belief explains the frame than the best aspect would; 0 for an uninformative
     frame), a signal that ignores frames that say nothing.
+
+    ``last_kidnap_posterior`` is the posterior probability that the robot reached its aspect
+    through the floor of the last prediction (a teleport to anywhere) rather than by the
+    graph walk: the prediction is ``p' = (1 - k) g + k u`` with ``k`` the model's
+    :attr:`~TransitionModel.kidnap_prior`, ``u`` uniform and ``g`` the walk, so
+    ``P(kidnap | z) = k mean_a L_a / sum_a p'_a L_a`` (in [0, 1]; 0 after an update that had
+    no prediction before it, or an uninformative frame).
     """
 
     def __init__(self, model: TransitionModel, prior=None):
@@ -454,6 +471,8 @@ class AspectFilter:
         self.model = model
         self.last_log_evidence = 0.0
         self.last_log_evidence_ratio = 0.0
+        self.last_kidnap_posterior = 0.0
+        self._kidnap_prior = 0.0
         self.reset(prior)
 
     @property
@@ -494,6 +513,7 @@ class AspectFilter:
         (None: the model's default step)."""
         lt = self.model.log_matrix(distance)
         self._renormalize(log_sum_exp(self._log_p[:, None] + lt, axis=0))
+        self._kidnap_prior = self.model.kidnap_prior
 
     def update(self, log_likelihood) -> float:
         """Multiply the belief by ``exp(log_likelihood)`` (A,) and normalize.
@@ -510,6 +530,8 @@ class AspectFilter:
         if np.isposinf(ll).any():
             ll = np.where(np.isposinf(ll), 0.0, -np.inf)
         finite = np.isfinite(ll)
+        kp, self._kidnap_prior = self._kidnap_prior, 0.0
+        self.last_kidnap_posterior = 0.0
         if not finite.any():
             self.last_log_evidence = -np.inf
             self.last_log_evidence_ratio = 0.0
@@ -526,6 +548,10 @@ class AspectFilter:
             return self.last_log_evidence
         self._renormalize(joint)
         self.last_log_evidence_ratio = min(float(z), 0.0)  # <= 0 up to rounding
+        if kp > 0:
+            # k mean_a L_a / sum_a p'_a L_a, both shifted by m; <= 1 since p'_a >= k / A
+            lk = np.log(kp) + log_sum_exp(shifted) - np.log(a) - float(z)
+            self.last_kidnap_posterior = float(min(np.exp(min(lk, 0.0)), 1.0))
         with np.errstate(over="ignore"):
             self.last_log_evidence = float(z + m)
         return self.last_log_evidence

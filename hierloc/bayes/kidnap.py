@@ -1,16 +1,36 @@
-"""Kidnapping detection and the amount of recovery, as augmented Monte Carlo localization.
+"""Kidnapping detection: the posterior of a teleport under the filter's own model, and the
+augmented-MCL averages.
 
 Seed 000, Section 3.2 evaluates localization as solving the kidnapped robot problem frame by
 frame; with the Bayesian layer (this project's design of seed 001's "probabilistic function
 for the momentary positional estimate", Sections 2 and 3.2) a filter carries its belief from
-frame to frame and must notice when that belief has become wrong.  This is the test of
-augmented MCL (Thrun, Burgard & Fox, Probabilistic Robotics, Sect. 8.3.5): two exponential
-averages of the measurement evidence (the normalizer ``w = sum prior * likelihood``),
+frame to frame and must notice when that belief has become wrong.
+
+:class:`KidnapPosterior` (used by the ``filter`` method): the aspect filter's transition
+floor (issue: "a small floor to every aspect so that a kidnapped robot can be found again") is
+a model of a teleport, probability ``k`` per frame to anywhere; splitting the filter's joint
+mass by whether it arrived through the floor in the last few frames gives the exact posterior
+probability of a recent kidnapping, and a flag when it is more probable than not.  Measured on
+the simulated office / outdoor / campus test runs (seed-0 maps, no teleports, 0% occlusion) it
+stays below 0.19 on every frame, while at each cross-aspect teleport of the ``--kidnaps 4`` runs
+it is 0.4 to 0.7 at the first frame and above 0.99 at the second.  Under heavy occlusion the
+calibrated likelihood is overconfident (a single 60%-occluded frame can carry the largest
+evidence the outlier floor allows for a wrong aspect), and the posterior, correct under that
+model, crosses 0.5 a few times per run (see :class:`~hierloc.localize.LocalizeParams`).
+
+:class:`KidnapDetector`: the test of augmented MCL (Thrun, Burgard & Fox, Probabilistic
+Robotics, Sect. 8.3.5): two exponential averages of the measurement evidence (the normalizer
+``w = sum prior * likelihood``),
 
     w_slow <- w_slow + alpha_slow (w - w_slow),   w_fast <- w_fast + alpha_fast (w - w_fast)
 
 with ``alpha_slow << alpha_fast``.  A sudden drop makes ``w_fast / w_slow`` fall; augmented MCL
-then injects random particles with probability ``max(0, 1 - w_fast / w_slow)``.
+then injects random particles with probability ``max(0, 1 - w_fast / w_slow)``.  Fed with the
+filter's evidence (``LocalizeParams(kidnap_test="augmented")``) it flagged 3 / 2 / 11 frames of
+the runs without teleports and none of the 12 teleports: every flag came from the particle
+evidence of a particle cloud that had drifted off the true place inside the right aspect (the
+aspect evidence stayed near 0), the drop of a teleport lasts one frame at the aspect level,
+and after a flag the flattened belief itself kept the evidence low (runs of 4 to 7 flags).
 
 Because the averages are of ``w`` itself (not of its log), one frame can lower ``w_fast`` by
 at most the factor ``1 - alpha_fast``, and so the ratio by about that factor: from a ratio r0
@@ -29,9 +49,11 @@ A second, optional trigger: the caller says a frame is ``implausible`` (e.g.
 worse than nearly every training image was explained); ``implausible_patience`` consecutive
 implausible frames flag too.
 
-Recovery (done by the caller with the returned fraction f): flatten the aspect belief toward
-uniform by f (:meth:`hierloc.bayes.AspectFilter.flatten`) and re-inject ``f * N`` particles
-(:meth:`hierloc.bayes.ParticleFilter.inject`).
+Recovery with :class:`KidnapDetector` (done by the caller with the returned fraction f):
+flatten the aspect belief toward uniform by f (:meth:`hierloc.bayes.AspectFilter.flatten`) and
+re-inject ``f * N`` particles (:meth:`hierloc.bayes.ParticleFilter.inject`).  With
+:class:`KidnapPosterior` the aspect belief needs no flattening: it already is the posterior of
+the model with teleports (the floor is how the filter found the new aspect).
 """
 
 from __future__ import annotations
@@ -41,8 +63,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from hierloc._util import HierlocError
+from hierloc.bayes.resample import log_sum_exp
 
-__all__ = ["KidnapDetector", "KidnapParams"]
+__all__ = ["KidnapDetector", "KidnapParams", "KidnapPosterior"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +171,135 @@ class KidnapDetector:
         if by_plaus:
             frac = max(frac, p.implausible_inject)
         return True, float(min(frac, 1.0))
+
+
+def _probability(value, what: str, closed_low: bool) -> float:
+    """``value`` as a float in (0, 1) or, with ``closed_low``, [0, 1); else HierlocError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise HierlocError(f"{what}: expected a probability, got {value!r}") from None
+    if not (np.isfinite(v) and (0.0 <= v if closed_low else 0.0 < v) and v < 1.0):
+        raise HierlocError(f"{what}: expected a probability in {'[' if closed_low else '('}0, "
+                           f"1), got {value!r}")
+    return v
+
+
+class KidnapPosterior:
+    """Posterior probability that the robot was teleported within the last ``window`` frames.
+
+    The aspect filter's prediction (:class:`~hierloc.bayes.TransitionModel`) is the mixture
+    ``T = (1 - k) W + k / A`` of the graph walk ``W`` (rows sum to one) and the floor, which
+    puts the robot anywhere with probability ``k`` per frame (``TransitionModel.kidnap_prior``):
+    the floor IS the filter's model of a kidnapping.  This class runs the same filter with its
+    joint mass split by how the robot got where it is: ``N`` (no floor arrival in the last
+    ``window`` frames) and ``K_1 .. K_window`` (arrived through the floor 1 .. window frames
+    ago)::
+
+        predict:  K_1 <- k / A (the whole mass),   K_{j+1} <- (1 - k) K_j W,
+                  N   <- (1 - k) (N + K_window) W
+        update:   every part times L_a(z), then normalized by the total
+
+    The parts always add up to the aspect filter's own posterior (same ``T``, same
+    likelihood; the tests hold this), so ``sum_j K_j`` is an exact posterior probability of
+    "kidnapped recently" under the filter's own model, not a statistic with a tuned
+    threshold.  On a run without teleports it stays near ``window * k`` (the prior of an
+    arrival), since the walk explains every frame at least as well as an arrival from anywhere
+    does; a teleport to an aspect the walk cannot reach makes it jump to about 0.5 at the first
+    frame after it (the likelihood's outlier floor bounds the evidence of one frame) and close to
+    1 at the second (as long as the walk holds no hidden uniform part: it must be the
+    floor-free graph walk).  A flag is raised on the frame where the posterior first exceeds
+    ``level`` (default 0.5: a kidnapping is then more probable than not), once per excursion.
+
+    With one frame (``window=1``) the posterior is ``k mean_a L_a / sum_a p'_a L_a``
+    (:attr:`hierloc.bayes.AspectFilter.last_kidnap_posterior`).
+
+    A teleport inside the aspect the belief is already in cannot show on this level; the
+    particle filter's own relocalization mixture (:meth:`hierloc.bayes.ParticleFilter.update`
+    with ``arrival``) handles that case.
+    """
+
+    def __init__(self, n_aspects: int, window: int = 3, level: float = 0.5, prior=None):
+        for name, v, lo in (("n_aspects", n_aspects, 1), ("window", window, 1)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise HierlocError(f"KidnapPosterior.{name}: expected an integer >= {lo}, got "
+                                   f"{v!r}")
+        lv = _probability(level, "KidnapPosterior.level", closed_low=False)
+        self.n_aspects = int(n_aspects)
+        self.window = int(window)
+        self.level = lv
+        self.reset(prior)
+
+    def reset(self, prior=None) -> None:
+        """Restart from ``prior`` (None: uniform), with no recent arrival."""
+        a = self.n_aspects
+        self._lm = np.full((self.window + 1, a), -np.inf)
+        if prior is None:
+            self._lm[0] = -np.log(a)
+        else:
+            p = np.asarray(prior, dtype=float)
+            if p.shape != (a,) or not np.all(np.isfinite(p)) or (p < 0).any() or \
+                    not p.sum() > 0:
+                raise HierlocError(f"KidnapPosterior.prior: expected ({a},) non-negative "
+                                   f"probabilities, got {p!r}")
+            with np.errstate(divide="ignore"):
+                self._lm[0] = np.log(p / p.sum())
+        self.posterior = 0.0
+        self._above = False
+
+    @property
+    def belief(self) -> np.ndarray:
+        """(A,) the total belief over aspects (equals the aspect filter's posterior)."""
+        lp = log_sum_exp(self._lm, axis=0)
+        p = np.exp(lp - log_sum_exp(lp))
+        return p / p.sum()
+
+    @property
+    def parts(self) -> np.ndarray:
+        """(window + 1, A) the joint masses ``N, K_1, .., K_window`` (sum to one)."""
+        m = np.exp(self._lm - log_sum_exp(self._lm.ravel()))
+        return m / m.sum()
+
+    def step(self, matrix, kidnap_prior: float, log_likelihood) -> tuple[bool, float]:
+        """Predict with the (A, A) row-stochastic ``matrix`` whose floor share is
+        ``kidnap_prior`` (``k``; every entry holds at least ``k / A``), update with the (A,)
+        log-likelihoods; returns ``(flag, posterior)`` (the flag at the first frame of an
+        excursion above ``level``)."""
+        a = self.n_aspects
+        t = np.asarray(matrix, dtype=float)
+        if t.shape != (a, a) or not np.all(np.isfinite(t)):
+            raise HierlocError(f"KidnapPosterior.step: matrix must be a finite ({a}, {a}) "
+                               f"array, got shape {t.shape}")
+        k = _probability(kidnap_prior, "KidnapPosterior.step: kidnap_prior", closed_low=True)
+        ll = np.asarray(log_likelihood, dtype=float)
+        if ll.shape != (a,) or np.isnan(ll).any():
+            raise HierlocError(f"KidnapPosterior.step: expected ({a},) log-likelihoods without "
+                               f"NaN, got shape {ll.shape}")
+        walk = np.maximum((t - k / a) / (1.0 - k), 0.0)
+        with np.errstate(divide="ignore"):
+            lw = np.log(walk)
+            l1k = np.log1p(-k)
+            lm = self._lm
+            moved = log_sum_exp(lm[:, :, None] + lw[None], axis=1)      # (w + 1, A)
+            new = np.empty_like(lm)
+            new[0] = l1k + np.logaddexp(moved[0], moved[-1])
+            new[2:] = l1k + moved[1:-1]
+            new[1] = (np.log(k / a) if k > 0 else -np.inf) + log_sum_exp(lm.ravel())
+        # the likelihood, handled as AspectFilter.update does
+        if np.isposinf(ll).any():
+            ll = np.where(np.isposinf(ll), 0.0, -np.inf)
+        fin = np.isfinite(ll)
+        if fin.any():
+            joint = new + (ll - float(ll[fin].max()))[None]
+            if log_sum_exp(joint.ravel()) > -np.inf:
+                new = joint
+            else:   # the prior is zero wherever the frame is possible (floor 0): restart there
+                new = np.full_like(new, -np.inf)
+                new[0] = ll - float(ll[fin].max())
+        self._lm = new - log_sum_exp(new.ravel())
+        kp = float(np.exp(log_sum_exp(self._lm[1:].ravel())))
+        self.posterior = min(max(kp, 0.0), 1.0)
+        above = self.posterior > self.level
+        flag = above and not self._above
+        self._above = above
+        return bool(flag), self.posterior

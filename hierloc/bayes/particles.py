@@ -16,7 +16,10 @@ particle filter in the aspect's bottom-level layout frame:
   turned into per-frame log-likelihoods (:class:`AppearanceLikelihood`), and each particle
   takes that of its nearest training frame (or a kernel interpolation over its nearest
   frames); systematic resampling when the effective sample size drops below
-  ``ess_fraction * N``;
+  ``ess_fraction * N``; optionally a relocalization mixture (``update(..., arrival=eps)``):
+  with probability eps per frame the robot is anywhere among the aspect's frames, and when
+  that part's posterior beats the particles they are redrawn where the view matches (mixture /
+  sensor-resetting MCL);
 * estimate: weighted mean position, the training frame holding the most weight, spread.
 
 The odometry heading change ``dtheta`` is not needed for the translation (the compass gives
@@ -202,6 +205,7 @@ class ParticleFilter:
             raise HierlocError("ParticleFilter: params must be a ParticleParams")
         self._frames_xy = None
         self.last_log_evidence = 0.0
+        self.last_arrival_posterior = 0.0
 
     # ------------------------------------------------------------------ state
 
@@ -387,29 +391,62 @@ class ParticleFilter:
         logk = logk - log_sum_exp(logk, axis=1)[:, None]
         return log_sum_exp(logk + frame_ll[idx], axis=1)
 
-    def update(self, appearance_distances, rng) -> float:
+    def update(self, appearance_distances, rng, arrival: float = 0.0,
+               arrival_level: float = 0.0) -> float:
         """Weight the particles by the appearance of the current frame; resample if needed.
 
         appearance_distances : (m,) distances from the query's projection to each training
             frame's projection (seed 000 Sect. 3.2, bottom level).
         rng : numpy Generator (or seed) for the systematic resampling.
+        arrival : probability ``eps`` per frame that the robot has come to an unpredicted
+            place of the aspect (default 0: off).  The prediction is then the mixture
+            ``(1 - eps) particles + eps uniform over the aspect's frames``, whose posterior
+            weight of the second part is
+
+                P = eps mean_f l_f / ((1 - eps) sum_p w_p l_p + eps mean_f l_f)
+
+            (``last_arrival_posterior``); when ``P > arrival_level``, ``round(P N)`` of the
+            particles are drawn from that part's posterior (around the frames, by their
+            likelihood ``l_f``) and the rest resampled from the particles: the posterior
+            mixture, sampled (as mixture / sensor-resetting MCL).  While the particles explain
+            the frame, P is about ``eps`` times a small ratio; once they have lost the place
+            the view shows (drifted off a distorted layout, or a teleport inside the aspect),
+            P goes to 1 within a frame or two.
+        arrival_level : redraw only when P exceeds this (default 0: whenever ``round(P N)``
+            is at least one particle, i.e. plain mixture MCL; 0.5: only when the arrival is
+            more probable than the particles).
 
         Returns the log evidence ``log sum_p w_p l_p`` (the weighted mean likelihood, relative
         to the best frame's likelihood 1).
         """
         self._need_seed()
+        eps = _pos_float(arrival, "arrival")
+        level = _pos_float(arrival_level, "arrival_level")
+        if eps >= 1 or level >= 1:
+            raise HierlocError(f"arrival, arrival_level: expected probabilities in [0, 1), got "
+                               f"{arrival!r}, {arrival_level!r}")
         fll = self.frame_log_likelihood(appearance_distances)
         pll = self._particle_log_likelihood(fll)
         joint = self._lw + pll
         z = log_sum_exp(joint)
+        self.last_arrival_posterior = 0.0
         if z == -np.inf:  # every particle sits where the frame rules it out: restart there
             self._x = self._draw(self._x.shape[0], as_generator(rng), np.exp(fll))
             self._lw = np.full(self._x.shape[0], -np.log(self._x.shape[0]))
             self._assign()
+            self.last_arrival_posterior = 1.0 if eps > 0 else 0.0
         else:
             self._lw = joint - z
+            if eps > 0:
+                lu = np.log(eps) + log_sum_exp(fll) - np.log(fll.size)
+                lt = np.log1p(-eps) + float(z)
+                self.last_arrival_posterior = float(np.exp(lu - np.logaddexp(lu, lt)))
         self.last_log_evidence = float(z)
-        if self.ess < self.params.ess_fraction * self._x.shape[0]:
+        n = self._x.shape[0]
+        if round(self.last_arrival_posterior * n) >= 1 and z > -np.inf and \
+                self.last_arrival_posterior > level:
+            self.inject(self.last_arrival_posterior, rng, frame_weights=np.exp(fll))
+        elif self.ess < self.params.ess_fraction * n:
             self.resample(rng)
         return self.last_log_evidence
 

@@ -22,6 +22,8 @@ METHODS = ("global", "global-robust", "hierarchy", "filter")
 FILLS = ("const", "noise")
 #: ways of comparing the aspects' robust residuals (LocalizeParams.aspect_error)
 ASPECT_ERRORS = ("common", "truncated", "inlier")
+#: kidnap tests of the filter (LocalizeParams.kidnap_test)
+KIDNAP_TESTS = ("posterior", "augmented")
 
 
 @dataclass(frozen=True)
@@ -74,21 +76,15 @@ class LocalizeParams:
     Filter (``method="filter"``):
     n_particles : particles inside the MAP aspect (default 300).
     inject_fraction : fraction of the particles re-drawn around the frames the view matches at
-        every frame (default 0; on a kidnap flag the detector's fraction).  Measured on the office
-        kidnapped run: 0.05 keeps the particle evidence up and hides teleports from the
-        detector, so it is off.
+        every frame (default 0: off; the relocalization mixture ``relocalize`` draws them
+        when the particles have lost the place instead).
     transition_floor : :class:`~hierloc.bayes.TransitionModel` floor (default 1e-3).
     outlier : outlier probability of :class:`~hierloc.bayes.ErrorLikelihood` (default 0.01).
     prior_width : prior width of its temperature calibration (default 1.0).
     motion : :class:`~hierloc.bayes.MotionNoise` of the particles.
-    kidnap : :class:`~hierloc.bayes.KidnapParams` of the kidnap detector (default: its defaults
-        with ``threshold=0.1``).  On the office / outdoor / campus test runs without
-        teleports 0.2 raised 10 / 26 / 38 false flags, 0.1 raises 5 / 16 / 5, with the same
-        or better correct aspect at 60% occlusion (58 / 77 / 45% against 58 / 65 / 45%) and
-        every teleport of the --kidnaps 4 runs recovered within 8 frames; 0.05 raised fewer
-        flags still but lost outdoor at 60% occlusion (18%).  ``patience=3`` (a sustained
-        drop): the office --kidnaps 4 run flagged 2 frames instead of 8, every teleport still
-        recovered within 2 frames.
+    kidnap : :class:`~hierloc.bayes.KidnapParams` of the augmented-MCL detector, used with
+        ``kidnap_test="augmented"`` only (default: its defaults with ``threshold=0.1``,
+        ``patience=3``).
     filter_error : ``"inlier"`` (default): the likelihood sees the mean squared residual over
         each aspect's inliers, the measure of the map's ``aspect_errors`` it is calibrated on;
         ``"truncated"``: the error of ``hierarchy`` (``aspect_error``).
@@ -96,8 +92,51 @@ class LocalizeParams:
         :meth:`~hierloc.bayes.ErrorLikelihood.tempered_log_likelihood` (temperature scaled by
         the frame's best error over the training images' median own error; default True), so
         that a heavily occluded frame does not rule aspects out as a clean one would.
-    implausible : ``ErrorLikelihood.surprise`` above this marks a frame implausible for the
-        detector (default None: off; occluded frames are all "surprising").
+    implausible : ``kidnap_test="augmented"`` only: ``ErrorLikelihood.surprise`` above this
+        marks a frame implausible for the detector (default None: off; occluded frames are all
+        "surprising").
+    kidnap_test : ``"posterior"`` (default): a kidnapping is flagged when the posterior
+        probability that the robot reached its aspect through the transition floor within the
+        last ``kidnap_window`` frames exceeds ``kidnap_level``
+        (:class:`~hierloc.bayes.KidnapPosterior`; the floor is the filter's model of a
+        teleport, so this is the filter's own belief that it was kidnapped); the aspect belief
+        is not flattened (it already is that model's posterior), fresh particles are injected
+        only if the flag does not come with a new MAP aspect (which reseeds them anyway), and
+        the compass gate opens for ``gate_release`` frames.  ``"augmented"``: the augmented-MCL
+        averages of :class:`~hierloc.bayes.KidnapDetector` on the summed aspect and particle
+        evidence (flatten + inject on a flag).  Measured on the seed-0 simulated test runs
+        (office / outdoor / campus, 0% occlusion, no teleports): "augmented" flagged 3 / 2 / 11
+        frames, all where the particle cloud had drifted off the true place inside the right
+        aspect, and none of the 12 teleports of the ``--kidnaps 4`` runs; "posterior" flags
+        none of the plain frames (its largest value on them: 0.19) and 11 of the 12 teleports,
+        at the teleport or the frame after it (the 12th is a teleport inside the aspect the
+        belief is in, invisible on the top level; the particles' ``relocalize`` mixture
+        recovers it at once).
+    kidnap_window : frames an arrival through the floor counts as recent (default 3).  The
+        posterior after a teleport is about 0.4-0.7 at its first frame (one frame's evidence is
+        bounded by the likelihood's outlier probability) and above 0.99 at the second; 1 would
+        miss teleports, more only delays the end of an excursion.
+    kidnap_level : the posterior above which a kidnapping is flagged, once per excursion
+        (default 0.5: more probable than not).
+    relocalize : probability per frame that the robot is somewhere inside its aspect the
+        particles did not predict (default 1e-3, the transition floor's share of one aspect):
+        the particles' prediction is the mixture of themselves and a uniform arrival over the
+        aspect's frames, and when the posterior of the arrival part exceeds
+        ``relocalize_level`` that fraction of the particles is redrawn where the view matches
+        (:meth:`~hierloc.bayes.ParticleFilter.update` with ``arrival``).  This repairs the
+        particle clouds that drift off the true place on a distorted layout (the frames the
+        old detector flagged) and a teleport inside the aspect; it is not a kidnapping flag.
+        Right-place rate at 0% occlusion (3 seeds) with / without: office 82.1 / 76.2%,
+        outdoor 88.5 / 83.2%, campus 84.0 / 84.9%.  0 disables.
+    relocalize_level : default 0.5 (see ``relocalize``).
+    relocalize_surprise : the particles relocalize only on frames whose
+        :meth:`~hierloc.bayes.ErrorLikelihood.surprise` is at most this (default 0.99): the
+        appearance likelihood is calibrated on training images, and a frame explained worse
+        than 99% of them by their own aspect (heavy occlusion: every frame at 60%, about half
+        at 30%) may not move the particles to a new place.  Measured (3 seeds, 60%
+        occlusion): without this rule the relocalizations there lowered campus's right-place
+        rate (right aspect, matched frame within 0.5 m) to 70.6% from 73.9% and office's
+        correct aspect to 75.7% from 77.2%.  1 disables.
     """
 
     compass_dim: int = 12
@@ -124,6 +163,12 @@ class LocalizeParams:
     filter_error: str = "inlier"
     temper: bool = True
     implausible: float | None = None
+    kidnap_test: str = "posterior"
+    kidnap_window: int = 3
+    kidnap_level: float = 0.5
+    relocalize: float = 1e-3
+    relocalize_level: float = 0.5
+    relocalize_surprise: float = 0.99
 
     def __post_init__(self):
         def bad(msg):
@@ -133,6 +178,7 @@ class LocalizeParams:
             return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
 
         for name, lo in (("compass_dim", 1), ("align_candidates", 1), ("heading_window", 0),
+                         ("kidnap_window", 1),
                          ("gate_release", 0), ("n_particles", 1), ("match_candidates", 0),
                          ("match_bins", 2)):
             if not is_int(getattr(self, name), lo):
@@ -162,6 +208,19 @@ class LocalizeParams:
             bad(f"filter_error must be 'inlier' or 'truncated', got {self.filter_error!r}")
         if not isinstance(self.temper, (bool, np.bool_)):
             bad(f"temper must be True or False, got {self.temper!r}")
+        if self.kidnap_test not in KIDNAP_TESTS:
+            bad(f"kidnap_test must be one of {', '.join(KIDNAP_TESTS)}, got "
+                f"{self.kidnap_test!r}")
+        for name in ("kidnap_level", "relocalize", "relocalize_level"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not (0 < v < 1 if name == "kidnap_level" else 0 <= v < 1):
+                rng_txt = "(0, 1)" if name == "kidnap_level" else "[0, 1)"
+                bad(f"{name} must be a probability in {rng_txt}, got {v!r}")
+        if isinstance(self.relocalize_surprise, bool) or not isinstance(
+                self.relocalize_surprise, (int, float, np.floating, np.integer)) or \
+                not 0 <= self.relocalize_surprise <= 1:
+            bad(f"relocalize_surprise must be in [0, 1], got {self.relocalize_surprise!r}")
         if self.implausible is not None and not 0 < self.implausible <= 1:
             bad(f"implausible must be in (0, 1] or None, got {self.implausible!r}")
         for name, cls in (("projection", ProjectionParams), ("motion", MotionNoise),

@@ -18,10 +18,10 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    in is made position-aware (:class:`PathTransition`): from every training frame f the
    particles hold (weight q_f), the robot moving d metres along the training path forwards or
    backwards lands in the aspect of the training frame at path length ``s_f +- d``; that row is
-   ``(1 - mix) sum_f q_f p_f + mix T_row(d)`` (``mix`` = 0.2 of the graph model kept for
-   leaving the path).  The plain graph model leaves the aspect at a constant rate wherever the
-   robot is, so it lags one or two frames at every aspect boundary; this removes the lag.  The
-   update uses updated with
+   ``(1 - mix) sum_f q_f p_f + mix W_row(d)`` (``mix`` = 0.2 of the floor-free graph walk W
+   kept for leaving the path), plus the floor like every other row.  The plain graph model
+   leaves the aspect at a constant rate wherever the robot is, so it lags one or two frames at
+   every aspect boundary; this removes the lag.  The update uses
    :class:`~hierloc.bayes.ErrorLikelihood` calibrated on the map's ``aspect_errors`` of the
    training frames and their aspect labels.  The per-query errors are the truncated quadratic
    with a common threshold (:mod:`hierloc.localize.localizer`); for a frame that fits its
@@ -34,13 +34,22 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    robust coefficients to the members' coefficients (:class:`~hierloc.bayes.AppearanceLikelihood`
    calibrated per aspect); systematic resampling at low ESS; reseeded from the aspect's
    training frames (weighted by the frame's appearance likelihood) when the MAP aspect changes;
-4. kidnapping: :class:`~hierloc.bayes.KidnapDetector` fed with the log evidence of both levels
-   (the aspect filter's evidence ratio, <= 0, plus the particles' evidence, <= 0); on a flag
-   the aspect belief is flattened (``AspectFilter.flatten``) and fresh particles injected
-   (``ParticleFilter.inject``) by the returned fraction; the compass gate opens for
-   ``gate_release`` frames (a teleported robot may face anywhere).  Optionally every frame also
-   injects ``inject_fraction`` of the particles around the frames the view matches (mixture
-   MCL; off by default, see :class:`~hierloc.localize.LocalizeParams`).
+4. kidnapping (``LocalizeParams.kidnap_test``): by default
+   :class:`~hierloc.bayes.KidnapPosterior`, the posterior probability that the robot reached
+   its aspect through the transition floor (the filter's model of a teleport) within the last
+   ``kidnap_window`` frames, run on the same transition matrix and likelihood as the aspect
+   filter; a flag when it first exceeds ``kidnap_level``.  The aspect belief is not flattened
+   (it already is the posterior of the model with teleports); fresh particles are injected
+   only when the flag comes without a new MAP aspect; the compass gate opens for
+   ``gate_release`` frames (a teleported robot may face anywhere).  Inside the aspect the
+   particles carry their own relocalization mixture (``relocalize``: a uniform arrival over
+   the aspect's frames, redrawn where the view matches when it becomes more probable than the
+   particles, on frames explained like training images only), which repairs a particle cloud
+   that drifted off a distorted layout and a teleport within the aspect without calling it a
+   kidnapping.  ``kidnap_test="augmented"``: the former :class:`~hierloc.bayes.KidnapDetector`
+   on the summed evidence of both levels, flatten + inject on a flag.  Optionally every frame
+   also injects ``inject_fraction`` of the particles around the frames the view matches (off
+   by default, see :class:`~hierloc.localize.LocalizeParams`).
 
 Without odometry the tracker runs on appearance alone: the transition uses the model's default
 step, the particles only diffuse (by the median training step), and ``Localizer.warning``
@@ -56,6 +65,7 @@ import numpy as np
 from hierloc.bayes import (
     AspectFilter,
     KidnapDetector,
+    KidnapPosterior,
     ParticleFilter,
     ParticleParams,
     TransitionModel,
@@ -178,6 +188,7 @@ class Tracker:
             adj[te[:, 1], te[:, 0]] = True
         ext, self.median_step = aspect_extents(model.aof, model.map.odometry, A)
         self.transition = PathTransition(adj, ext, floor=params.transition_floor)
+        self.walk = TransitionModel(adj, ext, floor=0.0)   # the graph walk without the floor
         self.path_s = path_lengths(model.map.odometry, model.n)
         self.path_aspect = nearest_labelled(model.aof)
         self.mix = 0.2
@@ -186,6 +197,8 @@ class Tracker:
         self.af = AspectFilter(self.transition)
         self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles))
         self.detector = KidnapDetector(params.kidnap)
+        self.kidnap = KidnapPosterior(A, window=params.kidnap_window, level=params.kidnap_level)
+        self.kidnap_posterior = 0.0
         self.diffuse = replace(params.motion, position_sigma=max(params.motion.position_sigma,
                                                                  self.median_step))
         self.aspect: int | None = None
@@ -209,7 +222,10 @@ class Tracker:
             j = np.clip(np.searchsorted(s, target), 1, s.size - 1)
             j = np.where(np.abs(s[j - 1] - target) <= np.abs(s[j] - target), j - 1, j)
             row += 0.5 * np.bincount(self.path_aspect[j], weights=q, minlength=self.m.A)
-        base = self.transition_base(dist)[a]
+        # the graph part without the floor: PathTransition adds the floor once, so that every
+        # entry of every row holds exactly the floor's share (the kidnap model of
+        # KidnapPosterior); a floored base here hid 0.2 floor of teleport mass in the walk
+        base = self.walk.matrix(dist)[a]
         return a, (1.0 - self.mix) * row / max(row.sum(), 1e-300) + self.mix * base
 
     def transition_base(self, dist):
@@ -238,9 +254,12 @@ class Tracker:
         # 2. top level
         dist = None if od is None else float(np.hypot(od[0], od[1]))
         self.transition.set_row(*self._path_row(dist))
+        ll = m.lik.tempered_log_likelihood(err) if p.temper else m.lik.log_likelihood(err)
+        posterior_test = p.kidnap_test == "posterior"
+        if posterior_test:
+            t_mat = self.transition.matrix(dist)
         self.af.predict(dist)
-        self.af.update(m.lik.tempered_log_likelihood(err) if p.temper
-                       else m.lik.log_likelihood(err))
+        self.af.update(ll)
         ev = float(self.af.last_log_evidence_ratio)
         a = self.af.map_estimate
         # 3. bottom level inside the MAP aspect
@@ -249,7 +268,11 @@ class Tracker:
         fll = self.appearance[a].log_likelihood(d_app)
         fw = np.exp(fll - fll.max())
         ev_p = 0.0
-        if a != self.aspect:
+        reseeded = a != self.aspect
+        # only a frame explained like the training images the appearance likelihood was
+        # calibrated on (not a heavily occluded one) may relocalize the particles
+        plausible = m.lik.surprise(err) <= p.relocalize_surprise
+        if reseeded:
             self.pf.seed_from_frames(m.layout[a], self.rng, appearance=self.appearance[a],
                                      frame_weights=fw, frame_ids=m.map.aspects[a].members)
             self.aspect = a
@@ -258,16 +281,25 @@ class Tracker:
                 self.pf.predict(od, self.heading, self.scales[a], p.motion, self.rng)
             else:
                 self.pf.predict(np.zeros(3), heading, self.scales[a], self.diffuse, self.rng)
-            ev_p = float(self.pf.update(d_app, self.rng))
+            ev_p = float(self.pf.update(d_app, self.rng,
+                                        arrival=p.relocalize if plausible else 0.0,
+                                        arrival_level=p.relocalize_level))
         # 4. kidnapping
-        evidence = ev + ev_p if np.isfinite(ev + ev_p) else -1e3
-        implausible = bool(p.implausible is not None and m.lik.surprise(err) > p.implausible)
-        flag, frac = self.detector.step(evidence, implausible)
-        if flag:
-            self.af.flatten(frac)
-            self.since_flag = 0
+        if posterior_test:
+            # the posterior of a recent arrival through the transition floor (KidnapPosterior);
+            # the belief already is the posterior of that model, so nothing is flattened
+            flag, frac = self.kidnap.step(t_mat, self.transition.kidnap_prior, ll)
+            self.kidnap_posterior = frac
+            if flag and not reseeded:
+                self.pf.inject(frac, self.rng, frame_weights=fw)
         else:
-            self.since_flag += 1
+            evidence = ev + ev_p if np.isfinite(ev + ev_p) else -1e3
+            implausible = bool(p.implausible is not None and m.lik.surprise(err) > p.implausible)
+            flag, frac = self.detector.step(evidence, implausible)
+            if flag:
+                self.af.flatten(frac)
+        self.since_flag = 0 if flag else self.since_flag + 1
+        frac = 0.0 if posterior_test else frac
         frac = max(frac, p.inject_fraction)
         if frac > 0:
             self.pf.inject(frac, self.rng, frame_weights=fw)
