@@ -178,6 +178,22 @@ class _MapModel:
         self.a_coeffs = [np.asarray(a.coeffs, dtype=np.float64).reshape(a.members.size, -1)
                          for a in hmap.aspects]
         self.a_sq = [np.einsum("ij,ij->i", c, c) for c in self.a_coeffs]
+        # plain projection for the nearest training projection of clean views: the level of
+        # each aspect's members' own plain errors (the map's own_errors) a query must meet
+        self.plain_level = None
+        if params.plain_match is not None and hmap.own_errors is not None:
+            e = np.asarray(hmap.own_errors, dtype=np.float64)
+            if e.shape != (n,):
+                raise HierlocError(f"map own_errors has shape {e.shape}, expected ({n},)")
+            lev = np.full(self.A, -np.inf)
+            for a, pos in enumerate(self.members_pos):
+                v = e[pos][np.isfinite(e[pos])]
+                if v.size:
+                    lev[a] = float(np.quantile(v, params.plain_match))
+            self.plain_level = lev
+            self.a_mean64 = [np.asarray(a.mean, dtype=np.float64) for a in hmap.aspects]
+            self.a_basis64 = [np.asarray(a.basis, dtype=np.float64)[:, :int(d)]
+                              for a, d in zip(hmap.aspects, dims, strict=True)]
         self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
         # calibrated likelihood of the robust errors (seed 000 Sect. 3.2 errors of the
         # training images in every aspect, computed at build time)
@@ -195,6 +211,20 @@ class _MapModel:
                 self.match_level = float(np.quantile(e[nt, self.aof[nt]], params.match_accept))
 
     # ------------------------------------------------------------------ helpers
+    def match_coeffs(self, a: int, res, x: np.ndarray | None) -> np.ndarray:
+        """Coefficients of the aligned query ``x`` (D,) in aspect ``a`` for the nearest
+        training projection: the plain projection when it explains ``x`` as well as the
+        aspect explains its own members (``plain_level``, a clean view: every pixel carries
+        position information, and the robust coefficients leave out the ~13% that carry most
+        of it), otherwise the robust ones of ``res``."""
+        c = res.coeffs[a, : self.dims[a]]
+        if self.plain_level is None or x is None:
+            return c
+        d = x - self.a_mean64[a]
+        cp = self.a_basis64[a].T @ d
+        e = (float(d @ d) - float(cp @ cp)) / self.D
+        return cp if e <= self.plain_level[a] else c
+
     def nearest(self, c: np.ndarray, C: np.ndarray, sq: np.ndarray) -> tuple[int, np.ndarray]:
         d2 = sq - 2.0 * (C @ c) + float(c @ c)
         return int(np.argmin(d2)), np.sqrt(np.maximum(d2, 0.0))
@@ -254,6 +284,7 @@ class Localizer:
         """Forget the state (the filter's beliefs); restart the random stream of a seed."""
         self.rng = self._given if self._given is not None else as_generator(self._seed)
         self.warning = None
+        self.last_aligned = None
         if self.method == "filter":
             from hierloc.localize.tracker import Tracker
 
@@ -342,13 +373,15 @@ class Localizer:
         as well as the training images are explained (``match_accept``) is kept as it is; a
         candidate outside the filter's heading gate has to be clearly better
         (``match_outside_gate``).
-        Returns ``(shift, heading, ProjectionResult, errors)``.
+        Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
+        query, as a (D,) vector, is kept in ``last_aligned``.
         """
         m = self.model
         aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
         w = self.shape[1]
         base = int(round(shift)) % w
-        res, err = self.aspect_errors(aligned.reshape(-1))
+        self.last_aligned = aligned.reshape(-1)
+        res, err = self.aspect_errors(self.last_aligned)
         if m.matcher is None:
             return shift, heading, res, err
         if m.match_level is not None and \
@@ -366,9 +399,11 @@ class Localizer:
                     need = self.params.match_outside_gate
                     if need <= 0:
                         continue
-            r2, e2 = self.aspect_errors(np.roll(img, c, axis=1).reshape(-1))
+            x2 = np.roll(img, c, axis=1).reshape(-1)
+            r2, e2 = self.aspect_errors(x2)
             if float(np.min(e2)) < best * need:
                 best, res, err = float(np.min(e2)), r2, e2
+                self.last_aligned = x2
                 shift, heading = float(c), float(heading_from_shift(c, w))
         return shift, heading, res, err
 
@@ -376,7 +411,7 @@ class Localizer:
         m = self.model
         _, heading, res, err = self.align_and_project(img)
         a = int(np.argmin(err))
-        c = res.coeffs[a, : m.dims[a]]
+        c = m.match_coeffs(a, res, self.last_aligned)
         loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
         if m.lik is not None:
             ll = m.lik.log_likelihood(err)

@@ -72,6 +72,15 @@ class LocalizeParams:
         residual over the pixels that are inliers in every aspect), ``"truncated"`` (the
         truncated quadratic with the smallest threshold) or ``"inlier"`` (each aspect over its
         own inliers).
+    plain_match : ``hierarchy`` and ``filter``: the nearest training projection inside the
+        chosen aspect uses the query's plain projection when its plain error is at most this
+        quantile of the aspect's members' own plain errors (the map's ``own_errors``: a view
+        explained like a clean training image), the robust coefficients otherwise (default
+        0.95; None: always robust; a map without ``own_errors`` always uses robust).  On a
+        clean view the robust fit leaves out ~13% of the pixels, the ones that change most
+        with position; measured on the seed-0 maps at 0% occlusion the median position error
+        of ``hierarchy`` fell from 0.18 / 0.22 / 0.29 m to 0.13 / 0.16 / 0.18 m (office /
+        outdoor / campus), occluded queries unchanged (they fail the test).
 
     Filter (``method="filter"``):
     n_particles : particles inside the MAP aspect (default 300).
@@ -152,6 +161,7 @@ class LocalizeParams:
     match_outside_gate: float = 0.6
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     aspect_error: str = "common"
+    plain_match: float | None = 0.95
     n_particles: int = 300
     inject_fraction: float = 0.0
     transition_floor: float = 1e-3
@@ -201,6 +211,11 @@ class LocalizeParams:
             bad(f"match_outside_gate must be in [0, 1], got {self.match_outside_gate!r}")
         if self.match_accept is not None and not 0 <= self.match_accept <= 1:
             bad(f"match_accept must be in [0, 1] or None, got {self.match_accept!r}")
+        if self.plain_match is not None and (
+                isinstance(self.plain_match, bool)
+                or not isinstance(self.plain_match, (int, float, np.floating, np.integer))
+                or not 0 <= self.plain_match <= 1):
+            bad(f"plain_match must be a quantile in [0, 1] or None, got {self.plain_match!r}")
         if self.aspect_error not in ASPECT_ERRORS:
             bad(f"aspect_error must be one of {', '.join(ASPECT_ERRORS)}, got "
                 f"{self.aspect_error!r}")

@@ -263,7 +263,7 @@ class Tracker:
         ev = float(self.af.last_log_evidence_ratio)
         a = self.af.map_estimate
         # 3. bottom level inside the MAP aspect
-        c = res.coeffs[a, : m.dims[a]]
+        c = m.match_coeffs(a, res, self.owner.last_aligned)
         _, d_app = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
         fll = self.appearance[a].log_likelihood(d_app)
         fw = np.exp(fll - fll.max())
