@@ -265,3 +265,17 @@ def test_commands_are_registered_without_conflict():
     assert a.func.__name__ == "cmd_demo" and a.workers == 1
     with pytest.raises((HierlocError, argparse.ArgumentError)):
         p.parse_args(["evaluate", "homing", "rooms", "-o", "h", "--pairs", "0"])
+
+
+def test_kidnap_table_counts_teleports():
+    from hierloc.evaluate.report import kidnap_sections
+
+    rep = {"summary": {"filter": {
+        "trials": 3, "success_rate": 2 / 3, "teleport_success_rate": 7 / 9, "teleports": 9,
+        "frames_to_relocalize_median": 1.0, "metres_to_relocalize_median": 0.3,
+        "false_alarms": 1, "false_alarms_per_100_frames": 0.2}},
+        "params": {"trials": 3, "teleports": 3, "min_piece": 25, "radius": 0.5, "run": 3},
+        "n_frames": 144}
+    (sec,) = kidnap_sections(rep)
+    head, rows = sec.table
+    assert rows[0][head.index("teleports re-localized and kept")] == "7 of 9"

@@ -148,7 +148,8 @@ def kidnap_sections(rep: dict) -> list[Section]:
     rows = []
     for m, s in rep["summary"].items():
         rows.append([m, s["trials"], fmt(s["success_rate"], 2),
-                     f"{fmt(s['teleport_success_rate'], 2)} of {s['teleports']}",
+                     f"{int(round(s['teleport_success_rate'] * s['teleports']))} of "
+                     f"{s['teleports']}",
                      fmt(s["frames_to_relocalize_median"], 1),
                      fmt(s["metres_to_relocalize_median"], 2), s["false_alarms"],
                      fmt(s["false_alarms_per_100_frames"], 2)])
