@@ -102,6 +102,7 @@ def test_extend_batch_map_with_the_test_run(rooms_run, rooms_map, tmp_path, caps
     assert [r[0] for r in rows] == test.tolist()
     rc, o, err = run_cli(capsys, "info", out, "--json")
     assert rc == 0 and json.loads(o)["info"]["extended_with"] == ["rooms"]
+    assert json.loads(o)["info"]["split"] == "train+test"
     # extending again with the same frames is refused, nothing written
     again = tmp_path / "again.hmap"
     rc, _, err = run_cli(capsys, "extend", out, rooms_run[0], "--split", "test", "-o", again)

@@ -136,6 +136,9 @@ def extend_map(hmap: HierarchicalMap, dataset, params: OnlineParams | None = Non
     for key in ("source", "split"):
         if key in hmap.info:
             out.info[key] = hmap.info[key]
+    if same:
+        # more frames of the map's own dataset: the model now holds both splits
+        out.info["split"] = mapper.sources[sid].get("split")
     return out, _trace(mapper, res, final, n0)
 
 
