@@ -220,10 +220,56 @@ class _MapModel:
         c = res.coeffs[a, : self.dims[a]]
         if self.plain_level is None or x is None:
             return c
+        cp, e = self.plain(a, x)
+        return cp if e <= self.plain_level[a] else c
+
+    def plain(self, a: int, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """Plain projection of the aligned query ``x`` (D,) into aspect ``a`` and its mean
+        squared residual per pixel (needs ``plain_level``)."""
         d = x - self.a_mean64[a]
         cp = self.a_basis64[a].T @ d
-        e = (float(d @ d) - float(cp @ cp)) / self.D
-        return cp if e <= self.plain_level[a] else c
+        return cp, (float(d @ d) - float(cp @ cp)) / self.D
+
+    def is_clean(self, a: int, x: np.ndarray) -> bool:
+        """The plain projection explains ``x`` in aspect ``a`` as well as the aspect explains
+        its own members (``plain_level``)."""
+        return self.plain_level is not None and self.plain(a, x)[1] <= self.plain_level[a]
+
+    def overlap_match(self, a: int, k: int, x: np.ndarray | None,
+                      reach: float) -> tuple[int, int] | None:
+        """The training frame nearest to a clean query among those co-located with the
+        filter's matched frame, across the aspects that overlap there
+        (``LocalizeParams.overlap_reach``).
+
+        ``a``: the filter's aspect, ``k``: its matched frame (position in the map's frame
+        list), ``x``: the aligned query (D,).  Distances are between projections into the
+        map's global eigenspace (one space for all aspects, so comparable across them, unlike
+        the aspects' own coefficients): ``d_j = |g(x) - g_j|``, plain projection ``g(x)``.
+        The candidates are the non-transitional frames j with ``|g_j - g_k| <= reach * d_k``
+        (co-located with k at the scale of the query's own distance to k; ``reach = 2``
+        holds, by the triangle inequality, every frame nearer to the query than k).  Only a
+        clean view (:meth:`is_clean` in ``a`` or in the candidate's aspect) is re-matched: a
+        plain projection is no distance for an occluded view.  Returns ``(aspect, frame
+        position)`` of a candidate strictly nearer than k, or None (keep the filter's).
+        """
+        if reach <= 0 or x is None or self.plain_level is None:
+            return None
+        g = (x - self.g_mean) @ self.g_basis
+        g = g.astype(np.float64)
+        d2 = self.g_sq - 2.0 * (self.g_coeffs @ g) + float(g @ g)
+        nt = self.nontrans
+        near = np.sum((self.g_coeffs[nt] - self.g_coeffs[k]) ** 2, axis=1) \
+            <= reach * reach * max(float(d2[k]), 0.0)
+        cand = nt[near]
+        if cand.size == 0:
+            return None
+        j = int(cand[np.argmin(d2[cand])])
+        if j == k or not d2[j] < d2[k]:
+            return None
+        b = int(self.aof[j])
+        if not (self.is_clean(a, x) or (b != a and self.is_clean(b, x))):
+            return None
+        return b, j
 
     def nearest(self, c: np.ndarray, C: np.ndarray, sq: np.ndarray) -> tuple[int, np.ndarray]:
         d2 = sq - 2.0 * (C @ c) + float(c @ c)

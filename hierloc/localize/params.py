@@ -138,6 +138,23 @@ class LocalizeParams:
         Right-place rate at 0% occlusion (3 seeds) with / without: office 82.1 / 76.2%,
         outdoor 88.5 / 83.2%, campus 84.0 / 84.9%.  0 disables.
     relocalize_level : default 0.5 (see ``relocalize``).
+    overlap_reach : ``filter``: what the filter reports as aspect and matched frame where
+        aspects overlap in space (a path that passes a place more than once, often learned as
+        different aspects on the passes, and the boundaries between consecutive aspects).  The
+        particles live in the MAP aspect only, so their matched frame is the nearest one of
+        that aspect, while the place's nearest training frame may belong to the other pass.
+        For a clean view (explained by the plain projection like a training image, in the
+        MAP aspect or in the candidate's) the filter reports the frame nearest to the query
+        in the map's global eigenspace among the frames co-located with the particles' frame
+        k: ``|g_j - g_k| <= overlap_reach * |g(query) - g_k|``
+        (:meth:`~hierloc.localize.localizer._MapModel.overlap_match`); the aspect belief and
+        the particles are not changed.  Default 2.0: by the triangle inequality every frame
+        nearer to the query than k is a candidate.  0 disables (the particles' frame in the
+        MAP aspect, as before).  Measured on the seed-0 maps at 0% occlusion, correct aspect
+        office / outdoor / campus: 85.1 / 92.9 / 93.5% without, 94.4 / 97.0 / 94.2% with 2.0
+        (89.9 / 95.9 / 94.8% with 1.0); occluded views are not clean and keep the filter's
+        frame (a masked global distance over the pixels that are inliers of the best aspects
+        gained at most 1-2% at 30% occlusion and nothing at 60%, not adopted).
     relocalize_surprise : the particles relocalize only on frames whose
         :meth:`~hierloc.bayes.ErrorLikelihood.surprise` is at most this (default 0.99): the
         appearance likelihood is calibrated on training images, and a frame explained worse
@@ -179,6 +196,7 @@ class LocalizeParams:
     relocalize: float = 1e-3
     relocalize_level: float = 0.5
     relocalize_surprise: float = 0.99
+    overlap_reach: float = 2.0
 
     def __post_init__(self):
         def bad(msg):
@@ -236,6 +254,10 @@ class LocalizeParams:
                 self.relocalize_surprise, (int, float, np.floating, np.integer)) or \
                 not 0 <= self.relocalize_surprise <= 1:
             bad(f"relocalize_surprise must be in [0, 1], got {self.relocalize_surprise!r}")
+        if isinstance(self.overlap_reach, bool) or not isinstance(
+                self.overlap_reach, (int, float, np.floating, np.integer)) or \
+                not (np.isfinite(self.overlap_reach) and self.overlap_reach >= 0):
+            bad(f"overlap_reach must be a finite number >= 0, got {self.overlap_reach!r}")
         if self.implausible is not None and not 0 < self.implausible <= 1:
             bad(f"implausible must be in (0, 1] or None, got {self.implausible!r}")
         for name, cls in (("projection", ProjectionParams), ("motion", MotionNoise),

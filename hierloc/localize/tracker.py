@@ -51,6 +51,15 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    also injects ``inject_fraction`` of the particles around the frames the view matches (off
    by default, see :class:`~hierloc.localize.LocalizeParams`).
 
+5. report (``LocalizeParams.overlap_reach``): aspects overlap in space (a place passed more
+   than once, its passes often learned as different aspects, and the boundaries between
+   consecutive aspects), and the particles hold frames of the MAP aspect only.  For a clean
+   view the reported aspect and matched frame are those of the training frame nearest to the
+   query in the map's global eigenspace (one space for all aspects, so the distances compare
+   across them) among the frames co-located with the particles' frame
+   (:meth:`~hierloc.localize.localizer._MapModel.overlap_match`); the aspect belief and the
+   particles stay as they are.  Occluded views keep the particles' frame.
+
 Without odometry the tracker runs on appearance alone: the transition uses the model's default
 step, the particles only diffuse (by the median training step), and ``Localizer.warning``
 says so.
@@ -307,5 +316,14 @@ class Tracker:
         self.n_steps += 1
         est = self.pf.estimate()
         post = self.af.posterior
-        return Estimate(int(a), post, int(est.frame_id), float(heading),
-                        np.asarray(est.position, float), bool(flag), float(post[a]))
+        # 5. what is reported: the particles' frame in the MAP aspect, or where aspects
+        # overlap a co-located frame of another aspect nearer to a clean view
+        rep_a, frame_id, position = a, int(est.frame_id), np.asarray(est.position, float)
+        pick = m.overlap_match(a, int(m.members_pos[a][est.frame]), self.owner.last_aligned,
+                               p.overlap_reach)
+        if pick is not None:
+            rep_a, j = pick
+            frame_id = int(m.map.frames[j])
+            position = m.layout[rep_a][m.local[j]].astype(float)
+        return Estimate(int(rep_a), post, frame_id, float(heading), position, bool(flag),
+                        float(post[rep_a]))
