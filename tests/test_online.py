@@ -202,6 +202,33 @@ def test_loaded_online_map_regains_a_full_global_eigenspace():
     assert np.all(np.abs(got[ok] - np.arange(n)[ok]) <= 2)
 
 
+def test_online_model_records_own_errors():
+    """The online model's own_errors (each frame's plain error in its final aspect, from its
+    global reconstruction and its arrival residual) are finite exactly on the frames in an
+    aspect and close to the errors of the frames themselves."""
+    from hierloc.compass import shift_from_heading
+
+    imgs, odo, _ = _place_run()
+    hmap, _ = build_online(_dataset(imgs, odo), OnlineParams(), seed=0)
+    own = hmap.own_errors
+    assert own.shape == (imgs.shape[0],)
+    assert np.array_equal(np.isfinite(own), hmap.aspect_of_frame >= 0)
+    w = SHAPE[1]
+    true = np.full(own.shape, np.nan)
+    for asp in hmap.aspects:
+        pos = np.flatnonzero(hmap.aspect_of_frame == asp.id)
+        X = np.stack([np.roll(imgs[k], int(round(shift_from_heading(hmap.headings[k], w))) % w,
+                              axis=1).ravel() for k in pos]).astype(np.float64)
+        U = asp.basis.astype(np.float64)
+        d = X - asp.mean.astype(np.float64)
+        true[pos] = ((d - (d @ U) @ U.T) ** 2).mean(axis=1)
+    ok = np.isfinite(own)
+    # the localizer uses the members' 0.95 quantile as the level of a clean view
+    for q in (0.5, 0.95):
+        ratio = np.quantile(own[ok], q) / np.quantile(true[ok], q)
+        assert 0.5 <= ratio <= 2.0, (q, ratio)
+
+
 def test_same_seed_same_map_and_errors():
     imgs, odo, _ = _place_run(n_per=15)
     a, ta = build_online(_dataset(imgs, odo), OnlineParams(), seed=3)

@@ -164,20 +164,41 @@ def _trace(mapper, results, final, n0):
     return rows
 
 
+def _global_reconstructions(mapper, R: np.ndarray):
+    """(R, D) the frames' reconstructions from the global eigenspace and (R,) the per-pixel
+    energy they miss (the plain residual recorded as each frame arrived)."""
+    g = mapper.glob
+    Xh = g.mean_[None, :] + (g.basis_ @ g.coeffs_[:, R]).T
+    return Xh, np.asarray(mapper.resid2, float)[R] / mapper.D
+
+
+def _plain_errors(Xh: np.ndarray, off: np.ndarray, A, D: int) -> np.ndarray:
+    """Plain per-pixel errors in aspect ``A`` of images approximated by ``Xh`` (+ ``off``)."""
+    d = Xh - A.inc.mean_[None, :]
+    c = d @ A.inc.basis_[:, :A.p]
+    e = (np.einsum("ij,ij->i", d, d) - np.einsum("ij,ij->i", c, c)) / D + off
+    return np.maximum(e, 0.0)
+
+
 def _approx_errors(mapper, positions, aspects, D):
     """Plain per-pixel errors of the frames' global reconstructions in every aspect (R, A)."""
-    g = mapper.glob
     R = np.asarray(positions, dtype=np.int64)
     out = np.zeros((R.size, len(aspects)))
     if R.size == 0:
         return out
-    Xh = g.mean_[None, :] + (g.basis_ @ g.coeffs_[:, R]).T              # (R, D)
-    off = np.asarray(mapper.resid2, float)[R] / D
+    Xh, off = _global_reconstructions(mapper, R)
     for j, A in enumerate(aspects):
-        d = Xh - A.inc.mean_[None, :]
-        c = d @ A.inc.basis_[:, :A.p]
-        out[:, j] = (np.einsum("ij,ij->i", d, d) - np.einsum("ij,ij->i", c, c)) / D + off
-    return np.maximum(out, 0.0)
+        out[:, j] = _plain_errors(Xh, off, A, D)
+    return out
+
+
+def _own_errors(mapper, final: np.ndarray) -> np.ndarray:
+    """(n,) every frame's plain error in its aspect's eigenspace just after it was learned
+    (the model's ``own_errors``; the frames of a continued map keep what that map recorded);
+    NaN where a frame has no aspect."""
+    out = np.asarray(mapper.own_err, dtype=np.float64).copy()
+    out[np.asarray(final) < 0] = np.nan
+    return out
 
 
 def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
@@ -288,6 +309,7 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
         global_basis=np.ascontiguousarray(g_basis).astype(st),
         global_coeffs=np.ascontiguousarray(g_coeffs.T).astype(np.float32),
         odometry=od, aspect_errors=errs.astype(np.float16 if st == np.float16 else np.float32),
+        own_errors=_own_errors(mapper, final).astype(np.float32),
         params={"online": p.to_dict()}, timings=timings, info=info, truth=tru,
     )
     return hm, final

@@ -206,6 +206,7 @@ class OnlineMapper:
         self.aspect_of: list[int] = []
         self.motion: list[float] = []                   # motion heading frame t -> t+1
         self.resid2: list[float] = []                   # squared residual off the global space
+        self.own_err: list[float] = []                  # plain error in its aspect, as learned
         self.revisit: list[int] = []                    # mapper position of the revisit, -1
         self.odometry: list = []
         self.truth: list = []
@@ -299,6 +300,7 @@ class OnlineMapper:
             self.aspect_of.append(int(hmap.aspect_of_frame[k]))
             self.motion.append(float("nan"))
             self.resid2.append(0.0)
+            self.own_err.append(float("nan"))
             self.revisit.append(-1)
             self.odometry.append(None if od is None else np.asarray(od[k], float))
             self.truth.append(None if tr is None else np.asarray(tr[k], float))
@@ -345,6 +347,9 @@ class OnlineMapper:
             t[2] += 1
         if n and gb.shape[1] < p.global_dim:
             self._global_from_reconstructions(hmap, gb, gc)
+        # the old frames' own-aspect errors as the map recorded them (NaN: not recorded)
+        if hmap.own_errors is not None:
+            self.own_err[:n] = [float(v) for v in np.asarray(hmap.own_errors, np.float64)]
         self.n_old = n
         self._diffs.extend([])
 
@@ -622,6 +627,9 @@ class OnlineMapper:
         self.aspect_of.append(target)
         self.motion.append(float("nan"))
         self.resid2.append(e2)
+        d = x - A.inc.mean_
+        c = A.inc.leading_basis(A.p).T @ d
+        self.own_err.append(max(float(d @ d) - float(c @ c), 0.0) / D)
         self.revisit.append(rev_ok)
         self.odometry.append(od)
         self.truth.append(None if truth is None else np.asarray(truth, float).reshape(-1))
