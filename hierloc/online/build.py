@@ -300,6 +300,7 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
     timings = {"layout": float(t_layout), "top_layout": float(t_top)}
     if secs:
         timings["frames"] = float(np.sum(secs))
+    est = np.float16 if st == np.float16 else np.float32      # storage of the error arrays
     hm = HierarchicalMap(
         image_shape=tuple(mapper.shape), frames=rows,
         headings=np.asarray(mapper.headings, np.float64), aspect_of_frame=final,
@@ -308,8 +309,8 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
         global_mean=g.mean_.astype(st),
         global_basis=np.ascontiguousarray(g_basis).astype(st),
         global_coeffs=np.ascontiguousarray(g_coeffs.T).astype(np.float32),
-        odometry=od, aspect_errors=errs.astype(np.float16 if st == np.float16 else np.float32),
-        own_errors=_own_errors(mapper, final).astype(np.float32),
+        odometry=od, aspect_errors=errs.astype(est),
+        own_errors=_own_errors(mapper, final).astype(est),
         params={"online": p.to_dict()}, timings=timings, info=info, truth=tru,
     )
     return hm, final
