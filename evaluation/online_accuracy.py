@@ -12,7 +12,8 @@ For each simulated world (``hierloc simulate WORLD DIR --seed S``), on its train
   :func:`hierloc.localize.score` (methods ``hierarchy`` and ``filter``, same seed) for the
   batch map and the online map of the same training run;
 * per-frame cost: median and the slope of a least-squares line through (frame, seconds),
-  in ms per 1000 frames;
+  in ms per 1000 frames, over all frames and after the first 200 (in which the eigenspaces
+  grow to their full dimensions; the table's ``slope*``);
 * extension: a map of the first half of the training frames (batch and online), extended
   online with the second half (``extend_map``; the halves are rows of the same dataset), against
   the maps built from the whole run at once.
@@ -60,13 +61,18 @@ def revisit_scores(trace, poses, gap: int = 60, near: float = 0.3, right: float 
             "recall": float((ok & is_rev).sum() / is_rev.sum()) if is_rev.any() else None}
 
 
-def per_frame(trace) -> dict:
+def per_frame(trace, warmup: int = 200) -> dict:
     s = np.array([r[3] for r in trace]) * 1000.0
     k = np.arange(s.size)
     slope = float(np.polyfit(k, s, 1)[0] * 1000.0) if s.size > 2 else 0.0
+    # after the first frames, in which the eigenspaces grow to their full dimensions (the
+    # figure evaluation/bench_online.py reports too)
+    w = min(warmup, max(s.size - 3, 0))
+    slope_w = float(np.polyfit(k[w:], s[w:], 1)[0] * 1000.0) if s.size - w > 2 else 0.0
     half = s.size // 2
     return {"median_ms": float(np.median(s)), "p90_ms": float(np.quantile(s, 0.9)),
             "max_ms": float(s.max()), "slope_ms_per_1000_frames": slope,
+            "warmup_frames": int(w), "slope_ms_per_1000_frames_after_warmup": slope_w,
             "median_ms_first_half": float(np.median(s[:half])),
             "median_ms_second_half": float(np.median(s[half:]))}
 
@@ -157,7 +163,7 @@ def main(argv=None) -> int:
         print(json.dumps(r, indent=1), flush=True)
     (args.out / "report.json").write_text(json.dumps(reps, indent=1) + "\n")
     print(f"{'world':8s} {'recall':>6s} {'prec':>6s} {'bytes%':>7s} {'hier b/o':>11s} "
-          f"{'filt b/o':>11s} {'ext hier':>8s} {'ext filt':>8s} {'med ms':>7s} {'slope':>7s}")
+          f"{'filt b/o':>11s} {'ext hier':>8s} {'ext filt':>8s} {'med ms':>7s} {'slope*':>7s}")
     for r in reps:
         acc = r["accuracy"]
         ext = r["extend"]["batch_first_half+extend"]
@@ -171,7 +177,7 @@ def main(argv=None) -> int:
               f"{ext['hierarchy']['correct_aspect_rate']:8.3f} "
               f"{ext['filter']['correct_aspect_rate']:8.3f} "
               f"{r['per_frame']['median_ms']:7.2f} "
-              f"{r['per_frame']['slope_ms_per_1000_frames']:7.2f}")
+              f"{r['per_frame']['slope_ms_per_1000_frames_after_warmup']:7.2f}")
     return 0
 
 
