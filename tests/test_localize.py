@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.build import aspect_errors
+from hierloc.build import aspect_errors, own_errors
 from hierloc.data.dataset import Dataset
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.localize import (
@@ -63,6 +63,39 @@ class Planted:
         return (img + rng.normal(0, self.noise, SHAPE)).astype(np.float32), a
 
 
+def planted_map(X, aof, s, top_edges, global_dim, own=False) -> HierarchicalMap:
+    """A map of the images ``X`` (n, D) taken at path lengths ``s`` along a straight line,
+    with aspect labels ``aof`` (every frame labelled): 2-D aspect eigenspaces, straight bottom
+    layouts (0.05 m per layout unit), the robust calibration errors and, with ``own``, the
+    members' own plain errors."""
+    n = X.shape[0]
+    A = int(aof.max()) + 1
+    spaces = [fit_eigenspace(X[aof == a], dim=2) for a in range(A)]
+    members = [np.flatnonzero(aof == a) for a in range(A)]
+    glob = fit_eigenspace(X, dim=global_dim)
+    errs = aspect_errors(X, spaces, RobustParams(), np.random.default_rng(3))
+    aspects, bottom = [], []
+    for a, es in enumerate(spaces):
+        mem = members[a]
+        aspects.append(Aspect(a, mem.astype(np.int64), es.mean, es.basis, es.eigenvalues,
+                              np.asarray(es.coeffs).T))
+        k = mem.size
+        pos = np.stack([np.arange(k) * 2.0, np.zeros(k)], axis=1)
+        e = np.stack([np.arange(k - 1), np.arange(1, k)], axis=1)
+        bottom.append(BottomLevel(pos, e, np.zeros(k - 1), np.zeros((0, 2), np.int64),
+                                  np.zeros((0, 2), np.int64)))
+    poses = np.stack([s, np.zeros(n), np.zeros(n)], axis=1)
+    top_edges = np.asarray(top_edges, np.int64).reshape(-1, 2)
+    return HierarchicalMap(
+        image_shape=SHAPE, frames=np.arange(n, dtype=np.int64), headings=np.zeros(n),
+        aspect_of_frame=aof.astype(np.int64), aspects=aspects, top_edges=top_edges,
+        top_headings=np.zeros(len(top_edges)),
+        top_positions=np.stack([np.arange(A, dtype=float), np.zeros(A)], axis=1),
+        bottom=bottom, global_mean=glob.mean, global_basis=glob.basis,
+        global_coeffs=np.asarray(glob.coeffs).T, odometry=poses.copy(), aspect_errors=errs,
+        own_errors=own_errors(X, spaces, members) if own else None, truth=poses.copy())
+
+
 def _build_planted(seed=0):
     pl = Planted(seed)
     rng = np.random.default_rng(seed + 1)
@@ -70,28 +103,7 @@ def _build_planted(seed=0):
     s = np.arange(n) * STEP
     X = np.stack([pl.image(v, rng)[0] for v in s]).reshape(n, -1).astype(np.float64)
     aof = np.repeat(np.arange(A), PER)
-    spaces = [fit_eigenspace(X[aof == a], dim=2) for a in range(A)]
-    glob = fit_eigenspace(X, dim=6)
-    errs = aspect_errors(X, spaces, RobustParams(), np.random.default_rng(3))
-    aspects, bottom = [], []
-    for a, es in enumerate(spaces):
-        mem = np.flatnonzero(aof == a)
-        aspects.append(Aspect(a, mem.astype(np.int64), es.mean, es.basis, es.eigenvalues,
-                              np.asarray(es.coeffs).T))
-        k = mem.size
-        pos = np.stack([np.arange(k) * 2.0, np.zeros(k)], axis=1)   # 0.05 m per layout unit
-        e = np.stack([np.arange(k - 1), np.arange(1, k)], axis=1)
-        bottom.append(BottomLevel(pos, e, np.zeros(k - 1), np.zeros((0, 2), np.int64),
-                                  np.zeros((0, 2), np.int64)))
-    poses = np.stack([s, np.zeros(n), np.zeros(n)], axis=1)
-    hmap = HierarchicalMap(
-        image_shape=SHAPE, frames=np.arange(n, dtype=np.int64), headings=np.zeros(n),
-        aspect_of_frame=aof.astype(np.int64), aspects=aspects,
-        top_edges=np.array([[0, 1], [1, 2]], np.int64), top_headings=np.zeros(2),
-        top_positions=np.array([[0.0, 0], [1, 0], [2, 0]]), bottom=bottom,
-        global_mean=glob.mean, global_basis=glob.basis, global_coeffs=np.asarray(glob.coeffs).T,
-        odometry=poses.copy(), aspect_errors=errs, truth=poses.copy())
-    return pl, hmap
+    return pl, planted_map(X, aof, s, [[0, 1], [1, 2]], global_dim=6)
 
 
 @pytest.fixture(scope="module")

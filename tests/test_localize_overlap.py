@@ -12,28 +12,13 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.build import aspect_errors, own_errors
 from hierloc.data.dataset import Dataset
-from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.localize import LocalizeParams, Localizer, position_errors, true_aspects
-from hierloc.subspace import fit_eigenspace
-from hierloc.subspace.robust import RobustParams
+from tests.test_localize import SHAPE, _smooth, planted_map
 
-SHAPE = (16, 64)
 STEP = 0.1      # metres between the frames of one pass
 PER = 24        # frames per pass
 SHIFT = 0.05    # pass 2 is this far ahead of pass 1
-
-
-def _smooth(rng, k=6):
-    h, w = SHAPE
-    yy = np.linspace(0, 1, h)[:, None]
-    xx = np.arange(w)[None, :] * 2 * np.pi / w
-    img = np.zeros(SHAPE)
-    for _ in range(k):
-        f = rng.integers(1, 6)
-        img += rng.normal() * np.cos(f * xx + rng.uniform(0, 2 * np.pi)) * (1 + rng.normal() * yy)
-    return img / (np.abs(img).max() + 1e-9)
 
 
 class Corridor:
@@ -58,28 +43,7 @@ def _build(seed=0):
     n = s.size
     X = np.stack([cor.image(v, rng) for v in s]).reshape(n, -1).astype(np.float64)
     aof = np.repeat([0, 1], PER)
-    spaces = [fit_eigenspace(X[aof == a], dim=2) for a in range(2)]
-    glob = fit_eigenspace(X, dim=4)
-    members = [np.flatnonzero(aof == a) for a in range(2)]
-    aspects, bottom = [], []
-    for a, es in enumerate(spaces):
-        mem = members[a]
-        aspects.append(Aspect(a, mem.astype(np.int64), es.mean, es.basis, es.eigenvalues,
-                              np.asarray(es.coeffs).T))
-        pos = np.stack([np.arange(PER) * 2.0, np.zeros(PER)], axis=1)   # 0.05 m per unit
-        e = np.stack([np.arange(PER - 1), np.arange(1, PER)], axis=1)
-        bottom.append(BottomLevel(pos, e, np.zeros(PER - 1), np.zeros((0, 2), np.int64),
-                                  np.zeros((0, 2), np.int64)))
-    poses = np.stack([s, np.zeros(n), np.zeros(n)], axis=1)
-    hmap = HierarchicalMap(
-        image_shape=SHAPE, frames=np.arange(n, dtype=np.int64), headings=np.zeros(n),
-        aspect_of_frame=aof.astype(np.int64), aspects=aspects,
-        top_edges=np.array([[0, 1]], np.int64), top_headings=np.zeros(1),
-        top_positions=np.array([[0.0, 0], [0, 1]]), bottom=bottom,
-        global_mean=glob.mean, global_basis=glob.basis, global_coeffs=np.asarray(glob.coeffs).T,
-        odometry=poses.copy(), aspect_errors=aspect_errors(X, spaces, RobustParams(),
-                                                           np.random.default_rng(3)),
-        own_errors=own_errors(X, spaces, members), truth=poses.copy())
+    hmap = planted_map(X, aof, s, [[0, 1]], global_dim=4, own=True)
     return cor, hmap
 
 
