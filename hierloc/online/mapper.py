@@ -141,6 +141,13 @@ class _Aspect:
             return 0.0
         return float(self.inc.eigenvalues_.sum() * self.inc.n_seen_)
 
+    def plain_error(self, x: np.ndarray) -> float:
+        """Plain reconstruction error of the image ``x`` (D,) at the model dimension, per
+        pixel."""
+        d = x - self.inc.mean_
+        c = self.inc.basis_[:, :self.p].T @ d
+        return max(float(d @ d) - float(c @ c), 0.0) / d.size
+
     def xi(self, p: int | None = None) -> float:
         """Members' summed squared residual at model dimension ``p`` (default the aspect's)."""
         p = self.p if p is None else p
@@ -568,10 +575,7 @@ class OnlineMapper:
         # ---- localize among the candidates (robust errors), plain errors for growth
         rho = {}
         for a in cand:
-            A = self.aspects[a]
-            d = x - A.inc.mean_
-            c = A.inc.basis_[:, :A.p].T @ d
-            rho[a] = max(float(d @ d) - float(c @ c), 0.0) / D
+            rho[a] = self.aspects[a].plain_error(x)
         robust_err = {}
         calib_now = (t - self._run_start) % p.calibration_every == 0
         if cand and (p.robust or calib_now):
@@ -627,9 +631,7 @@ class OnlineMapper:
         self.aspect_of.append(target)
         self.motion.append(float("nan"))
         self.resid2.append(e2)
-        d = x - A.inc.mean_
-        c = A.inc.leading_basis(A.p).T @ d
-        self.own_err.append(max(float(d @ d) - float(c @ c), 0.0) / D)
+        self.own_err.append(A.plain_error(x))
         self.revisit.append(rev_ok)
         self.odometry.append(od)
         self.truth.append(None if truth is None else np.asarray(truth, float).reshape(-1))
@@ -750,9 +752,7 @@ class OnlineMapper:
         _add_tracked(trial, x)
         if trial.inc.dim < trial.p:
             return False
-        d = x - trial.inc.mean_
-        c = trial.inc.basis_[:, :trial.p].T @ d
-        own = max(float(d @ d) - float(c @ c), 0.0) / D
+        own = trial.plain_error(x)
         n1 = A.n + 1
         xi1 = trial.xi()
         if own > ap.theta1 * sig2 or xi1 / (n1 * D) > ap.theta2 * sig2:
