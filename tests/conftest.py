@@ -8,6 +8,21 @@ import pytest
 from hierloc.data import write_dataset
 
 
+def train_only_copy(ds_dir, dest):
+    """A copy of the dataset folder ``ds_dir`` at ``dest`` whose frames.csv keeps only the
+    training rows (a dataset with an empty test split)."""
+    import shutil
+    from pathlib import Path
+
+    dest = Path(dest)
+    shutil.copytree(ds_dir, dest)
+    lines = (dest / "frames.csv").read_text().splitlines()
+    col = lines[0].split(",").index("split")
+    keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[col] == "train"]
+    (dest / "frames.csv").write_text("\n".join(keep) + "\n")
+    return dest
+
+
 def smooth_panoramas(n: int, size=(48, 192), seed: int = 0) -> np.ndarray:
     """Random smooth panoramas in [0, 1] (low-frequency content that wraps in azimuth)."""
     rng = np.random.default_rng(seed)

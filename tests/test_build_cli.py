@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hierloc.hmap import HierarchicalMap
+from tests.conftest import train_only_copy
 from tests.test_cli_data import run_cli
 
 
@@ -123,12 +124,7 @@ def test_check_loops_without_gtsam(rooms_run, rooms_map, capsys, monkeypatch):
 def test_build_errors_write_nothing(rooms_run, rooms_map, tmp_path, capsys):
     ds_dir = rooms_run[0]
     # a split with no frames
-    train_only = tmp_path / "train_only"
-    shutil.copytree(ds_dir, train_only)
-    lines = (train_only / "frames.csv").read_text().splitlines()
-    col = lines[0].split(",").index("split")
-    keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[col] == "train"]
-    (train_only / "frames.csv").write_text("\n".join(keep) + "\n")
+    train_only = train_only_copy(ds_dir, tmp_path / "train_only")
     rc, _, err = run_cli(capsys, "build", train_only, "-o", tmp_path / "m.hmap", "--split",
                          "test")
     assert rc == 2 and "no frames in split 'test'" in err

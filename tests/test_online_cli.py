@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from hierloc.hmap import HierarchicalMap
+from tests.conftest import train_only_copy
 from tests.test_cli_data import run_cli
 
 
@@ -145,12 +145,7 @@ def test_online_errors_write_nothing(rooms_run, online_map, tmp_path, capsys):
     raw[len(raw) // 2: len(raw) // 2 + 64] = b"\0" * 64
     bad.write_bytes(bytes(raw))
     cases.append((["extend", bad, ds, "-o", model, "--trace", trace], "model"))
-    train_only = tmp_path / "train_only"
-    shutil.copytree(ds, train_only)
-    lines = (train_only / "frames.csv").read_text().splitlines()
-    col = lines[0].split(",").index("split")
-    keep = [lines[0]] + [ln for ln in lines[1:] if ln.split(",")[col] == "train"]
-    (train_only / "frames.csv").write_text("\n".join(keep) + "\n")
+    train_only = train_only_copy(ds, tmp_path / "train_only")
     cases.append((["build", train_only, "--online", "--split", "test", "-o", model, "--trace",
                    trace], "no frames in split 'test'"))
     cases.append((["extend", online_map[0], train_only, "--split", "test", "-o", model,
