@@ -3,6 +3,10 @@
 For every world: the map built from the training split, every method run on the test split at
 several occlusion levels (hierloc.sim.occlude, seeded), scored against ground truth
 (hierloc.localize.evaluate): correct aspect rate (Fig. 15) and median position error (Fig. 16).
+Each line also gives the correct aspect rate over the "clear" test frames, those whose true
+aspect is decided by at least 0.1 m (``aspect_margins``: the nearest training frame of any
+other aspect lies that much farther than the nearest one), and the share of the wrong frames
+that are near misses (the reported aspect has a training frame less than 0.1 m farther).
 With ``--kidnap DIR`` (a dataset simulated with ``--kidnaps 4`` and its map) also the
 kidnapped-robot report of the filter.
 
@@ -42,6 +46,8 @@ def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const",
             s.update(method=method, occlusion=occ, seconds=dt, fps=len(est) / dt)
             out.append(s)
             print(f"{method:14s} occ {occ:4.2f}  aspect {100 * s['correct_aspect_rate']:5.1f}%"
+                  f" (clear {100 * s['correct_aspect_rate_clear']:5.1f}%,"
+                  f" wrong within 0.1 m {100 * s['wrong_within_ambiguity']:3.0f}%)"
                   f"  median pos err {s['median_position_error']:.3f} m"
                   f"  heading {s.get('median_heading_error_deg', float('nan')):.2f} deg"
                   f"  flags {s['n_kidnap_flags']}  {s['fps']:.0f} fps", flush=True)

@@ -16,6 +16,7 @@ truth, :mod:`.io` writes them.
 
 from hierloc.localize.align import QueryAligner
 from hierloc.localize.evaluate import (
+    aspect_margins,
     heading_errors,
     kidnap_report,
     position_errors,
@@ -42,6 +43,7 @@ __all__ = [
     "Localizer",
     "ProjectionParams",
     "QueryAligner",
+    "aspect_margins",
     "check_fill",
     "check_method",
     "check_occlusion",

@@ -11,6 +11,12 @@ metres.  Here, with a simulator's exact poses:
 * the heading error compares the reported heading with the map heading of the nearest training
   frame plus the true heading difference between the two (so the map's own compass reference,
   which starts at the first training frame, cancels);
+* how sharp that ground truth is: the *aspect margin* of a test pose is how much farther the
+  nearest training frame of any other aspect lies than the nearest training frame
+  (:func:`aspect_margins`).  Aspects may overlap in space (two passes of one place learned as
+  two aspects, and the ragged boundary between consecutive aspects); a pose with a margin of a
+  few centimetres has a true aspect no appearance method can be expected to pin down, so
+  :func:`score` also reports the share of such poses and the correct aspect rate without them;
 * kidnapping (seed 000 Sect. 3.2 and seed 001 Sect. 4): a teleport is recovered at the first
   frame from which ``run`` frames in a row are right (right aspect and matched frame within
   ``radius`` m); frames away from teleports are those outside ``[t, t + window)`` of every
@@ -26,8 +32,8 @@ from scipy.spatial import cKDTree
 
 from hierloc._util import HierlocError
 
-__all__ = ["true_aspects", "position_errors", "heading_errors", "score", "kidnap_report",
-           "estimates_arrays"]
+__all__ = ["true_aspects", "aspect_margins", "position_errors", "heading_errors", "score",
+           "kidnap_report", "estimates_arrays"]
 
 
 def _truth(hmap) -> np.ndarray:
@@ -72,6 +78,38 @@ def true_aspects(hmap, poses) -> np.ndarray:
     return np.asarray(hmap.aspect_of_frame)[_nearest_training(hmap, p, True)].astype(np.int64)
 
 
+def aspect_distances(hmap, poses) -> np.ndarray:
+    """(n, A) true distance (m) from every pose to the nearest non-transitional training frame
+    of every aspect (inf for an aspect without frames)."""
+    p = _poses(poses)
+    truth = _truth(hmap)
+    aof = np.asarray(hmap.aspect_of_frame, dtype=np.int64)
+    A = int(aof.max()) + 1 if aof.size and aof.max() >= 0 else 0
+    if A == 0:
+        raise HierlocError("the map has no non-transitional training frame")
+    out = np.full((p.shape[0], A), np.inf)
+    for a in range(A):
+        idx = np.flatnonzero(aof == a)
+        if idx.size:
+            out[:, a] = cKDTree(truth[idx, :2]).query(p[:, :2])[0]
+    return out
+
+
+def aspect_margins(hmap, poses) -> np.ndarray:
+    """(n,) aspect margin (m) of every test pose: the distance to the nearest training frame
+    of another aspect than the true one, minus the distance to the nearest training frame
+    (non-transitional frames; inf with a single aspect).  Small: the true aspect is decided by
+    centimetres."""
+    return _margins(aspect_distances(hmap, poses))
+
+
+def _margins(dist: np.ndarray) -> np.ndarray:
+    if dist.shape[1] < 2:
+        return np.full(dist.shape[0], np.inf)
+    two = np.partition(dist, 1, axis=1)
+    return two[:, 1] - two[:, 0]
+
+
 def position_errors(hmap, estimates, poses) -> np.ndarray:
     """(n,) true distance (m) between every test frame and its matched training frame."""
     ea = estimates_arrays(estimates)
@@ -101,25 +139,43 @@ def heading_errors(hmap, estimates, poses) -> np.ndarray:
     return np.abs(d)
 
 
-def score(hmap, estimates, test_poses, radius: float = 0.5) -> dict:
+def score(hmap, estimates, test_poses, radius: float = 0.5, ambiguity: float = 0.1) -> dict:
     """Summary of one run: correct aspect rate, position errors (m), heading error (deg).
 
     Keys: n, correct_aspect_rate, median_position_error, mean_position_error,
     p90_position_error, within_radius_rate (matched frame within ``radius`` m),
     correct_rate (right aspect and within radius), median_heading_error_deg,
-    heading_within_10deg_rate, n_kidnap_flags.
+    heading_within_10deg_rate, n_kidnap_flags; and, with ``ambiguity`` (m):
+    ambiguous_rate (share of poses whose :func:`aspect_margins` is below it),
+    correct_aspect_rate_clear (the correct aspect rate over the other poses; NaN if none),
+    wrong_within_ambiguity (share of the wrong-aspect frames whose reported aspect has a
+    training frame less than ``ambiguity`` farther from the true position than the nearest
+    training frame; NaN without wrong frames).
     """
     n = len(estimates)
     if n == 0:
         raise HierlocError("score: no estimates")
+    if not (np.isfinite(ambiguity) and ambiguity >= 0):
+        raise HierlocError(f"score: ambiguity must be a distance >= 0 m, got {ambiguity!r}")
     p = _poses(test_poses, n)[:n]
     ea = estimates_arrays(estimates)
     truth_a = true_aspects(hmap, p)
     ok_a = ea["aspect"] == truth_a
     pe = position_errors(hmap, estimates, p)
+    dist = aspect_distances(hmap, p)
+    clear = _margins(dist) >= ambiguity
+    nearest = dist.min(axis=1)
+    rep = ea["aspect"]
+    valid = (rep >= 0) & (rep < dist.shape[1])
+    d_rep = np.where(valid, dist[np.arange(n), np.clip(rep, 0, dist.shape[1] - 1)], np.inf)
+    wrong = ~ok_a
     out = {
         "n": int(n),
         "correct_aspect_rate": float(ok_a.mean()),
+        "ambiguous_rate": float((~clear).mean()),
+        "correct_aspect_rate_clear": float(ok_a[clear].mean()) if clear.any() else float("nan"),
+        "wrong_within_ambiguity": float((d_rep[wrong] - nearest[wrong] < ambiguity).mean())
+        if wrong.any() else float("nan"),
         "median_position_error": float(np.median(pe)),
         "mean_position_error": float(pe.mean()),
         "p90_position_error": float(np.quantile(pe, 0.9)),

@@ -109,6 +109,10 @@ def format_summary(result: dict, method: str) -> str:
     s = result.get("score")
     if s:
         lines.append(f"aspect       {100 * s['correct_aspect_rate']:.1f}% correct")
+        if s.get("ambiguous_rate", 0) > 0 and np.isfinite(s["correct_aspect_rate_clear"]):
+            lines.append(f"             {100 * s['correct_aspect_rate_clear']:.1f}% on the "
+                         f"{100 * (1 - s['ambiguous_rate']):.0f}% of frames whose true aspect "
+                         "is decided by >= 0.1 m")
         lines.append(f"position     median error {s['median_position_error']:.3f} m, "
                      f"{100 * s['within_radius_rate']:.1f}% within 0.5 m")
         if "median_heading_error_deg" in s:
