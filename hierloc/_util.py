@@ -89,18 +89,24 @@ def write_json_atomic(path: str | os.PathLike, obj) -> None:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike, kind: str) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; on success it replaces ``path``.
 
-    An existing ``path`` is replaced only after the new content is complete.
+    ``kind`` names what the folder holds (``"dataset"``, ``"evaluation"``, ...) and is kept in
+    the marker file :data:`OUTPUT_MARKER` inside it.  An existing ``path`` is replaced only if
+    it is an empty folder or one that hierloc wrote with the same ``kind`` (its marker says
+    so); anything else (a folder of the user's, a dataset where figures are to go) is refused
+    before any work starts.  The replacement happens only after the new content is complete.
     On an exception the temporary folder is removed and ``path`` is untouched.
     """
     path = Path(path)
+    check_replaceable(path, kind)
     parent = path.parent if str(path.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
     try:
         os.chmod(tmp, 0o777 & ~_umask())      # mkdtemp makes 0700; give the usual mode
+        (tmp / OUTPUT_MARKER).write_text(kind + "\n")
         yield tmp
         if path.exists():
             if not path.is_dir():
@@ -115,6 +121,38 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+OUTPUT_MARKER = ".hierloc-output"
+
+
+def check_replaceable(path: str | os.PathLike, kind: str) -> None:
+    """Raise HierlocError unless :func:`atomic_dir` may replace ``path`` with a ``kind``
+    folder: it does not exist, or is an empty folder, or holds hierloc's marker of that
+    kind."""
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise HierlocError(f"{path}: exists and is not a folder")
+    marker = path / OUTPUT_MARKER
+    if marker.is_file():
+        try:
+            found = marker.read_text().strip()
+        except (OSError, UnicodeDecodeError):
+            found = None
+        if found == kind:
+            return
+        raise HierlocError(f"{path}: holds hierloc output of kind {found!r}, not {kind!r}; "
+                           "choose another output path")
+    try:
+        empty = not any(path.iterdir())
+    except OSError as exc:
+        raise HierlocError(f"{path}: cannot read the folder ({exc.strerror})") from None
+    if not empty:
+        raise HierlocError(f"{path}: a folder that hierloc did not write is in the way (the "
+                           "output replaces the folder as a whole); choose a new or empty "
+                           "folder")
 
 
 def parse_size(text: str, option: str = "--size") -> tuple[int, int]:

@@ -59,7 +59,7 @@ def import_video(
     total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     rows: list[tuple[str, str, str]] = []
     try:
-        with atomic_dir(out) as tmp:
+        with atomic_dir(out, "dataset") as tmp:
             (tmp / "images").mkdir()
             bar = tqdm(total=total or None, desc="importing", unit="frame", disable=not progress,
                        leave=False)

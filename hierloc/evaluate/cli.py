@@ -81,7 +81,7 @@ def _write_report(out, rep, title, write_figures, sections):
     from hierloc._util import atomic_dir
     from hierloc.evaluate.report import write_html, write_json, write_markdown
 
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, "evaluation") as tmp:
         write_figures(rep, tmp)
         write_json(tmp / "report.json", rep)
         secs = sections(rep)

@@ -65,7 +65,7 @@ def run_demo(out_dir, params: DemoParams | None = None, echo=print) -> Path:
     out = Path(out_dir)
     t_start = time.perf_counter()
     timings = {}
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, "demo") as tmp:
         t0 = time.perf_counter()
         echo(f"[demo] simulating the {params.world} world (seed {params.seed}) ...")
         run = simulate(params.world, seed=params.seed)
