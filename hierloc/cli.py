@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, parse_size
-from hierloc.cli_args import int_at_least
+from hierloc.cli_args import check_outputs, int_at_least
 
 __all__ = ["main", "build_parser"]
 
@@ -249,7 +249,7 @@ def cmd_check_loops(args) -> int:
         from hierloc._util import atomic_dir
         from hierloc.loops import plot_layout_comparison
 
-        with atomic_dir(args.output) as tmp:
+        with atomic_dir(args.output, "loop check") as tmp:
             (tmp / "report.json").write_text(json.dumps(doc, indent=1) + "\n")
             plot_layout_comparison(m, rep, tmp / "posegraph.png")
     if args.json:
@@ -409,6 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "func", None):
             parser.print_help()
             return 2
+        check_outputs(args)
         return int(args.func(args) or 0)
     except BrokenPipeError:
         # the reader of our output went away (``hierloc info M | head``): not an error of the

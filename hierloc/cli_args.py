@@ -7,8 +7,13 @@ clear message naming it, exit status 2).
 from __future__ import annotations
 
 import argparse
+import math
+import os
+from pathlib import Path
 
-__all__ = ["int_at_least", "float_above"]
+from hierloc._util import HierlocError
+
+__all__ = ["int_at_least", "float_above", "check_outputs"]
 
 
 def int_at_least(name: str, lo: int):
@@ -26,14 +31,71 @@ def int_at_least(name: str, lo: int):
 
 
 def float_above(name: str, lo: float):
-    """An argparse ``type`` for a number option ``name`` that must be ``> lo``."""
+    """An argparse ``type`` for a finite number option ``name`` that must be ``> lo``."""
     def conv(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not v > lo:
-            raise argparse.ArgumentTypeError(f"{name} must be > {lo:g}, got {v:g}")
+        if not (v > lo and math.isfinite(v)):     # inf too: no library takes an endless wait
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > {lo:g}, got "
+                                             f"{v:g}")
         return v
 
     return conv
+
+
+# the arguments of every command that name what it reads, and what it writes
+_INPUT_FILES = ("model", "video", "calibration")
+_INPUT_FOLDERS = ("dataset",)
+# outputs that are dataset folders (replacing an older dataset there is the point)
+_DATASET_OUTPUTS = {("out", "simulate"), ("out", "import-video"), ("aligned", "compass")}
+_OUTPUTS = (("output", "-o"), ("aligned", "--aligned"), ("trace", "--trace"), ("out", "out"))
+
+
+def _resolved(p) -> Path:
+    return Path(os.path.abspath(os.path.expanduser(os.fspath(p)))).resolve()
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before any work, an output path that would destroy an input: one equal to an
+    input file (``localize M D -o M``), to a dataset's ``frames.csv`` or ``dataset.json``,
+    or a folder that is or holds an input (``evaluate ... -o .`` would replace the folder
+    holding ``M``; ``compass D --aligned D`` the dataset it reads), and two outputs of one
+    command on one path (``extend M D -o M`` is allowed: the model is read whole first).  A
+    folder that is neither is guarded by :func:`hierloc._util.atomic_dir` (only an empty
+    folder or a hierloc output of the same kind is replaced).  Outputs are written
+    atomically and replace what is there, so the input would be gone, or the command would
+    overwrite its own first output."""
+    files = [(n, _resolved(v)) for n in _INPUT_FILES if (v := getattr(args, n, None))]
+    folders = [(n, _resolved(v)) for n in _INPUT_FOLDERS if (v := getattr(args, n, None))]
+    inputs = files + folders + [(f"{n}'s {f}", d / f) for n, d in folders
+                                for f in ("frames.csv", "dataset.json")]
+    seen: dict[Path, str] = {}
+    # extend reads the whole model before it writes the new one atomically: in place is safe
+    in_place = getattr(args, "command", None) == "extend"
+    for attr, flag in _OUTPUTS:
+        v = getattr(args, attr, None)
+        if v is None or not isinstance(v, (str, os.PathLike)):
+            continue
+        out = _resolved(v)
+        for name, q in inputs:
+            if in_place and name == "model" and out == q:
+                continue
+            if out == q or out in q.parents:
+                what = "is the input" if out == q else "holds the input"
+                where = "" if out == q else f" {q}"
+                raise HierlocError(f"{flag}: {v} {what} {name}{where}; writing there would "
+                                   "replace it (choose another output path)")
+        cwd = _resolved(".")
+        if out == cwd or out in cwd.parents:
+            raise HierlocError(f"{flag}: {v} is the current folder or holds it; an output "
+                               "folder is replaced as a whole (choose a new folder)")
+        makes_dataset = (attr, getattr(args, "command", None)) in _DATASET_OUTPUTS
+        if not makes_dataset and (out / "frames.csv").is_file():
+            raise HierlocError(f"{flag}: {v} is a dataset folder; writing there would replace "
+                               "it (choose another output path)")
+        if out in seen:
+            raise HierlocError(f"{flag}: {v} is also the {seen[out]} output (each output needs "
+                               "its own path)")
+        seen[out] = flag

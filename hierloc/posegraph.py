@@ -492,8 +492,12 @@ def inject_false_closures(n_inject: int, positions, rng=None, min_sep_frames: in
     n = pos.shape[0]
     if n_inject == 0:
         return np.zeros((0, 2), dtype=np.int64)
+    pairs = n * (n - 1) // 2
+    if n_inject > pairs:
+        raise HierlocError(f"cannot inject {n_inject} false closures: {n} positions make only "
+                           f"{pairs} frame pairs")
     found = np.zeros((0, 2), dtype=np.int64)
-    batch = max(1024, 32 * n_inject)
+    batch = min(max(1024, 32 * n_inject), 1 << 21)     # bounded memory per draw
     for _ in range(64):
         ab = np.sort(rng.integers(0, n, size=(batch, 2)), axis=1)
         ok = (ab[:, 1] - ab[:, 0] >= min_sep_frames) & (

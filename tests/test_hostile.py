@@ -12,6 +12,17 @@ Decisions recorded here: a frames.csv that names one image file in two rows is r
 second row (one file is one capture); a ``catadioptric`` calibration whose outer circle
 reaches more than one pixel outside the raw image is refused (the unwrapped rows would sample
 outside the image); a JPEG without its end-of-image marker is refused as truncated.
+
+Round 2 decisions: CRLF line endings and a UTF-8 byte-order mark are ACCEPTED in frames.csv and
+dataset.json (spreadsheet exports write them; they change no value), as are colour, 16-bit and
+grey+alpha images and non-ASCII file names; an image path that is absolute or climbs out of the
+dataset folder (``../``) is refused; so are an unbalanced quote (it would swallow the rest of
+the file as one field), a number with ``_`` (Python reads ``1_0`` as 10), a pose beyond 1e9 (it
+overflows the distances), a ``kidnapped`` flag other than 0/1/true/false/yes/no, an image under
+4x4 pixels or one OpenCV refuses to decode, and an output path that would destroy an input
+(equal to it, a folder holding it, a dataset folder, a folder holding models, the current
+folder) or that two outputs of one command share.  A header with an empty column name is
+accepted (an unknown column, kept and ignored).
 """
 
 from __future__ import annotations
@@ -128,6 +139,25 @@ def _write_video(path: Path, n: int = 3, size=(40, 60)) -> None:
     for i in range(n):
         vw.write(np.full((size[0], size[1], 3), 20 * i, np.uint8))
     vw.release()
+
+
+def _png_header_only(w: int, h: int) -> bytes:
+    """A well-formed PNG whose header declares w x h pixels (its data is far too short)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\x00" * 100)) + chunk(b"IEND", b""))
+
+
+def _mini_dataset(tmp: Path) -> None:
+    """A folder that is a dataset (it has a frames.csv) but no input of the command."""
+    (tmp / "ds").mkdir()
+    (tmp / "ds" / "frames.csv").write_text("image\nimages/a.png\n")
 
 
 # --------------------------------------------------------------------------- the cases
@@ -359,6 +389,54 @@ CASES = [
     C("inject_false_negative", "check-loops {model} {ds} --inject-false -1", ("--inject-false",)),
     C("unknown_option", "info {model} --verbose", ("unrecognized arguments: --verbose",)),
     C("unknown_command", "frobnicate", ("invalid choice: 'frobnicate'",)),
+    # ---------------------------------------------------------------- round 2
+    C("image_pixel_bomb", "check {ds}", (CSV, r"row 3 .*OpenCV refuses it"),
+      ds_edit(lambda d: _image(d, 3).write_bytes(_png_header_only(60000, 60000)))),
+    C("image_too_small", "check {ds}", (CSV, r"row 0 .*image is 2x3 \(WxH\), too small"),
+      ds_edit(lambda d: cv2.imwrite(str(_image(d, 0)), np.zeros((3, 2), np.uint8)))),
+    C("image_absolute_path", "check {ds}", (CSV, r"row 3 .*/etc/passwd is not a path inside"),
+      ds_edit(lambda d: _set_field(d, 3, "image", "/etc/passwd"))),
+    C("image_escapes_folder", "localize {model} {ds} -o {out}.csv",
+      (CSV, rf"row {TEST_ROW} .*\.\./outside\.png is not a path inside the dataset folder",),
+      ds_edit(lambda d: (shutil.copyfile(_image(d, TEST_ROW), d.parent / "outside.png"),
+                         _set_field(d, TEST_ROW, "image", "images/../../outside.png")))),
+    C("csv_unbalanced_quote", "build {ds} -o {out}.hmap", (CSV, "malformed CSV"),
+      ds_edit(lambda d: _set_field(d, 3, "region", '"A'))),
+    C("number_with_underscore", "check {ds}", (CSV, r"row 4 .*'odom_y' is not a number: '1_0'"),
+      ds_edit(lambda d: _set_field(d, 4, "odom_y", "1_0"))),
+    C("pose_overflowing", "check {ds}", (CSV, r"row 3 .*'x' is 1e\+?308, beyond"),
+      ds_edit(lambda d: _set_field(d, 3, "x", "1e308"))),
+    C("kidnapped_not_flag", "evaluate kidnapped {model} {ds} -o {out}",
+      (CSV, r"row 130 .*kidnapped must be 0 or 1 .*got 'maybe'"),
+      ds_edit(lambda d: _set_field(d, 130, "kidnapped", "maybe"))),
+    C("dataset_json_name_not_string", "check {ds}", (r"dataset\.json: name must be a string",),
+      ds_edit(lambda d: _meta(d, name=[1, 2]))),
+    C("output_is_input_model", "localize {model} {ds} -o {model}", (r"-o: .*m\.hmap is the "
+                                                                     r"input model",)),
+    C("output_is_input_frames_csv", "compass {ds} -o {ds}/frames.csv",
+      (r"-o: .*frames\.csv is the input dataset's frames\.csv",)),
+    C("aligned_is_input_dataset", "compass {ds} -o {out}.csv --aligned {ds}",
+      (r"--aligned: .*is the input dataset",)),
+    C("aligned_equals_output", "compass {ds} -o {out} --aligned {out}",
+      (r"--aligned: .*is also the -o output",)),
+    C("trace_equals_output", "build {ds} --online -o {out}.hmap --trace {out}.hmap",
+      (r"--trace: .*is also the -o output",)),
+    C("plot_folder_holds_model", "plot {model} -o {tmp}", (r"-o: .* holds the input model",)),
+    C("plot_folder_is_dataset", "plot {model} -o {tmp}/ds", (r"-o: .*ds is a dataset folder",),
+      _mini_dataset),
+    C("eval_folder_holds_models", "evaluate layout {ds} -o {tmp}/models",
+      (r"models: a folder that hierloc did not write is in the way",),
+      lambda t: ((t / "models").mkdir(), (t / "models" / "a.hmap").write_bytes(b"PK"))),
+    C("eval_folder_is_other_output", "evaluate layout {ds} -o {tmp}/ev",
+      (r"ev: holds hierloc output of kind 'dataset', not 'evaluation'",),
+      lambda t: ((t / "ev").mkdir(), (t / "ev" / ".hierloc-output").write_text("dataset\n"))),
+    C("video_output_is_video", "import-video {tmp}/v.avi {tmp}/v.avi", (r"out: .*v\.avi is the "
+                                                                        r"input video",),
+      lambda t: _write_video(t / "v.avi")),
+    C("dask_timeout_infinite", "evaluate occlusion {model} {ds} -o {out} --dask tcp://127.0.0.1:9 "
+      "--dask-timeout inf", ("--dask-timeout", "finite")),
+    C("inject_false_beyond_pairs", "check-loops {model} {ds} --inject-false 100000000",
+      (r"cannot inject 100000000 false closures: 120 positions make only 7140",)),
     # ---------------------------------------------------------------- import-video
     C("video_missing", "import-video {tmp}/none.avi {out}", (r"none\.avi: video file not found",)),
     C("video_garbage", "import-video {tmp}/junk.avi {out}", (r"junk\.avi",),
@@ -450,3 +528,29 @@ def test_hostile_input_in_a_real_process(case_id, tmp_path, rooms_run, rooms_map
                           text=True, timeout=120, cwd=tmp_path)
     _assert_refused(proc.returncode, proc.stdout, proc.stderr, case)
     assert _tree(tmp_path) == before
+
+
+def test_tolerated_variants_are_read_unchanged(rooms_run, tmp_path):
+    """CRLF + BOM in frames.csv, a BOM in dataset.json, a colour, a 16-bit and a grey+alpha
+    copy of three images and a non-ASCII file name: the same frames and (up to rounding) the
+    same panoramas as the original."""
+    from hierloc.data import read_dataset
+
+    src = rooms_run[0]
+    ds = tmp_path / "ds"
+    shutil.copytree(src, ds)
+    grey = [cv2.imread(str(_image(ds, r)), cv2.IMREAD_GRAYSCALE) for r in (3, 4, 5)]
+    cv2.imwrite(str(_image(ds, 3)), cv2.cvtColor(grey[0], cv2.COLOR_GRAY2BGR))
+    cv2.imwrite(str(_image(ds, 4)), grey[1].astype(np.uint16) * 257)
+    cv2.imwrite(str(_image(ds, 5)), np.dstack([cv2.cvtColor(grey[2], cv2.COLOR_GRAY2BGR),
+                                               np.full_like(grey[2], 255)]))
+    _image(ds, 6).rename(ds / "images" / "Bild_ä_日本.png")
+    _set_field(ds, 6, "image", "images/Bild_ä_日本.png")
+    csv_bytes = (ds / "frames.csv").read_bytes()
+    (ds / "frames.csv").write_bytes(b"\xef\xbb\xbf" + csv_bytes.replace(b"\n", b"\r\n"))
+    (ds / "dataset.json").write_bytes(b"\xef\xbb\xbf" + (ds / "dataset.json").read_bytes())
+    a, b = read_dataset(src), read_dataset(ds)
+    assert b.header == a.header and len(b) == len(a) and b.name == a.name
+    np.testing.assert_array_equal(b.poses, a.poses)
+    np.testing.assert_array_equal(b.split, a.split)
+    np.testing.assert_allclose(b.images, a.images, atol=1.5 / 255)

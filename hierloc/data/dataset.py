@@ -84,7 +84,7 @@ class Dataset:
         col = self.columns.get("kidnapped")
         if col is None:
             return None
-        return np.array([v.strip().lower() in ("1", "true", "yes") for v in col], dtype=bool)
+        return np.array([_KIDNAPPED.get(v.strip().lower(), False) for v in col], dtype=bool)
 
     def column(self, name: str) -> list[str]:
         if name not in self.columns:
@@ -140,7 +140,8 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     except (OSError, UnicodeDecodeError) as exc:
         raise HierlocError(f"{path}: cannot read ({exc.__class__.__name__})") from None
     try:
-        rows = list(csv.reader(io.StringIO(text)))
+        # strict: an unbalanced quote is an error, not a field that swallows the rest of the file
+        rows = list(csv.reader(io.StringIO(text), strict=True))
     except csv.Error as exc:
         raise HierlocError(f"{path}: malformed CSV ({exc})") from None
     rows = [r for r in rows if r and any(c.strip() for c in r)]
@@ -162,10 +163,17 @@ def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     return header, body
 
 
+# metres (and radians) beyond this are a broken file, not a robot's pose: squaring them
+# overflows the distance computations (a path length of inf m)
+_MAX_POSE = 1e9
+
+
 def _numeric(path: Path, name: str, values: list[str]) -> np.ndarray:
     out = np.empty(len(values), dtype=np.float64)
     for i, v in enumerate(values):
         try:
+            if "_" in v:        # Python's float() reads "1_0" as 10; a CSV number has no "_"
+                raise ValueError(v)
             out[i] = float(v)
         except ValueError:
             raise HierlocError(
@@ -173,7 +181,27 @@ def _numeric(path: Path, name: str, values: list[str]) -> np.ndarray:
             ) from None
         if not math.isfinite(out[i]):
             raise HierlocError(f"{path}: row {i} (line {i + 2}): column {name!r} is {v!r}")
+        if name != "t" and abs(out[i]) > _MAX_POSE:
+            raise HierlocError(f"{path}: row {i} (line {i + 2}): column {name!r} is {v}, "
+                               f"beyond the plausible range +-{_MAX_POSE:g}")
     return out
+
+
+_KIDNAPPED = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False,
+              "": False}
+
+
+def _check_image_path(path: Path, i: int, v: str) -> None:
+    """An image path names a file inside the dataset folder (DATASET.md: relative to it):
+    an absolute path or one climbing out with ``..`` would read files the folder does not
+    hold (``../../etc/passwd``)."""
+    p = v.replace("\\", "/")
+    norm = posixpath.normpath(p)
+    if p.startswith("/") or (len(p) > 1 and p[1] == ":") or norm == ".." or norm.startswith(
+            "../"):
+        raise HierlocError(f"{path}: row {i} (line {i + 2}): image {v} is not a path inside "
+                           "the dataset folder (expected a relative path such as "
+                           "images/000000.png)")
 
 
 def _read_meta(root: Path) -> dict:
@@ -181,11 +209,13 @@ def _read_meta(root: Path) -> dict:
     if not path.exists():
         return {}
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta = json.loads(path.read_text(encoding="utf-8-sig"))     # a BOM is accepted
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise HierlocError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(meta, dict):
         raise HierlocError(f"{path}: expected a JSON object")
+    if "name" in meta and not isinstance(meta["name"], str):
+        raise HierlocError(f"{path}: name must be a string, got {meta['name']!r}")
     proj = meta.get("projection", "panoramic")
     if proj not in ("panoramic", "catadioptric"):
         raise HierlocError(f"{path}: projection must be panoramic or catadioptric, got {proj!r}")
@@ -211,6 +241,7 @@ def read_frames(root: str | Path) -> Dataset:
     for i, v in enumerate(columns["image"]):
         if not v:
             raise HierlocError(f"{path}: row {i} (line {i + 2}): empty 'image' field")
+        _check_image_path(path, i, v)
         # one file is one capture: a repeated row would count the same view twice
         key = posixpath.normpath(v.replace("\\", "/"))
         if key in first_row:
@@ -228,6 +259,10 @@ def read_frames(root: str | Path) -> Dataset:
             raise HierlocError(f"{path}: has {present} but lacks {missing}")
         return np.stack([num[c] for c in names], axis=1)
 
+    for i, v in enumerate(columns.get("kidnapped", ())):
+        if v.strip().lower() not in _KIDNAPPED:
+            raise HierlocError(f"{path}: row {i} (line {i + 2}): kidnapped must be 0 or 1 "
+                               f"(or true/false, yes/no, empty), got {v!r}")
     split = np.array(["train"] * len(body), dtype="<U5")
     if "split" in columns:
         for i, v in enumerate(columns["split"]):
@@ -371,7 +406,7 @@ def write_dataset(
             raise HierlocError(f"extra column {k!r}: expected {n} values, got {len(v)}")
         cols[k] = [_fmt(x) for x in v]
     out = Path(out)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, "dataset") as tmp:
         (tmp / "images").mkdir()
         it = range(n)
         if progress:

@@ -42,6 +42,7 @@ __all__ = [
 ]
 
 DEFAULT_SIZE: tuple[int, int] = (48, 192)
+MIN_SIDE = 4          # the smallest image side read (as the smallest --size)
 
 
 @dataclass(frozen=True)
@@ -175,9 +176,18 @@ def read_image(path: str | Path, where: str = "") -> np.ndarray:
     problem = _structure_problem(raw)
     if problem is not None:
         raise HierlocError(f"{prefix}cannot read image ({problem}): {path}")
+    refused = None
     with _decoder_messages() as said:
-        img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        try:
+            img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            # OpenCV refuses, by an assertion, a header declaring more pixels than it decodes
+            # (CV_IO_MAX_IMAGE_PIXELS): a decompression bomb or a damaged IHDR
+            img, refused = None, " ".join(str(exc).split(")", 2)[-1].split())
     complaint = " ".join(" ".join(said).split())
+    if refused is not None:
+        raise HierlocError(f"{prefix}cannot read image (OpenCV refuses it: {refused[:120]}): "
+                           f"{path}")
     if img is None:
         why = f"; decoder: {complaint[:120]}" if complaint else ""
         raise HierlocError(f"{prefix}cannot read image (corrupt or not PNG/JPEG{why}): {path}")
@@ -185,6 +195,9 @@ def read_image(path: str | Path, where: str = "") -> np.ndarray:
         raise HierlocError(f"{prefix}cannot read image (corrupt: {complaint[:120]}): {path}")
     if img.size == 0:
         raise HierlocError(f"{prefix}cannot read image (no pixels): {path}")
+    if img.shape[0] < MIN_SIDE or img.shape[1] < MIN_SIDE:
+        raise HierlocError(f"{prefix}image is {img.shape[1]}x{img.shape[0]} (WxH), too small "
+                           f"(at least {MIN_SIDE}x{MIN_SIDE}): {path}")
     return to_grey_float(img)
 
 
