@@ -38,6 +38,21 @@ the nearest-neighbour graph (one matrix product).  A growth state (S, p) that an
 hypothesis already passed through leads to the same final hypothesis (growth is
 deterministic), so it is looked up instead of grown again.
 
+Final clusters (the loop closing at the top level)
+--------------------------------------------------
+Seed 000 Sect. 2.1: "images at the same place on different passes fall into the same
+cluster".  The selected eigenspaces overlap (an image may be encoded by several), and where
+a place was passed twice, two eigenspaces grown along the two passes both encode it nearly
+equally well; giving every image to its own least-error eigenspace then splits the place
+between them image by image.  So the final clusters are found by
+:func:`consistent_clusters`: every image goes to the eigenspace of least mean squared error
+over itself and its ``assign_knn`` nearest images (pixel distance: on a revisited place
+these include the other passes' images), every eigenspace is refit on its images (same
+dimension), and this repeats until no image changes (at most ``assign_rounds`` times; an
+eigenspace left without images is dropped).  Each round lowers or keeps the smoothed cost
+the assignment minimizes, like the k-subspaces iteration it is.  ``assign_knn = 0`` keeps
+the selected eigenspaces and their overlapping members as they are.
+
 Gram space (default)
 --------------------
 With ``space="gram"`` every step is computed exactly in pixel space from the n x n Gram
@@ -449,6 +464,42 @@ def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
     return hyps, stats
 
 
+# --------------------------------------------------------------------------- final clusters
+def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.ndarray,
+                        k: int, rounds: int) -> tuple[list, np.ndarray, np.ndarray, int]:
+    """Neighbourhood-consistent final clusters (module docstring).
+
+    ``g``: the grower (its exact fit / error in the working space), ``models`` and ``dims``:
+    the selected eigenspaces, ``dist2``: (n, n) squared pixel distances, ``k`` neighbours.
+    Returns ``(models, dims, labels (n,) into them, rounds run)``.
+    """
+    n = dist2.shape[0]
+    everyone = np.arange(n)
+    k = int(min(k, n - 1))
+    nb = np.argsort(dist2 + np.diag(np.full(n, np.inf)), axis=1, kind="stable")[:, :k]
+    E2 = np.column_stack([g.err2(m, everyone) for m in models])
+    dims = np.asarray(dims, dtype=np.int64)
+    labels = None
+    done = 0
+    while done < rounds:
+        done += 1
+        cost = (E2 + E2[nb].sum(axis=1)) / (k + 1)
+        lab = np.argmin(cost, axis=1)
+        used = np.unique(lab)
+        lab = np.searchsorted(used, lab)
+        if labels is not None and used.size == len(models) and np.array_equal(lab, labels):
+            break
+        dims = dims[used]
+        models = []
+        for j in range(used.size):
+            S = np.flatnonzero(lab == j)
+            models.append(g.fit(S, int(min(dims[j], S.size - 1))))
+        dims = np.array([m[1].shape[1] for m in models], dtype=np.int64)
+        E2 = np.column_stack([g.err2(m, everyone) for m in models])
+        labels = lab
+    return models, dims, labels, done
+
+
 # --------------------------------------------------------------------------- driver
 @dataclass(frozen=True, eq=False)
 class MESResult:
@@ -456,7 +507,8 @@ class MESResult:
 
     eigenspaces : selected eigenspaces in pixel space (``hierloc.subspace.Eigenspace``:
         mean (D,), orthonormal basis (D, p), eigenvalues (p,), coeffs (p, n_members)).
-    members : per eigenspace, the sorted indices of the images it encodes (they may overlap:
+    members : per eigenspace, the sorted indices of the images it encodes (disjoint after the
+        consistent final clusters; with ``assign_knn = 0`` they may overlap, and the
         transitional fields resolve that).
     errors : (n, A) reconstruction error ``e_ij = ||x_i - xhat_ij||`` (not squared) of every
         image in every selected eigenspace.
@@ -508,28 +560,36 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
         chosen = [hyps[i] for i in sel]
         # order the eigenspaces by their first member (capture order)
         chosen.sort(key=lambda h: (int(h.members[0]), -h.members.size))
-        spaces, members, cols = [], [], []
         g = _Grower.__new__(_Grower)  # only for its fit/err dispatch
         g.Y, g.e2, g.G = ws.Y, ws.e2, ws.G
         if ws.G is not None:
             g.dG = np.diag(ws.G).copy()
         everyone = np.arange(n)
-        for h in chosen:
+        final = [(h.model, h.members.copy()) for h in chosen]
+        if params.assign_knn > 0 and len(chosen) > 1:
+            models, _, lab, rounds = consistent_clusters(
+                g, [h.model for h in chosen], np.array([h.dim for h in chosen]), ws.dist2,
+                params.assign_knn, params.assign_rounds)
+            final = [(m, np.flatnonzero(lab == j)) for j, m in enumerate(models)]
+            stats["assign_rounds"] = rounds
+            stats["n_selected"] = len(chosen)
+        spaces, members, cols = [], [], []
+        for model, mem in final:
             if ws.G is not None:
-                mean, U = _lift_kernel(ws, h.model)
+                mean, U = _lift_kernel(ws, model)
             else:
-                mean, U = ws.lift(*h.model)
-            co = U.T @ (A[h.members] - mean).T
-            ev = np.sum(co * co, axis=1) / h.members.size
+                mean, U = ws.lift(*model)
+            co = U.T @ (A[mem] - mean).T
+            ev = np.sum(co * co, axis=1) / mem.size
             spaces.append(Eigenspace(mean, U, ev, co))
-            members.append(h.members.copy())
-            cols.append(np.sqrt(g.err2(h.model, everyone)))
+            members.append(mem)
+            cols.append(np.sqrt(g.err2(model, everyone)))
         errors = np.column_stack(cols) if cols else np.zeros((n, 0))
         covered = np.zeros(n, bool)
         for m in members:
             covered[m] = True
         stats.update({
-            "n_aspects": len(chosen),
+            "n_aspects": len(final),
             "global_dim": int(ws.Y.shape[1]) if ws.basis is not None else ws.D,
             "global_energy": ws.energy,
             "n_uncovered": int(n - covered.sum()),

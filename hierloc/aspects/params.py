@@ -64,6 +64,19 @@ class AspectParams:
         hypothesis, with the images that then pass, exceed the old savings by more than this
         (default 0.0).
 
+    Final clusters (:func:`hierloc.aspects.grow.consistent_clusters`)
+    ------------------------------------------------------------------
+    assign_knn : every image goes to the eigenspace of least mean squared error over itself
+        and its ``assign_knn`` nearest images (pixel distance), the eigenspaces are refit on
+        their images, until no image changes (default 6; 0 keeps the selected eigenspaces and
+        their overlapping members).  Measured on the seed-0 office / outdoor / campus runs:
+        pairs of frames within 0.25 m on different passes that share an aspect rose from
+        83 / 93 / 86% to 87 / 91 / 86% of all pairs and 89 / 100 / 100% of pairs of
+        non-transitional frames; the multiple eigenspaces went from reconstructing worse than
+        one eigenspace of the same total dimension to better.
+    assign_rounds : at most this many rounds (default 30; the seed-0 runs settle in 8 or
+        fewer).
+
     MDL selection (seed 000 Sect. 2.1; maximize m^T Q m)
     ----------------------------------------------------
     Savings of a hypothesis of n_i images, summed squared error xi_i, dimension p_i, with D
@@ -92,6 +105,8 @@ class AspectParams:
     max_dim: int = 2
     growth_fraction: float = 0.5
     raise_margin: float = 0.0
+    assign_knn: int = 6
+    assign_rounds: int = 30
     k1: float = 1.0
     k2: float = 0.1
     k3: float = 1.0
@@ -134,6 +149,7 @@ class AspectParams:
         if not is_int(self.seed_dim) or self.seed_dim not in (0, 1):
             bad("seed_dim", "0 or 1")
         for name, low in (("seed_stride", 1), ("knn", 1), ("max_dim", 0), ("tabu_iters", 0),
+                          ("assign_knn", 0), ("assign_rounds", 1),
                           ("tabu_patience", 1), ("tabu_tenure", 0)):
             v = getattr(self, name)
             if not is_int(v) or v < low:
