@@ -267,6 +267,29 @@ def test_filter_posterior_proper_for_black_and_occluded(planted):
         assert np.isfinite(e.heading) and np.all(np.isfinite(e.position))
 
 
+def _slow_sides(aof, j):
+    """The aspects of the labelled frames at or before and at or after frame j (the other
+    side where one is missing), by walking the sequence."""
+    before = next((int(aof[i]) for i in range(j, -1, -1) if aof[i] >= 0), None)
+    after = next((int(aof[i]) for i in range(j, len(aof)) if aof[i] >= 0), None)
+    return (after if before is None else before), (before if after is None else after)
+
+
+def test_labelled_sides_match_a_walk():
+    from hierloc.localize.tracker import labelled_sides
+
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        aof = rng.integers(0, 4, 40)
+        aof[rng.random(40) < 0.4] = -1
+        aof[rng.integers(0, 40)] = 2            # at least one labelled frame
+        prev, nxt = labelled_sides(aof)
+        want = np.array([_slow_sides(aof, j) for j in range(40)])
+        assert np.array_equal(prev, want[:, 0]) and np.array_equal(nxt, want[:, 1])
+        lab = aof >= 0
+        assert np.array_equal(prev[lab], aof[lab]) and np.array_equal(nxt[lab], aof[lab])
+
+
 def test_filter_prediction_matches_slow_loop(planted):
     pl, hmap = planted
     imgs, _, _, poses = _queries(pl, n=30)
@@ -288,7 +311,8 @@ def test_filter_prediction_matches_slow_loop(planted):
             for i in range(w.size):
                 for target in (s[mem[near[i]]] + d, s[mem[near[i]]] - d):
                     j = int(np.argmin(np.abs(s - target)))
-                    row[tr.path_aspect[j]] += 0.5 * w[i]
+                    for side in _slow_sides(tr.m.aof, j):
+                        row[side] += 0.25 * w[i]
             base = tr.walk.matrix(d)[a]             # the graph walk without the floor
         e = loc.step(imgs[k], od)
         if prev is not None:

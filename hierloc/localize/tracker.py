@@ -17,7 +17,10 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    with the odometry distance d since the last frame.  The row of the aspect the particles are
    in is made position-aware (:class:`PathTransition`): from every training frame f the
    particles hold (weight q_f), the robot moving d metres along the training path forwards or
-   backwards lands in the aspect of the training frame at path length ``s_f +- d``; that row is
+   backwards lands in the aspect of the training frame at path length ``s_f +- d`` (a
+   transitional frame: half in the aspect before it on the path, half in the one after, so
+   the row leaves an aspect across its transitional field instead of one frame late); that
+   row is
    ``(1 - mix) sum_f q_f p_f + mix W_row(d)`` (``mix`` = 0.2 of the floor-free graph walk W
    kept for leaving the path), plus the floor like every other row.  The plain graph model
    leaves the aspect at a constant rate wherever the robot is, so it lags one or two frames at
@@ -169,16 +172,18 @@ def path_lengths(odometry: np.ndarray | None, n: int) -> np.ndarray:
     return np.r_[0.0, np.cumsum(step)]
 
 
-def nearest_labelled(aspect_of_frame: np.ndarray) -> np.ndarray:
-    """(n,) aspect of every training frame, transitional ones given that of the nearest
-    labelled frame in capture order."""
+def labelled_sides(aspect_of_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) aspect of the labelled frame at or before, and at or after, every training frame
+    in capture order (the other side where there is none)."""
     aof = np.asarray(aspect_of_frame)
     lab = np.flatnonzero(aof >= 0)
-    j = np.searchsorted(lab, np.arange(aof.size))
-    lo = lab[np.clip(j - 1, 0, lab.size - 1)]
-    hi = lab[np.clip(j, 0, lab.size - 1)]
-    pick = np.where(np.abs(np.arange(aof.size) - lo) <= np.abs(hi - np.arange(aof.size)), lo, hi)
-    return aof[pick]
+    idx = np.arange(aof.size)
+    j = np.searchsorted(lab, idx, side="right") - 1
+    prev = aof[lab[np.clip(j, 0, lab.size - 1)]]
+    k = np.searchsorted(lab, idx, side="left")
+    nxt = aof[lab[np.clip(k, 0, lab.size - 1)]]
+    prev = np.where(j < 0, nxt, prev)
+    return prev, nxt
 
 
 class Tracker:
@@ -199,7 +204,7 @@ class Tracker:
         self.transition = PathTransition(adj, ext, floor=params.transition_floor)
         self.walk = TransitionModel(adj, ext, floor=0.0)   # the graph walk without the floor
         self.path_s = path_lengths(model.map.odometry, model.n)
-        self.path_aspect = nearest_labelled(model.aof)
+        self.path_prev, self.path_next = labelled_sides(model.aof)
         self.mix = 0.2
         self.scales = layout_scales(model)
         self.appearance = [model.appearance(a) for a in range(A)]
@@ -230,7 +235,10 @@ class Tracker:
         for target in (s0 + d, s0 - d):
             j = np.clip(np.searchsorted(s, target), 1, s.size - 1)
             j = np.where(np.abs(s[j - 1] - target) <= np.abs(s[j] - target), j - 1, j)
-            row += 0.5 * np.bincount(self.path_aspect[j], weights=q, minlength=self.m.A)
+            # a transitional frame lies between the aspects before and after it on the path
+            # (seed 000 Sect. 2.2): half to each (a labelled frame gives both halves to its own)
+            row += 0.25 * np.bincount(self.path_prev[j], weights=q, minlength=self.m.A)
+            row += 0.25 * np.bincount(self.path_next[j], weights=q, minlength=self.m.A)
         # the graph part without the floor: PathTransition adds the floor once, so that every
         # entry of every row holds exactly the floor's share (the kidnap model of
         # KidnapPosterior); a floored base here hid 0.2 floor of teleport mass in the walk
