@@ -68,12 +68,13 @@ class AspectParams:
     ------------------------------------------------------------------
     assign_knn : every image goes to the eigenspace of least mean squared error over itself
         and its ``assign_knn`` nearest images (pixel distance), the eigenspaces are refit on
-        their images, until no image changes (default 6; 0 keeps the selected eigenspaces and
-        their overlapping members).  Measured on the seed-0 office / outdoor / campus runs:
-        pairs of frames within 0.25 m on different passes that share an aspect rose from
-        83 / 93 / 86% to 87 / 91 / 86% of all pairs and 89 / 100 / 100% of pairs of
-        non-transitional frames; the multiple eigenspaces went from reconstructing worse than
-        one eigenspace of the same total dimension to better.
+        their images, until no image changes (default 12, the growth front's ``knn``; 0 keeps
+        the selected eigenspaces and their overlapping members).  Measured on the seed-0
+        office / outdoor / campus maps (``hierloc build``): pairs of frames within 0.25 m on
+        different passes that share an aspect, of pairs of non-transitional frames, were
+        83 / 93 / 86% without it, 89 / 100 / 100% with 6 neighbours, 99 / 100 / 100% with 9
+        or 12; the correct aspect of ``hierarchy`` at 0% occlusion 89 / 96 / 95% without,
+        92 / 98 / 98% with 6, 96 / 98 / 98% with 12.
     assign_rounds : at most this many rounds (default 30; the seed-0 runs settle in 8 or
         fewer).
 
@@ -105,7 +106,7 @@ class AspectParams:
     max_dim: int = 2
     growth_fraction: float = 0.5
     raise_margin: float = 0.0
-    assign_knn: int = 6
+    assign_knn: int = 12
     assign_rounds: int = 30
     k1: float = 1.0
     k2: float = 0.1
