@@ -94,14 +94,19 @@ def aspect_errors(X: np.ndarray, spaces, params: ProjectionParams, rng,
 
 def own_errors(X: np.ndarray, spaces, members) -> np.ndarray:
     """Plain reconstruction error (mean squared residual per pixel) of every training image in
-    its own aspect's eigenspace, (n,), NaN for transitional frames: how well the aspects
-    explain clean views of their places (the localizer's test of whether a query's plain
-    projection can be trusted for the nearest training projection, seed 000 Sect. 3.2)."""
+    its own aspect's eigenspace, (n,); a transitional frame (no aspect) gets its error in the
+    eigenspace that explains it best.  How well the map explains clean views of its places:
+    the localizer's test of whether a query's plain projection can be trusted for the nearest
+    training projection (seed 000 Sect. 3.2), inside an aspect (members) and between aspects
+    (all frames: a clean view between two aspects is explained like a transitional frame)."""
     out = np.full(X.shape[0], np.nan)
     for es, idx in zip(spaces, members, strict=True):
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size:
             out[idx] = es.errors(X[idx]) / X.shape[1]
+    rest = np.flatnonzero(np.isnan(out))
+    if rest.size and len(spaces):
+        out[rest] = np.min([es.errors(X[rest]) for es in spaces], axis=0) / X.shape[1]
     return out
 
 

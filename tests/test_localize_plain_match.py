@@ -58,3 +58,51 @@ def test_plain_match_option_is_checked():
     for bad in (1.5, -0.1, "x", True):
         with pytest.raises(HierlocError, match="plain_match"):
             LocalizeParams(plain_match=bad)
+
+
+def test_own_errors_of_transitional_frames_are_their_best_aspect():
+    """build.own_errors: members in their own aspect, a frame of no aspect in the eigenspace
+    that explains it best (checked against the residuals computed directly)."""
+    from hierloc.build import own_errors
+    from hierloc.subspace import fit_eigenspace
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(30, 50))
+    members = [np.arange(0, 12), np.arange(12, 24)]         # frames 24..29: transitional
+    spaces = [fit_eigenspace(X[m], dim=2) for m in members]
+    got = own_errors(X, spaces, members)
+
+    def err(es, x):
+        d = x - es.mean
+        c = es.basis.T @ d
+        return (d @ d - c @ c) / X.shape[1]
+
+    for i in range(30):
+        own = [a for a, m in enumerate(members) if i in m]
+        want = err(spaces[own[0]], X[i]) if own else min(err(es, X[i]) for es in spaces)
+        assert got[i] == pytest.approx(want, rel=1e-9)
+
+
+def test_a_clean_view_between_aspects_is_clean_anywhere(rooms):
+    """A training frame is explained by the map as well as its own error says, so its own view
+    passes the between-aspects test at the 100% level; covered by a grey rectangle it fails."""
+    hm, ds = rooms
+    loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(plain_match=1.0))
+    m = loc.model
+    assert np.isfinite(m.clean_level)
+    pos = {int(r): i for i, r in enumerate(ds.index)}
+    own = np.asarray(hm.own_errors, dtype=np.float64)
+    passed = 0
+    for r in hm.frames[::6]:
+        img = ds.images[pos[int(r)]]
+        loc.step(img)
+        x = loc.last_aligned
+        best = min(m.plain(a, x)[1] for a in range(m.A))
+        assert m.is_clean_anywhere(x) == (best <= m.clean_level)
+        passed += m.is_clean_anywhere(x)
+        occ = img.copy()
+        occ[:, : img.shape[1] // 2] = 0.0
+        loc.step(occ)
+        assert not m.is_clean_anywhere(loc.last_aligned)
+    assert passed >= 0.8 * len(hm.frames[::6])
+    assert m.clean_level == pytest.approx(float(np.nanmax(own)), rel=1e-6)

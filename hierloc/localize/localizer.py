@@ -191,6 +191,11 @@ class _MapModel:
                 if v.size:
                     lev[a] = float(np.quantile(v, params.plain_match))
             self.plain_level = lev
+            # between aspects: the level of every training frame's error in its aspect, or
+            # (transitional frames) in the aspect that explains it best
+            v = e[self.nontrans] if not np.isfinite(e[self.aof < 0]).any() else e
+            v = v[np.isfinite(v)]
+            self.clean_level = float(np.quantile(v, params.plain_match)) if v.size else -np.inf
             self.a_mean64 = [np.asarray(a.mean, dtype=np.float64) for a in hmap.aspects]
             self.a_basis64 = [np.asarray(a.basis, dtype=np.float64)[:, :int(d)]
                               for a, d in zip(hmap.aspects, dims, strict=True)]
@@ -230,6 +235,15 @@ class _MapModel:
         cp = self.a_basis64[a].T @ d
         return cp, (float(d @ d) - float(cp @ cp)) / self.D
 
+    def is_clean_anywhere(self, x: np.ndarray) -> bool:
+        """The best plain error of ``x`` over the aspects is within :attr:`clean_level`, the
+        level of the training frames' own errors, transitional frames included (a clean view
+        between two aspects is explained like a transitional frame, by neither as well as
+        their members)."""
+        if self.plain_level is None:
+            return False
+        return min(self.plain(a, x)[1] for a in range(self.A)) <= self.clean_level
+
     def is_clean(self, a: int, x: np.ndarray) -> bool:
         """The plain projection explains ``x`` in aspect ``a`` as well as the aspect explains
         its own members (``plain_level``)."""
@@ -248,7 +262,8 @@ class _MapModel:
         The candidates are the non-transitional frames j with ``|g_j - g_k| <= reach * d_k``
         (co-located with k at the scale of the query's own distance to k; ``reach = 2``
         holds, by the triangle inequality, every frame nearer to the query than k).  Only a
-        clean view (:meth:`is_clean` in ``a`` or in the candidate's aspect) is re-matched: a
+        clean view (:meth:`is_clean` in ``a`` or in the candidate's aspect, or
+        :meth:`is_clean_anywhere` for a view between aspects) is re-matched: a
         plain projection is no distance for an occluded view.  Returns ``(aspect, frame
         position)`` of a candidate strictly nearer than k, or None (keep the filter's).
         """
@@ -267,7 +282,8 @@ class _MapModel:
         if j == k or not d2[j] < d2[k]:
             return None
         b = int(self.aof[j])
-        if not (self.is_clean(a, x) or (b != a and self.is_clean(b, x))):
+        if not (self.is_clean(a, x) or (b != a and self.is_clean(b, x))
+                or self.is_clean_anywhere(x)):
             return None
         return b, j
 
