@@ -106,3 +106,30 @@ def test_a_clean_view_between_aspects_is_clean_anywhere(rooms):
         assert not m.is_clean_anywhere(loc.last_aligned)
     assert passed >= 0.8 * len(hm.frames[::6])
     assert m.clean_level == pytest.approx(float(np.nanmax(own)), rel=1e-6)
+
+
+def test_hierarchy_judges_clean_views_by_the_full_error(rooms):
+    """clean_full_error: a clean view's aspect is the argmin of the full residual of the robust
+    coefficients (seed 000 Sect. 3.2), an occluded view's that of the truncated error."""
+    hm, ds = rooms
+    loc = Localizer(hm, "hierarchy", rng=0)
+    ref = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_full_error=False))
+    m = loc.model
+    n_clean = 0
+    for k in range(0, len(ds.images), 7):
+        for img in (ds.images[k], np.where(np.arange(ds.images.shape[2]) < 80, 0.9,
+                                           ds.images[k]).astype(np.float32)):
+            rng_state = loc.rng.bit_generator.state
+            e = loc.step(img)
+            x = loc.last_aligned
+            loc.rng.bit_generator.state = rng_state      # the same robust hypotheses again
+            _, _, res, err = loc.align_and_project(img)
+            full = np.einsum("ad,ad->a", res.residual, res.residual, dtype=np.float64)
+            clean = m.is_clean_anywhere(x)
+            n_clean += clean
+            assert e.aspect == int(np.argmin(full if clean else err))
+            ref.rng.bit_generator.state = rng_state
+            assert ref.step(img).aspect == int(np.argmin(err))
+    assert n_clean >= 5
+    with pytest.raises(HierlocError, match="clean_full_error"):
+        LocalizeParams(clean_full_error=1)

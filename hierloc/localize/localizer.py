@@ -20,7 +20,10 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
     ``theta = min_a theta_a`` (the threshold of the best-fitting aspect): an occluded or
     unexplained pixel costs ``theta^2`` in every aspect, and the aspect that explains most of
     the image closely wins (the MDL savings ``K1 |C| - K2 xi / theta^2`` of Sect. 3.2 with
-    K1 = K2 = 1, up to sign and constants).
+    K1 = K2 = 1, up to sign and constants).  A clean view (explained like a training frame,
+    ``LocalizeParams.clean_full_error``) is judged by the full error over all pixels instead,
+    the formula above: there the truncation only drops the pixels that tell neighbouring
+    aspects apart.
 ``filter``
     the Bayesian tracker (:mod:`hierloc.localize.tracker`): seed 001's "probabilistic function
     for the momentary positional estimate" from short-range odometry.
@@ -473,6 +476,10 @@ class Localizer:
         m = self.model
         _, heading, res, err = self.align_and_project(img)
         a = int(np.argmin(err))
+        if self.params.clean_full_error and m.is_clean_anywhere(self.last_aligned):
+            # a clean view: the full reconstruction error of seed 000 Sect. 3.2
+            r = res.residual
+            a = int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
         c = m.match_coeffs(a, res, self.last_aligned)
         loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
         if m.lik is not None:

@@ -150,7 +150,8 @@ class LocalizeParams:
         (:meth:`~hierloc.localize.localizer._MapModel.overlap_match`); the aspect belief and
         the particles are not changed.  Default 2.0: by the triangle inequality every frame
         nearer to the query than k is a candidate.  0 disables (the particles' frame in the
-        MAP aspect, as before).  Measured on the seed-0 maps at 0% occlusion, correct aspect
+        MAP aspect, as before).  Measured on the seed-0 maps (before the consistent final
+        clusters) at 0% occlusion, correct aspect
         office / outdoor / campus: 85.1 / 92.9 / 93.5% without, 94.4 / 97.0 / 94.2% with 2.0
         (89.9 / 95.9 / 94.8% with 1.0); occluded views are not clean and keep the filter's
         frame (a masked global distance over the pixels that are inliers of the best aspects
@@ -163,6 +164,15 @@ class LocalizeParams:
         occlusion): without this rule the relocalizations there lowered campus's right-place
         rate (right aspect, matched frame within 0.5 m) to 70.6% from 73.9% and office's
         correct aspect to 75.7% from 77.2%.  1 disables.
+    clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
+        of the training frames', :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`)
+        the aspect is the one of least full reconstruction error of the robust coefficients,
+        ``mean_i r_i^2`` over all pixels (seed 000 Sect. 3.2's
+        ``argmin_i ||y - E_{U_i} w^{U_i}(y)||``); other views keep the truncated error, which
+        caps what an occluded pixel can cost.  On a clean view the truncation only drops the
+        pixels that tell neighbouring aspects apart.  Default True.  Measured on the seed-0 maps
+        at 0% occlusion, office / outdoor / campus: 96.2 / 97.8 / 97.5% without, 97.6 / 98.1 /
+        97.7% with; at 30% no view is clean, so nothing changes.
     """
 
     compass_dim: int = 12
@@ -197,6 +207,7 @@ class LocalizeParams:
     relocalize_level: float = 0.5
     relocalize_surprise: float = 0.99
     overlap_reach: float = 2.0
+    clean_full_error: bool = True
 
     def __post_init__(self):
         def bad(msg):
@@ -239,6 +250,8 @@ class LocalizeParams:
                 f"{self.aspect_error!r}")
         if self.filter_error not in ("inlier", "truncated"):
             bad(f"filter_error must be 'inlier' or 'truncated', got {self.filter_error!r}")
+        if not isinstance(self.clean_full_error, (bool, np.bool_)):
+            bad(f"clean_full_error must be True or False, got {self.clean_full_error!r}")
         if not isinstance(self.temper, (bool, np.bool_)):
             bad(f"temper must be True or False, got {self.temper!r}")
         if self.kidnap_test not in KIDNAP_TESTS:
