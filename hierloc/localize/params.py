@@ -76,11 +76,17 @@ class LocalizeParams:
         chosen aspect uses the query's plain projection when its plain error is at most this
         quantile of the aspect's members' own plain errors (the map's ``own_errors``: a view
         explained like a clean training image), the robust coefficients otherwise (default
-        0.95; None: always robust; a map without ``own_errors`` always uses robust).  On a
-        clean view the robust fit leaves out ~13% of the pixels, the ones that change most
-        with position; measured on the seed-0 maps at 0% occlusion the median position error
-        of ``hierarchy`` fell from 0.18 / 0.22 / 0.29 m to 0.13 / 0.16 / 0.18 m (office /
-        outdoor / campus), occluded queries unchanged (they fail the test).
+        0.99; None: always robust; a map without ``own_errors`` always uses robust).  The same
+        quantile of all training frames' own errors is the level of
+        :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`.  On a clean view the
+        robust fit leaves out ~13% of the pixels, the ones that change most with position;
+        measured on the seed-0 maps at 0% occlusion the median position error of
+        ``hierarchy`` fell from 0.18 / 0.22 / 0.29 m to 0.13 / 0.16 / 0.18 m (office / outdoor
+        / campus), occluded queries unchanged (they fail the test).  0.99 against 0.95, on the
+        maps with consistent final clusters: correct aspect at 0% hierarchy 97.6 / 98.1 / 97.7
+        -> 98.6 / 99.2 / 98.0%, filter 97.2 / 97.3 / 97.1 -> 98.3 / 99.2 / 98.5%, frames right
+        away from teleports 96.8 / 96.0 / 94.3 -> 97.6 / 98.8 / 97.2%; at 30 and 60% within
+        0.1 points (occluded views fail either level).
 
     Filter (``method="filter"``):
     n_particles : particles inside the MAP aspect (default 300).
@@ -188,7 +194,7 @@ class LocalizeParams:
     match_outside_gate: float = 0.6
     projection: ProjectionParams = field(default_factory=ProjectionParams)
     aspect_error: str = "common"
-    plain_match: float | None = 0.95
+    plain_match: float | None = 0.99
     n_particles: int = 300
     inject_fraction: float = 0.0
     transition_floor: float = 1e-3
