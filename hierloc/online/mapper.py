@@ -550,13 +550,7 @@ class OnlineMapper:
             dist = np.sqrt(g.sq_distances(y)[0])
             if not first_of_run:
                 self._cons.append(float(dist[-1]))
-            k = min(p.screen_k, dist.size)
-            near = np.argpartition(dist, k - 1)[:k]
-            near = near[np.argsort(dist[near], kind="stable")]
-            for j in near:
-                a = self.resolve(self.aspect_of[int(j)])
-                if a >= 0 and a not in cand:
-                    cand.append(a)
+            cand = self._near_aspects(dist, p.screen_k)
         else:
             e2 = 0.0
         if self._cur is not None:
@@ -714,18 +708,22 @@ class OnlineMapper:
     def _calib_pool(self, dist) -> list[int]:
         """The aspects of the frames nearest in the global space (calibration sample), from
         the frame's distances ``dist`` to all earlier frames (None: none yet)."""
-        out: list[int] = []
         if dist is None or dist.size == 0:
-            return out
+            return []
         want = self.params.calibration_aspects
-        top = min(40 * want, dist.size)
-        near = np.argpartition(dist, top - 1)[:top]
-        order = near[np.argsort(dist[near], kind="stable")]
-        for j in order:
+        return self._near_aspects(dist, 40 * want, limit=want)
+
+    def _near_aspects(self, dist: np.ndarray, k: int, limit: int | None = None) -> list[int]:
+        """The distinct (resolved) aspects of the ``k`` frames nearest by ``dist`` (distances
+        to all earlier frames), nearest first, at most ``limit`` of them."""
+        k = min(k, dist.size)
+        near = np.argpartition(dist, k - 1)[:k]
+        out: list[int] = []
+        for j in near[np.argsort(dist[near], kind="stable")]:
             a = self.resolve(self.aspect_of[int(j)])
             if a >= 0 and a not in out:
                 out.append(a)
-                if len(out) >= want:
+                if limit is not None and len(out) >= limit:
                     break
         return out
 
