@@ -11,7 +11,7 @@ import math
 import os
 from pathlib import Path
 
-from hierloc._util import HierlocError
+from hierloc._util import HierlocError, check_replaceable
 
 __all__ = ["int_at_least", "float_above", "check_outputs"]
 
@@ -48,8 +48,11 @@ def float_above(name: str, lo: float):
 # the arguments of every command that name what it reads, and what it writes
 _INPUT_FILES = ("model", "video", "calibration")
 _INPUT_FOLDERS = ("dataset",)
-# outputs that are dataset folders (replacing an older dataset there is the point)
-_DATASET_OUTPUTS = {("out", "simulate"), ("out", "import-video"), ("aligned", "compass")}
+# outputs that are folders hierloc replaces as a whole (hierloc._util.atomic_dir), by kind;
+# replacing an older dataset where a dataset is written is the point
+_FOLDER_KINDS = {("out", "simulate"): "dataset", ("out", "import-video"): "dataset",
+                 ("aligned", "compass"): "dataset", ("output", "evaluate"): "evaluation",
+                 ("output", "demo"): "demo", ("output", "check-loops"): "loop check"}
 _OUTPUTS = (("output", "-o"), ("aligned", "--aligned"), ("trace", "--trace"), ("out", "out"))
 
 
@@ -62,9 +65,10 @@ def check_outputs(args: argparse.Namespace) -> None:
     input file (``localize M D -o M``), to a dataset's ``frames.csv`` or ``dataset.json``,
     or a folder that is or holds an input (``evaluate ... -o .`` would replace the folder
     holding ``M``; ``compass D --aligned D`` the dataset it reads), and two outputs of one
-    command on one path (``extend M D -o M`` is allowed: the model is read whole first).  A
-    folder that is neither is guarded by :func:`hierloc._util.atomic_dir` (only an empty
-    folder or a hierloc output of the same kind is replaced).  Outputs are written
+    command on one path (``extend M D -o M`` is allowed: the model is read whole first).  An
+    output folder that is neither must be one :func:`hierloc._util.atomic_dir` may replace
+    (:func:`hierloc._util.check_replaceable`: empty, or a hierloc output of the same kind);
+    that is checked here too, so a refusal comes before the work.  Outputs are written
     atomically and replace what is there, so the input would be gone, or the command would
     overwrite its own first output."""
     files = [(n, _resolved(v)) for n in _INPUT_FILES if (v := getattr(args, n, None))]
@@ -91,8 +95,10 @@ def check_outputs(args: argparse.Namespace) -> None:
         if out == cwd or out in cwd.parents:
             raise HierlocError(f"{flag}: {v} is the current folder or holds it; an output "
                                "folder is replaced as a whole (choose a new folder)")
-        makes_dataset = (attr, getattr(args, "command", None)) in _DATASET_OUTPUTS
-        if not makes_dataset and (out / "frames.csv").is_file():
+        kind = _FOLDER_KINDS.get((attr, getattr(args, "command", None)))
+        if kind is not None and out.is_dir():   # atomic_dir's check at the end, before work
+            check_replaceable(out, kind)
+        if kind != "dataset" and (out / "frames.csv").is_file():
             raise HierlocError(f"{flag}: {v} is a dataset folder; writing there would replace "
                                "it (choose another output path)")
         if out in seen:

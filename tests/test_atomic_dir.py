@@ -71,3 +71,30 @@ def test_a_file_in_the_way_is_refused(tmp_path):
         with atomic_dir(f, "evaluation"):
             pass
     assert f.read_text() == "a file"
+
+
+@pytest.mark.parametrize("command,attr,kind", [("evaluate", "output", "evaluation"),
+                                               ("demo", "output", "demo"),
+                                               ("check-loops", "output", "loop check"),
+                                               ("simulate", "out", "dataset")])
+def test_the_cli_refuses_a_foreign_folder_before_the_work(tmp_path, command, attr, kind,
+                                                          monkeypatch):
+    """cli_args.check_outputs (run before every command) makes atomic_dir's check up front."""
+    import argparse
+
+    from hierloc.cli_args import check_outputs
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep")
+    with pytest.raises(HierlocError, match="did not write"):
+        check_outputs(argparse.Namespace(command=command, **{attr: out}))
+    (out / "notes.txt").unlink()
+    with atomic_dir(out, kind) as tmp:          # an earlier output of the same kind: fine
+        (tmp / "r.txt").write_text("1")
+    check_outputs(argparse.Namespace(command=command, **{attr: out}))
+    other = "evaluation" if kind != "evaluation" else "demo"
+    (out / OUTPUT_MARKER).write_text(other + "\n")
+    with pytest.raises(HierlocError, match=f"kind '{other}'"):
+        check_outputs(argparse.Namespace(command=command, **{attr: out}))
