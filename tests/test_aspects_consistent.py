@@ -54,7 +54,8 @@ def test_a_place_passed_twice_becomes_one_cluster(seed):
     # often land in different eigenspaces
     split_own = int(np.sum(own[idx["X1"]] != own[idx["X2"]]))
     assert split_own >= 3
-    out, dims, lab, rounds = consistent_clusters(g, models, np.array([2, 2]), ws.dist2, 6, 30)
+    out, dims, lab, rounds, E2 = consistent_clusters(g, models, np.array([2, 2]), ws.dist2, 6,
+                                                     30)
     assert lab.shape == (X.shape[0],) and len(out) == dims.size == 2
     # consistent: the two passes agree everywhere but at most at one place (where X is cut
     # between the clusters; both planes hold X exactly, so where it is cut is the noise's)
@@ -63,14 +64,16 @@ def test_a_place_passed_twice_becomes_one_cluster(seed):
     assert np.all(lab[idx["C"]] == lab[idx["C"][0]])
     assert lab[idx["A"][0]] != lab[idx["C"][0]]          # A and C keep their own planes
     assert rounds < 30                                   # it settled
+    everyone = np.arange(X.shape[0])
+    np.testing.assert_allclose(E2, np.column_stack([g.err2(m, everyone) for m in out]))
 
 
 def test_gram_space_gives_the_pixel_space_clusters():
     X, idx = _planted(1)
     ws_p, g_p, m_p = _setup(X, idx, "pixels")
     ws_g, g_g, m_g = _setup(X, idx, "gram")
-    _, _, lab_p, _ = consistent_clusters(g_p, m_p, np.array([2, 2]), ws_p.dist2, 6, 30)
-    _, _, lab_g, _ = consistent_clusters(g_g, m_g, np.array([2, 2]), ws_g.dist2, 6, 30)
+    _, _, lab_p, _, _ = consistent_clusters(g_p, m_p, np.array([2, 2]), ws_p.dist2, 6, 30)
+    _, _, lab_g, _, _ = consistent_clusters(g_g, m_g, np.array([2, 2]), ws_g.dist2, 6, 30)
     assert np.array_equal(lab_p, lab_g)
 
 
@@ -79,7 +82,7 @@ def test_an_emptied_eigenspace_is_dropped():
     ws, g, models = _setup(X, idx)
     # a third eigenspace fit on two images of A is everywhere worse than A's own plane
     models.append(g.fit(idx["A"][:2], 0))
-    out, dims, lab, _ = consistent_clusters(g, models, np.array([2, 2, 0]), ws.dist2, 6, 30)
+    out, dims, lab, _, _ = consistent_clusters(g, models, np.array([2, 2, 0]), ws.dist2, 6, 30)
     assert len(out) == dims.size == lab.max() + 1 == 2
     assert set(np.unique(lab)) == {0, 1}
 

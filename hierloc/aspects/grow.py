@@ -466,12 +466,14 @@ def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
 
 # --------------------------------------------------------------------------- final clusters
 def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.ndarray,
-                        k: int, rounds: int) -> tuple[list, np.ndarray, np.ndarray, int]:
+                        k: int, rounds: int
+                        ) -> tuple[list, np.ndarray, np.ndarray, int, np.ndarray]:
     """Neighbourhood-consistent final clusters (module docstring).
 
     ``g``: the grower (its exact fit / error in the working space), ``models`` and ``dims``:
     the selected eigenspaces, ``dist2``: (n, n) squared pixel distances, ``k`` neighbours.
-    Returns ``(models, dims, labels (n,) into them, rounds run)``.
+    Returns ``(models, dims, labels (n,) into them, rounds run, (n, A) squared errors of
+    every image in the returned models)``.
     """
     n = dist2.shape[0]
     everyone = np.arange(n)
@@ -497,7 +499,7 @@ def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.nd
         dims = np.array([m[1].shape[1] for m in models], dtype=np.int64)
         E2 = np.column_stack([g.err2(m, everyone) for m in models])
         labels = lab
-    return models, dims, labels, done
+    return models, dims, labels, done, E2
 
 
 # --------------------------------------------------------------------------- driver
@@ -566,15 +568,16 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
             g.dG = np.diag(ws.G).copy()
         everyone = np.arange(n)
         final = [(h.model, h.members.copy()) for h in chosen]
+        E2 = None
         if params.assign_knn > 0 and len(chosen) > 1:
-            models, _, lab, rounds = consistent_clusters(
+            models, _, lab, rounds, E2 = consistent_clusters(
                 g, [h.model for h in chosen], np.array([h.dim for h in chosen]), ws.dist2,
                 params.assign_knn, params.assign_rounds)
             final = [(m, np.flatnonzero(lab == j)) for j, m in enumerate(models)]
             stats["assign_rounds"] = rounds
             stats["n_selected"] = len(chosen)
         spaces, members, cols = [], [], []
-        for model, mem in final:
+        for i, (model, mem) in enumerate(final):
             if ws.G is not None:
                 mean, U = _lift_kernel(ws, model)
             else:
@@ -583,7 +586,7 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
             ev = np.sum(co * co, axis=1) / mem.size
             spaces.append(Eigenspace(mean, U, ev, co))
             members.append(mem)
-            cols.append(np.sqrt(g.err2(model, everyone)))
+            cols.append(np.sqrt(g.err2(model, everyone) if E2 is None else E2[:, i]))
         errors = np.column_stack(cols) if cols else np.zeros((n, 0))
         covered = np.zeros(n, bool)
         for m in members:
