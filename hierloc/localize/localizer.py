@@ -195,9 +195,8 @@ class _MapModel:
                     lev[a] = float(np.quantile(v, params.plain_match))
             self.plain_level = lev
             # between aspects: the level of every training frame's error in its aspect, or
-            # (transitional frames) in the aspect that explains it best
-            v = e[self.nontrans] if not np.isfinite(e[self.aof < 0]).any() else e
-            v = v[np.isfinite(v)]
+            # (transitional frames; NaN in older maps) in the aspect that explains it best
+            v = e[np.isfinite(e)]
             self.clean_level = float(np.quantile(v, params.plain_match)) if v.size else -np.inf
             self.a_mean64 = [np.asarray(a.mean, dtype=np.float64) for a in hmap.aspects]
             self.a_basis64 = [np.asarray(a.basis, dtype=np.float64)[:, :int(d)]
