@@ -390,7 +390,8 @@ class ErrorLikelihood:
             return np.zeros(e.shape)
         return self._log_lik(e, self.temperature, self.outlier)
 
-    def tempered_log_likelihood(self, errors) -> np.ndarray:
+    def tempered_log_likelihood(self, errors, occluded_outlier: float | None = None,
+                                level: float = 0.99) -> np.ndarray:
         """:meth:`log_likelihood` at the temperature ``T * max(1, min(e) / median own error)``.
 
         The temperature is in the units of the errors and was fitted on training images, which
@@ -402,14 +403,31 @@ class ErrorLikelihood:
         (errors in units of the frame's best error, as a training image is in units of its
         own) gave 0.76 for 74% right and halved the log loss of the true aspect; a frame as
         good as a training image keeps the calibrated temperature.  One frame's errors (A,).
+
+        ``occluded_outlier`` (None: the model's ``outlier``): the outlier probability for a
+        frame whose :meth:`surprise` exceeds ``level``, i.e. one explained worse than that
+        share of the training images by their own aspect.  The outlier floor bounds how far one
+        frame can rule an aspect out (at 0.01 and 8 aspects by a factor of about 800); on such
+        frames the best aspect is wrong far more often than on training images (office, 60%
+        occlusion: 23% of the test frames), and a floor of 0.01 let single frames overturn a
+        prior of 0.97 on the right aspect.
         """
         e = self._check_errors(errors)
         if self.n_aspects == 1:
             return np.zeros(e.shape)
+        outlier = self.outlier
+        if occluded_outlier is not None and self.surprise(e) > level:
+            outlier = _check_fraction(occluded_outlier, "occluded_outlier", hi_open=True)
+        return self._log_lik(e, self.frame_temperature(e), outlier)
+
+    def frame_temperature(self, errors) -> float:
+        """The temperature of :meth:`tempered_log_likelihood` for one frame's errors (A,):
+        ``T * max(1, min(e) / median own error)``."""
+        e = self._check_errors(errors)
         fin = e[np.isfinite(e)]
         ref = float(np.median(self.own_errors))
         f = max(1.0, float(fin.min()) / ref) if fin.size and ref > 0 else 1.0
-        return self._log_lik(e, self.temperature * f, self.outlier)
+        return self.temperature * f
 
     def surprise(self, errors) -> float:
         """Fraction of training images whose own-aspect error is below this frame's best error.

@@ -99,12 +99,23 @@ class ParticleParams:
         ``kernel_neighbours`` nearest frames, bandwidth = the median nearest-neighbour spacing
         of the frames in the layout) of the frames' likelihoods.
     kernel_neighbours : frames used by the kernel (default 4).
+    hop_rate : probability per :meth:`ParticleFilter.predict` that a particle whose nearest
+        frame has co-located frames (``hops`` of :meth:`ParticleFilter.seed_from_frames`: the
+        same place on another pass, which the layout may hold apart when the force model did
+        not close that loop) moves to one of them, keeping its offset (default 0: off).
+    off_path : standard deviation, in units of the frames' median layout spacing, of a
+        Gaussian penalty on a particle's distance to its nearest frame (default None: off).
+        The training frames lie on the paths the robot drives; a particle that odometry moved
+        off every mapped path (past the end of a pass whose layout turns away) keeps the
+        likelihood of the last frame it passed without it.
     """
 
     n_particles: int = 500
     ess_fraction: float = 0.5
     interpolation: str = "nearest"
     kernel_neighbours: int = 4
+    hop_rate: float = 0.0
+    off_path: float | None = None
 
     def __post_init__(self):
         n = self.n_particles
@@ -123,6 +134,14 @@ class ParticleParams:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
             raise HierlocError(f"ParticleParams.kernel_neighbours: expected a positive integer, "
                                f"got {k!r}")
+        h = _pos_float(self.hop_rate, "ParticleParams.hop_rate")
+        if h > 1:
+            raise HierlocError(f"ParticleParams.hop_rate: expected a probability in [0, 1], got "
+                               f"{h}")
+        object.__setattr__(self, "hop_rate", h)
+        if self.off_path is not None:
+            object.__setattr__(self, "off_path",
+                               _pos_float(self.off_path, "ParticleParams.off_path", False))
 
 
 @dataclass(frozen=True)
@@ -248,14 +267,14 @@ class ParticleFilter:
         return self._frames_xy.copy()
 
     def _assign(self) -> None:
-        _, self._near = self._tree.query(self._x, k=1)
+        self._dist, self._near = self._tree.query(self._x, k=1)
         self._near = np.asarray(self._near, dtype=np.intp)
 
     # ------------------------------------------------------------------ seeding
 
     def seed_from_frames(self, layout_positions, rng, spread: float | None = None, *,
                          appearance: AppearanceLikelihood | None = None,
-                         frame_weights=None, frame_ids=None) -> None:
+                         frame_weights=None, frame_ids=None, hops=None) -> None:
         """Place N particles around the aspect's training frames.
 
         layout_positions : (m, 2) layout positions of the aspect's training frames.
@@ -266,6 +285,8 @@ class ParticleFilter:
         frame_weights : (m,) non-negative weights for choosing frames (None: uniform); e.g. the
             appearance likelihood of the current frame, to reseed where the view matches.
         frame_ids : (m,) ids reported by :meth:`estimate` (e.g. dataset frame indices).
+        hops : None, or ``(indptr (m+1,), indices)`` in CSR form: the frames co-located with
+            every frame (local indices), for ``ParticleParams.hop_rate``.
         """
         rng = as_generator(rng)
         xy = np.asarray(layout_positions, dtype=float)
@@ -291,6 +312,7 @@ class ParticleFilter:
             if ids.shape != (m,) or not np.issubdtype(ids.dtype, np.integer):
                 raise HierlocError(f"frame_ids: expected ({m},) integers, got {ids.shape} "
                                    f"{ids.dtype}")
+        self._hops = None if hops is None else self._check_hops(hops, m)
         self._frames_xy = xy.copy()
         self._tree = tree
         self._spacing = spacing if spacing > 0 else 1.0
@@ -300,6 +322,32 @@ class ParticleFilter:
         self._x = self._draw(self.params.n_particles, rng, frame_weights)
         self._lw = np.full(self.params.n_particles, -np.log(self.params.n_particles))
         self._assign()
+
+    @staticmethod
+    def _check_hops(hops, m: int):
+        try:
+            ptr, idx = (np.asarray(h) for h in hops)
+        except (TypeError, ValueError):
+            raise HierlocError("hops: expected (indptr, indices)") from None
+        if ptr.shape != (m + 1,) or idx.ndim != 1 or not np.issubdtype(ptr.dtype, np.integer) \
+                or not np.issubdtype(idx.dtype, np.integer) or ptr[0] != 0 \
+                or (np.diff(ptr) < 0).any() or ptr[-1] != idx.size \
+                or (idx.size and (idx.min() < 0 or idx.max() >= m)):
+            raise HierlocError(f"hops: expected CSR (indptr ({m + 1},), indices in [0, {m})) "
+                               f"over the {m} frames")
+        return ptr.astype(np.intp), idx.astype(np.intp)
+
+    def _hop(self, rng) -> None:
+        """Move particles to co-located frames (``ParticleParams.hop_rate``)."""
+        ptr, idx = self._hops
+        f = self._near
+        cnt = ptr[f + 1] - ptr[f]
+        jump = np.flatnonzero((cnt > 0) & (rng.random(f.size) < self.params.hop_rate))
+        if jump.size == 0:
+            return
+        k = np.minimum((rng.random(jump.size) * cnt[jump]).astype(np.intp), cnt[jump] - 1)
+        g = idx[ptr[f[jump]] + k]
+        self._x[jump] += self._frames_xy[g] - self._frames_xy[f[jump]]
 
     def reseed(self, layout_positions, rng, spread: float | None = None, **kw) -> None:
         """Start over in another aspect (same arguments as :meth:`seed_from_frames`)."""
@@ -354,10 +402,11 @@ class ParticleFilter:
         dx, dy, dth = od
         sig_phi = float(np.hypot(noise.heading_sigma, noise.turn_sigma * dth))
         noisy = sig_phi > 0 or noise.length_sigma > 0 or noise.position_sigma > 0
+        if rng is not None:
+            rng = as_generator(rng)
         if noisy:
             if rng is None:
                 raise HierlocError("predict: rng is required when the motion noise is not zero")
-            rng = as_generator(rng)
             phi = heading + rng.normal(0.0, 1.0, n) * sig_phi
             length = 1.0 + rng.normal(0.0, 1.0, n) * noise.length_sigma
             jitter = rng.normal(0.0, 1.0, (n, 2)) * (noise.position_sigma / scale)
@@ -367,6 +416,10 @@ class ParticleFilter:
             jitter = 0.0
         c, s = np.cos(phi), np.sin(phi)
         step = np.stack([c * dx - s * dy, s * dx + c * dy], axis=1) * (length / scale)[:, None]
+        if self._hops is not None and self.params.hop_rate > 0:
+            if rng is None:
+                raise HierlocError("predict: rng is required when particles hop")
+            self._hop(rng)
         self._x = self._x + step + jitter
         self._assign()
 
@@ -381,6 +434,12 @@ class ParticleFilter:
         return self._appearance.log_likelihood(d)
 
     def _particle_log_likelihood(self, frame_ll: np.ndarray) -> np.ndarray:
+        off = 0.0
+        if self.params.off_path is not None:
+            off = -0.5 * (self._dist / (self.params.off_path * self._spacing)) ** 2
+        return self._appearance_ll(frame_ll) + off
+
+    def _appearance_ll(self, frame_ll: np.ndarray) -> np.ndarray:
         if self.params.interpolation == "nearest" or frame_ll.size == 1:
             return frame_ll[self._near]
         k = min(self.params.kernel_neighbours, frame_ll.size)
@@ -456,6 +515,7 @@ class ParticleFilter:
         idx = systematic_resample(np.exp(self._lw - self._lw.max()), as_generator(rng))
         self._x = self._x[idx]
         self._near = self._near[idx]
+        self._dist = self._dist[idx]
         self._lw = np.full(self._x.shape[0], -np.log(self._x.shape[0]))
 
     def inject(self, fraction: float, rng, frame_weights=None) -> int:
