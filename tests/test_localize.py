@@ -290,6 +290,24 @@ def test_labelled_sides_match_a_walk():
         assert np.array_equal(prev[lab], aof[lab]) and np.array_equal(nxt[lab], aof[lab])
 
 
+def _slow_row(tr, params, a, w, near, d, od):
+    """The particle-informed transition row before mixing, by loops over the particles."""
+    mem = tr.m.members_pos[a]
+    s = tr.path_s
+    direction = tr.heading + np.arctan2(od[1], od[0])
+    row = np.zeros(tr.m.A)
+    for i in range(w.size):
+        f = mem[near[i]]
+        fwd = 0.5 * (1 + np.cos(direction - tr.path_dir[f]))
+        fl = params.direction_floor
+        fwd = float(np.clip(fwd, fl, 1 - fl)) if np.isfinite(fwd) else 0.5
+        for target, share in ((s[f] + d, fwd), (s[f] - d, 1 - fwd)):
+            j = int(np.argmin(np.abs(s - target)))
+            for side in _slow_sides(tr.m.aof, j):
+                row[side] += 0.5 * w[i] * share
+    return row
+
+
 def test_filter_prediction_matches_slow_loop(planted):
     pl, hmap = planted
     imgs, _, _, poses = _queries(pl, n=30)
@@ -305,14 +323,7 @@ def test_filter_prediction_matches_slow_loop(planted):
             w = tr.pf.weights
             near = tr.pf.nearest_frames
             d = float(np.hypot(od[0], od[1]))
-            mem = tr.m.members_pos[a]
-            s = tr.path_s
-            row = np.zeros(A)
-            for i in range(w.size):
-                for target in (s[mem[near[i]]] + d, s[mem[near[i]]] - d):
-                    j = int(np.argmin(np.abs(s - target)))
-                    for side in _slow_sides(tr.m.aof, j):
-                        row[side] += 0.25 * w[i]
+            row = _slow_row(tr, loc.params, a, w, near, d, od)
             base = tr.walk.matrix(d)[a]             # the graph walk without the floor
         e = loc.step(imgs[k], od)
         if prev is not None:
@@ -325,8 +336,9 @@ def test_filter_prediction_matches_slow_loop(planted):
                 for j in range(A):
                     prior[i] += prev[j] * T[j, i]
             lik = tr.m.lik
-            ll = lik.tempered_log_likelihood(tr.last_errors) if loc.params.temper else \
-                lik.log_likelihood(tr.last_errors)
+            ll = lik.tempered_log_likelihood(tr.last_errors, loc.params.occluded_outlier,
+                                             loc.params.relocalize_surprise) \
+                if loc.params.temper else lik.log_likelihood(tr.last_errors)
             post = prior * np.exp(ll - ll.max())
             post /= post.sum()
             # the default kidnap test never flattens the belief: it is the plain prediction
@@ -428,3 +440,32 @@ def test_bad_input(planted):
     with pytest.raises(HierlocError, match="aspect_errors"):
         Localizer(no_cal, "filter")
     Localizer(no_cal, "hierarchy").step(imgs[0])   # the per-frame methods do not need it
+
+
+def test_path_row_follows_the_direction_of_travel(planted):
+    """The row against the slow loop when the robot drives with and against the training
+    direction, and what it predicts in either case."""
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=30)
+    inc = odometry_increments(poses)
+    loc = Localizer(hmap, "filter", rng=0)
+    tr = loc._tracker
+    for k in range(12):
+        loc.step(imgs[k], None if k == 0 else inc[k])
+    a = tr.aspect
+    # facing along the training path (heading 0, the planted map's), driving forwards moves
+    # the belief on to the next aspect, backwards to the one before; across the path, half each
+    tr.heading = 0.0
+    d = 3.0
+    rows = {}
+    for name, od in (("fwd", [d, 0.0, 0.0]), ("back", [-d, 0.0, 0.0]), ("side", [0.0, d, 0.0])):
+        od = np.array(od)
+        got_a, got = tr._path_row(d, od)
+        want = _slow_row(tr, loc.params, a, tr.pf.weights, tr.pf.nearest_frames, d, od)
+        want = (1 - tr.mix) * want / want.sum() + tr.mix * tr.walk.matrix(d)[a]
+        assert got_a == a and np.allclose(got, want)
+        rows[name] = got
+    fwd, back, side = rows["fwd"], rows["back"], rows["side"]
+    assert a == 1
+    assert fwd[2] > 0.5 > back[2] and back[0] > 0.5 > fwd[0]
+    assert abs(side[0] - side[2]) < 0.1 * side[0]

@@ -182,3 +182,62 @@ def test_a_clearly_better_rotation_outside_the_gate_frees_a_wrong_prediction(pla
     assert found[0.6] >= 0.8            # the true rotation is clearly better: it wins
     with pytest.raises(HierlocError):
         LocalizeParams(match_outside_gate=1.5)
+
+
+def test_rotations_compete_by_the_given_evidence(planted):
+    """With ``select`` the candidate rotations (the compass's, the best one inside the gate
+    when the compass's lies outside it, the MatchCompass ones) compete by the score it gives
+    their errors."""
+    pl, hmap = planted
+    imgs, _, shifts, _ = _queries(pl, n=8, seed=22)
+    w = SHAPE[1]
+    loc = Localizer(hmap, "filter", rng=0)
+
+    def near(shift, s):
+        return abs((shift - s + w / 2) % w - w / 2) <= 1.5
+
+    for im, s in zip(imgs, shifts, strict=True):
+        wrong = (float(s) + w / 2) % w           # the prediction is half a turn off
+        seen = []
+
+        def least_error(res, err, seen=seen):
+            seen.append((float(np.min(err)), err))
+            return -float(np.min(err))
+
+        shift, _, _, err = loc.align_and_project(im, wrong, 2, 6.0, 0.65, select=least_error)
+        # the true rotation is far better than anything half a turn away and wins; the best
+        # rotation inside the gate was scored too
+        assert near(shift, s) and len(seen) >= 2
+        assert np.isclose(float(np.min(err)), min(v for v, _ in seen))
+        # a score that ranks the later candidates higher takes the last one scored, which is
+        # not the compass's rotation
+        last = []
+
+        def later(res, err, last=last):
+            last.append(err)
+            return float(len(last))
+
+        shift2, _, _, err2 = loc.align_and_project(im, wrong, 2, 6.0, 0.65, select=later)
+        assert np.array_equal(err2, last[-1]) and not near(shift2, s)
+
+
+def test_rotation_evidence_is_the_predicted_belief_times_the_fit(planted):
+    """``log sum_a p'_a exp(-e_a / T)`` with one temperature per frame, the first
+    candidate's, against the formula evaluated directly."""
+    pl, hmap = planted
+    imgs, _, _, _ = _queries(pl, n=6, seed=23)
+    loc = Localizer(hmap, "filter", rng=0)
+    for k in range(3):
+        loc.step(imgs[k], None)
+    tr = loc._tracker
+    p = tr.af.posterior
+    lik = tr.m.lik
+    rng = np.random.default_rng(0)
+    errs = [rng.uniform(0.5, 30.0, p.size) * np.median(lik.own_errors) for _ in range(4)]
+    tr._filter_errors = lambda res, tq: tq          # score the given errors directly
+    score = tr._rotation_evidence()
+    t0 = lik.frame_temperature(errs[0])
+    for e in errs:
+        want = np.log(np.sum(p * np.exp(-e / t0)))
+        assert score(None, e) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert score(None, np.full(p.size, np.inf)) == -np.inf

@@ -426,7 +426,7 @@ class Localizer:
         return res, truncated_errors(res.residual, float(res.thetas.min()))
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
-                          gate_margin: float = 0.0):
+                          gate_margin: float = 0.0, select=None):
         """Compass, then robust projection into every aspect, jointly over the rotations.
 
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
@@ -437,38 +437,56 @@ class Localizer:
         as well as the training images are explained (``match_accept``) is kept as it is; a
         candidate outside the filter's heading gate has to be clearly better
         (``match_outside_gate``).
+
+        ``select`` (the filter): a function ``(ProjectionResult, errors) -> score`` (higher is
+        better, e.g. the evidence of the rotation under the predicted aspect belief).  The
+        rotations then compete by it instead of by their least error, and when the compass's
+        rotation lies outside the gate the best rotation inside it competes too.
         Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
         query, as a (D,) vector, is kept in ``last_aligned``.
         """
         m = self.model
-        aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
         w = self.shape[1]
+        aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
         base = int(round(shift)) % w
-        self.last_aligned = aligned.reshape(-1)
-        res, err = self.aspect_errors(self.last_aligned)
-        if m.matcher is None:
-            return shift, heading, res, err
-        if m.match_level is not None and \
-                float(np.min(inlier_errors(res.residual, res.thetas))) <= m.match_level:
-            return shift, heading, res, err
-        best = float(np.min(err))
-        for c in m.matcher.candidates(img, self.params.match_candidates):
-            c = int(c)
-            if min((c - base) % w, (base - c) % w) <= 1:
-                continue
-            need = 1.0
-            if gate is not None and predicted is not None:
-                d = abs(wrap_shift(c - float(predicted), w))
-                if d > gate:
-                    need = self.params.match_outside_gate
-                    if need <= 0:
-                        continue
-            x2 = np.roll(img, c, axis=1).reshape(-1)
-            r2, e2 = self.aspect_errors(x2)
-            if float(np.min(e2)) < best * need:
-                best, res, err = float(np.min(e2)), r2, e2
-                self.last_aligned = x2
-                shift, heading = float(c), float(heading_from_shift(c, w))
+        x = aligned.reshape(-1)
+        res, err = self.aspect_errors(x)
+        cands = [(shift, heading, res, err, x)]
+        if select is not None and gate is not None and predicted is not None and \
+                abs(wrap_shift(shift - float(predicted), w)) > gate:
+            a2, s2, h2 = m.aligner.align(img, predicted, window, gate, 0.0)
+            r2, e2 = self.aspect_errors(a2.reshape(-1))
+            cands.append((s2, h2, r2, e2, a2.reshape(-1)))
+        accepted = m.matcher is None or (
+            m.match_level is not None and
+            float(np.min(inlier_errors(res.residual, res.thetas))) <= m.match_level)
+        if not accepted:
+            best = float(np.min(err))
+            for c in m.matcher.candidates(img, self.params.match_candidates):
+                c = int(c)
+                if min((c - base) % w, (base - c) % w) <= 1:
+                    continue
+                need = 1.0
+                if gate is not None and predicted is not None:
+                    d = abs(wrap_shift(c - float(predicted), w))
+                    if d > gate:
+                        need = self.params.match_outside_gate
+                        if need <= 0:
+                            continue
+                x2 = np.roll(img, c, axis=1).reshape(-1)
+                r2, e2 = self.aspect_errors(x2)
+                if select is not None:
+                    if need >= 1.0 or float(np.min(e2)) < best * need:
+                        cands.append((float(c), float(heading_from_shift(c, w)), r2, e2, x2))
+                elif float(np.min(e2)) < best * need:
+                    best = float(np.min(e2))
+                    cands.append((float(c), float(heading_from_shift(c, w)), r2, e2, x2))
+        if select is None:
+            win = cands[-1]
+        else:
+            win = cands[int(np.argmax([select(c[2], c[3]) for c in cands]))] \
+                if len(cands) > 1 else cands[0]
+        shift, heading, res, err, self.last_aligned = win
         return shift, heading, res, err
 
     def _hierarchy(self, img: np.ndarray) -> Estimate:

@@ -95,6 +95,12 @@ class LocalizeParams:
         when the particles have lost the place instead).
     transition_floor : :class:`~hierloc.bayes.TransitionModel` floor (default 1e-3).
     outlier : outlier probability of :class:`~hierloc.bayes.ErrorLikelihood` (default 0.01).
+    occluded_outlier : the outlier probability for a frame explained worse than
+        ``relocalize_surprise`` of the training images by their own aspect (default 0.2;
+        None: ``outlier``).  At 0.01 one heavily occluded frame could rule the right aspect
+        out by a factor of about 800 and overturn a prior of 0.97 on it, while the best aspect
+        of such frames is wrong for about a quarter of them (office, 60%).  Clean frames,
+        and with them kidnap detection at 0%, keep ``outlier``.
     prior_width : prior width of its temperature calibration (default 1.0).
     motion : :class:`~hierloc.bayes.MotionNoise` of the particles.
     kidnap : :class:`~hierloc.bayes.KidnapParams` of the augmented-MCL detector, used with
@@ -170,6 +176,38 @@ class LocalizeParams:
         occlusion): without this rule the relocalizations there lowered campus's right-place
         rate (right aspect, matched frame within 0.5 m) to 70.6% from 73.9% and office's
         correct aspect to 75.7% from 77.2%.  1 disables.
+    direction_floor : ``filter``: the particle-informed transition row sends the belief in a
+        training frame forwards along the training path with the share
+        ``0.5 (1 + cos(robot's direction of travel - the path's))``, clipped to
+        ``[direction_floor, 1 - direction_floor]``, backwards with the rest.  Both directions
+        are in the map frame: the compass heading plus the direction of the odometry step
+        (:func:`~hierloc.localize.tracker.path_directions`).  Default 0.05; 0.5 gives half
+        each, the row before this option, which could not let more than half the belief
+        leave an aspect at its boundary.
+    particle_hop : ``filter``: probability per step that a particle moves to a co-located frame
+        of the same aspect (``ParticleParams.hop_rate``; default 0.1).  The force model
+        closes loops only between images "far more alike than any two consecutive images",
+        so an aspect's layout can hold two passes through one place apart; the particles on
+        the wrong one then stop at its end.
+    off_path : ``filter``: ``ParticleParams.off_path`` in frame spacings (default 2.0).
+    rotation_evidence : ``filter``, while the heading gate is on: the candidate rotations of
+        the query compete by ``log sum_a p'_a exp(-e_a / T)`` (the predicted belief ``p'``,
+        the rotation's errors ``e`` in every aspect, one temperature per frame) instead of
+        by their least error, and the best rotation inside the gate is a candidate whenever
+        the compass's lies outside it.  Default True.  Under heavy occlusion a rotation half a
+        turn off sometimes fits some aspect better than the right one fits the right aspect:
+        on office at 60% the heading was more than 20 degrees off on 11.5% of the frames,
+        and the aspect wrong on 45% of those.  With the evidence: 2.1% of the frames.
+
+        The five options above were measured together on the seed-0 maps, filter, correct
+        aspect at 30 / 60% occlusion, mean of 3 seeds, office / outdoor / campus:
+        all on 96.5 / 92.5, 97.1 / 95.8, 96.3 / 96.1% (no kidnap flag); all off 95.6 / 89.1
+        (11 flags at 60%), 95.8 / 94.0, 96.3 / 93.1% (30 flags).  One off at a time, 60%:
+        ``direction_floor=0.5`` 91.2 / 94.6 / 94.6; ``occluded_outlier=None`` 92.8 / 96.2 /
+        95.1 (13 flags on campus); ``particle_hop=0`` 92.0 / 95.6 / 95.0; ``off_path=None``
+        92.2 / 95.5 / 95.2; ``rotation_evidence=False`` 90.0 / 95.3 / 95.4.  Also moving half of
+        the belief along the other passes through a place in the transition row changed
+        nothing by more than 0.4 points and was not kept.
     clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
         of the training frames', :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`)
         the aspect is the one of least full reconstruction error of the robust coefficients,
@@ -199,6 +237,7 @@ class LocalizeParams:
     inject_fraction: float = 0.0
     transition_floor: float = 1e-3
     outlier: float = 0.01
+    occluded_outlier: float | None = 0.2
     prior_width: float = 1.0
     motion: MotionNoise = field(default_factory=MotionNoise)
     kidnap: KidnapParams = field(default_factory=lambda: KidnapParams(threshold=0.1,
@@ -213,6 +252,10 @@ class LocalizeParams:
     relocalize_level: float = 0.5
     relocalize_surprise: float = 0.99
     overlap_reach: float = 2.0
+    direction_floor: float = 0.05
+    particle_hop: float = 0.1
+    off_path: float | None = 2.0
+    rotation_evidence: bool = True
     clean_full_error: bool = True
 
     def __post_init__(self):
@@ -263,6 +306,27 @@ class LocalizeParams:
         if self.kidnap_test not in KIDNAP_TESTS:
             bad(f"kidnap_test must be one of {', '.join(KIDNAP_TESTS)}, got "
                 f"{self.kidnap_test!r}")
+        if isinstance(self.direction_floor, bool) or not isinstance(
+                self.direction_floor, (int, float, np.floating, np.integer)) or \
+                not 0 <= self.direction_floor <= 0.5:
+            bad(f"direction_floor must be in [0, 0.5], got {self.direction_floor!r}")
+        v = self.particle_hop
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                or not 0 <= v <= 1:
+            bad(f"particle_hop must be a number in [0, 1], got {v!r}")
+        if self.off_path is not None and (
+                isinstance(self.off_path, bool) or
+                not isinstance(self.off_path, (int, float, np.floating, np.integer)) or
+                not (np.isfinite(self.off_path) and self.off_path > 0)):
+            bad(f"off_path must be a positive number of frame spacings or None, got "
+                f"{self.off_path!r}")
+        if not isinstance(self.rotation_evidence, (bool, np.bool_)):
+            bad(f"rotation_evidence must be True or False, got {self.rotation_evidence!r}")
+        if self.occluded_outlier is not None:
+            v = self.occluded_outlier
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not 0 <= v < 1:
+                bad(f"occluded_outlier must be a probability in [0, 1) or None, got {v!r}")
         for name in ("kidnap_level", "relocalize", "relocalize_level"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \

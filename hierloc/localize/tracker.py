@@ -9,15 +9,19 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
 1. heading: the compass alignment of :mod:`hierloc.localize.align`, with the shift predicted
    from the last heading and the odometry turn always among the re-scored rotations, and (while
    tracking) a gate that refuses a compass jump of more than ``heading_gate`` columns; the
-   rotations of :class:`~hierloc.localize.align.MatchCompass` inside the gate compete by their
-   robust aspect errors (:meth:`Localizer.align_and_project`);
+   rotations of :class:`~hierloc.localize.align.MatchCompass` inside the gate compete
+   (:meth:`Localizer.align_and_project`), while tracking by their evidence under the predicted
+   aspect belief, ``log sum_a p'_a exp(-e_a / T)`` (``LocalizeParams.rotation_evidence``; the
+   prediction of step 2 is made first), otherwise by their least robust aspect error;
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
    with the odometry distance d since the last frame.  The row of the aspect the particles are
    in is made position-aware (:class:`PathTransition`): from every training frame f the
    particles hold (weight q_f), the robot moving d metres along the training path forwards or
-   backwards lands in the aspect of the training frame at path length ``s_f +- d`` (a
+   backwards (shares from the robot's direction of travel against the path's,
+   :func:`forward_share`) lands in the aspect of the training frame at path length
+   ``s_f +- d`` (a
    transitional frame: half in the aspect before it on the path, half in the one after, so
    the row leaves an aspect across its transitional field instead of one frame late); that
    row is
@@ -35,7 +39,9 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    the layout scale (metres per layout unit: median over the aspect's layout edges of training
    odometry distance / layout length); weights from the appearance distances of the query's
    robust coefficients to the members' coefficients (:class:`~hierloc.bayes.AppearanceLikelihood`
-   calibrated per aspect); systematic resampling at low ESS; reseeded from the aspect's
+   calibrated per aspect) and a penalty on the distance to the nearest frame (``off_path``);
+   particles hop to co-located frames of the aspect (``particle_hop``: two passes through a
+   place the layout did not merge); systematic resampling at low ESS; reseeded from the aspect's
    training frames (weighted by the frame's appearance likelihood) when the MAP aspect changes;
 4. kidnapping (``LocalizeParams.kidnap_test``): by default
    :class:`~hierloc.bayes.KidnapPosterior`, the posterior probability that the robot reached
@@ -82,6 +88,7 @@ from hierloc.bayes import (
     ParticleParams,
     TransitionModel,
 )
+from hierloc.bayes.resample import log_sum_exp
 from hierloc.localize.params import LocalizeParams
 from hierloc.subspace.robust_fast import inlier_errors
 
@@ -172,6 +179,75 @@ def path_lengths(odometry: np.ndarray | None, n: int) -> np.ndarray:
     return np.r_[0.0, np.cumsum(step)]
 
 
+def path_directions(odometry: np.ndarray | None, headings: np.ndarray) -> np.ndarray:
+    """(n,) direction of the training robot's motion at every frame in the map frame (radians):
+    the compass heading of the frame plus the direction, in the robot frame, of the odometry
+    step to the next frame (the last frame: the step into it).  NaN where the step has no
+    length or without odometry."""
+    h = np.asarray(headings, dtype=np.float64)
+    out = np.full(h.size, np.nan)
+    if odometry is None or h.size < 2:
+        return out
+    from hierloc.localize.localizer import odometry_increments
+
+    inc = odometry_increments(odometry)
+    step = np.r_[inc[1:], inc[-1:]]            # the step out of frame f (into it, last frame)
+    body = np.arctan2(step[:, 1], step[:, 0])
+    body[-1] = np.arctan2(inc[-1, 1], inc[-1, 0]) + inc[-1, 2]   # in the last frame's own frame
+    moving = np.hypot(step[:, 0], step[:, 1]) > 0
+    out[moving] = h[moving] + body[moving]
+    return out
+
+
+def forward_share(direction: float | None, path_dir: np.ndarray, floor: float) -> np.ndarray:
+    """Share of the belief in a training frame that moves forwards along the training path,
+    from the robot's direction of motion and the path's at the frame (both in the map frame):
+    ``0.5 (1 + cos(difference))`` clipped to ``[floor, 1 - floor]``; 0.5 where either
+    direction is unknown."""
+    if direction is None:
+        return np.full(path_dir.shape, 0.5)
+    c = np.cos(direction - path_dir)
+    f = np.where(np.isfinite(c), 0.5 * (1.0 + c), 0.5)
+    return np.clip(f, floor, 1.0 - floor)
+
+
+def colocated_frames(coeffs: np.ndarray, separation: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Training frames of other passes that look like every training frame, as CSR arrays
+    ``(indptr (n+1,), indices)``: the frames g more than ``separation`` frames away in capture
+    order whose global coefficients lie within the median distance between consecutive
+    frames of frame f's (as alike as one step along the path: the same place on another
+    pass; seed 000 Sect. 2.3 closes loops at a far stricter level)."""
+    c = np.asarray(coeffs, dtype=np.float64)
+    n = c.shape[0]
+    if n < 2:
+        return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    step = float(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+    sq = np.einsum("ij,ij->i", c, c)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * (c @ c.T)
+    idx = np.arange(n)
+    near = (d2 <= step * step) & (np.abs(idx[:, None] - idx[None, :]) > separation)
+    rows, cols = np.nonzero(near)
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))].astype(np.int64)
+    return indptr, cols.astype(np.int64)
+
+
+def aspect_hops(ptr: np.ndarray, idx: np.ndarray, members_pos: np.ndarray, local: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The co-located frames (:func:`colocated_frames`, positions in the map's frame list) of
+    one aspect's members that are members too, as CSR over the members' local indices."""
+    m = members_pos.size
+    cnt = ptr[members_pos + 1] - ptr[members_pos]
+    src = np.repeat(np.arange(m), cnt)
+    off = np.arange(src.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    g = idx[np.repeat(ptr[members_pos], cnt) + off]
+    inside = np.zeros(local.size, dtype=bool)
+    inside[members_pos] = True
+    keep = inside[g]
+    src, g = src[keep], g[keep]
+    indptr = np.r_[0, np.cumsum(np.bincount(src, minlength=m))].astype(np.int64)
+    return indptr, local[g].astype(np.int64)
+
+
 def labelled_sides(aspect_of_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(n,) aspect of the labelled frame at or before, and at or after, every training frame
     in capture order (the other side where there is none)."""
@@ -205,11 +281,17 @@ class Tracker:
         self.walk = TransitionModel(adj, ext, floor=0.0)   # the graph walk without the floor
         self.path_s = path_lengths(model.map.odometry, model.n)
         self.path_prev, self.path_next = labelled_sides(model.aof)
+        self.path_dir = path_directions(model.map.odometry, model.map.headings)
+        co_ptr, co_idx = colocated_frames(model.g_coeffs)
+        self.hops = [aspect_hops(co_ptr, co_idx, model.members_pos[a], model.local)
+                     for a in range(A)]
         self.mix = 0.2
         self.scales = layout_scales(model)
         self.appearance = [model.appearance(a) for a in range(A)]
         self.af = AspectFilter(self.transition)
-        self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles))
+        self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles,
+                                                hop_rate=params.particle_hop,
+                                                off_path=params.off_path))
         self.detector = KidnapDetector(params.kidnap)
         self.kidnap = KidnapPosterior(A, window=params.kidnap_window, level=params.kidnap_level)
         self.kidnap_posterior = 0.0
@@ -221,7 +303,7 @@ class Tracker:
         self.since_flag = 10 ** 9
         self.n_steps = 0
 
-    def _path_row(self, dist):
+    def _path_row(self, dist, od=None):
         """The particle-informed transition row of the particles' aspect (or (None, None))."""
         a = self.aspect
         if a is None:
@@ -229,16 +311,22 @@ class Tracker:
         d = self.transition.step_without_odometry if dist is None else dist
         q = np.bincount(self.pf.nearest_frames, weights=self.pf.weights,
                         minlength=self.m.members_pos[a].size)
-        s0 = self.path_s[self.m.members_pos[a]]
+        pos = self.m.members_pos[a]
+        s0 = self.path_s[pos]
         s = self.path_s
+        direction = None
+        if od is not None and self.heading is not None and np.hypot(od[0], od[1]) > 0:
+            direction = self.heading + float(np.arctan2(od[1], od[0]))
+        fwd = forward_share(direction, self.path_dir[pos], self.p.direction_floor)
         row = np.zeros(self.m.A)
-        for target in (s0 + d, s0 - d):
+        for target, share in ((s0 + d, fwd), (s0 - d, 1.0 - fwd)):
             j = np.clip(np.searchsorted(s, target), 1, s.size - 1)
             j = np.where(np.abs(s[j - 1] - target) <= np.abs(s[j] - target), j - 1, j)
             # a transitional frame lies between the aspects before and after it on the path
             # (seed 000 Sect. 2.2): half to each (a labelled frame gives both halves to its own)
-            row += 0.25 * np.bincount(self.path_prev[j], weights=q, minlength=self.m.A)
-            row += 0.25 * np.bincount(self.path_next[j], weights=q, minlength=self.m.A)
+            w = 0.5 * q * share
+            row += np.bincount(self.path_prev[j], weights=w, minlength=self.m.A)
+            row += np.bincount(self.path_next[j], weights=w, minlength=self.m.A)
         # the graph part without the floor: PathTransition adds the floor once, so that every
         # entry of every row holds exactly the floor's share (the kidnap model of
         # KidnapPosterior); a floored base here hid 0.2 floor of teleport mass in the walk
@@ -247,6 +335,29 @@ class Tracker:
 
     def transition_base(self, dist):
         return TransitionModel.matrix(self.transition, dist)
+
+    def _filter_errors(self, res, tq):
+        return inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" \
+            else tq
+
+    def _rotation_evidence(self):
+        """Score of a candidate rotation of the query: ``log sum_a p'_a exp(-e_a / T)`` with the
+        predicted belief ``p'`` and the errors ``e`` of that rotation in every aspect, at one
+        temperature per frame (the tempered one of the first candidate, the compass's).  The
+        rotation of least error over all aspects wins wherever the belief is spread; where it
+        is concentrated, a rotation that fits only aspects the belief rules out has to fit
+        them better by ``T log`` of the belief ratio (module docstring, step 1)."""
+        lp = self.af.log_posterior
+        temp = []
+
+        def score(res, tq):
+            e = self._filter_errors(res, tq)
+            if not temp:
+                temp.append(self.m.lik.frame_temperature(e))
+            with np.errstate(invalid="ignore"):
+                z = np.where(np.isfinite(e), -e / temp[0], -np.inf)
+            return float(log_sum_exp(lp + z))
+        return score
 
     # ------------------------------------------------------------------ one frame
     def step(self, img: np.ndarray, od: np.ndarray | None):
@@ -264,18 +375,22 @@ class Tracker:
             predicted = self.shift + turn * w / (2.0 * np.pi)
             if od is not None and self.since_flag > p.gate_release:
                 gate = p.heading_gate     # without odometry the turn is unknown: no gate
-        shift, heading, res, tq = self.owner.align_and_project(img, predicted, p.heading_window,
-                                                               gate, p.gate_margin)
-        err = inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" else tq
-        self.last_errors = err
-        # 2. top level
+        # 2. top level: the prediction first, so that the rotations can compete by their
+        # evidence under the predicted belief
         dist = None if od is None else float(np.hypot(od[0], od[1]))
-        self.transition.set_row(*self._path_row(dist))
-        ll = m.lik.tempered_log_likelihood(err) if p.temper else m.lik.log_likelihood(err)
+        self.transition.set_row(*self._path_row(dist, od))
         posterior_test = p.kidnap_test == "posterior"
         if posterior_test:
             t_mat = self.transition.matrix(dist)
         self.af.predict(dist)
+        select = self._rotation_evidence() if p.rotation_evidence and gate is not None \
+            else None
+        shift, heading, res, tq = self.owner.align_and_project(img, predicted, p.heading_window,
+                                                               gate, p.gate_margin, select)
+        err = self._filter_errors(res, tq)
+        self.last_errors = err
+        ll = m.lik.tempered_log_likelihood(err, p.occluded_outlier, p.relocalize_surprise) \
+            if p.temper else m.lik.log_likelihood(err)
         self.af.update(ll)
         ev = float(self.af.last_log_evidence_ratio)
         a = self.af.map_estimate
@@ -291,7 +406,8 @@ class Tracker:
         plausible = m.lik.surprise(err) <= p.relocalize_surprise
         if reseeded:
             self.pf.seed_from_frames(m.layout[a], self.rng, appearance=self.appearance[a],
-                                     frame_weights=fw, frame_ids=m.map.aspects[a].members)
+                                     frame_weights=fw, frame_ids=m.map.aspects[a].members,
+                                     hops=self.hops[a])
             self.aspect = a
         else:
             if od is not None:
