@@ -201,7 +201,7 @@ class LocalizeParams:
 
         The five options above were measured together on the seed-0 maps, filter, correct
         aspect at 30 / 60% occlusion, mean of 3 seeds, office / outdoor / campus:
-        all on 96.5 / 92.5, 97.1 / 95.8, 96.3 / 96.1% (no kidnap flag); all off 95.6 / 89.1
+        all on 96.5 / 92.5, 97.3 / 96.2, 96.3 / 95.9% (no kidnap flag); all off 95.6 / 89.1
         (11 flags at 60%), 95.8 / 94.0, 96.3 / 93.1% (30 flags).  One off at a time, 60%:
         ``direction_floor=0.5`` 91.2 / 94.6 / 94.6; ``occluded_outlier=None`` 92.8 / 96.2 /
         95.1 (13 flags on campus); ``particle_hop=0`` 92.0 / 95.6 / 95.0; ``off_path=None``
