@@ -12,7 +12,8 @@ kidnapped-robot report of the filter.
 
     .venv/bin/python evaluation/localize_accuracy.py --map /tmp/loc/office.hmap \
         --data /tmp/loc/office [--kidnap-data /tmp/loc/office_k4 --kidnap-map ...] \
-        [--methods hierarchy,filter] [--occlusions 0,0.3,0.6] [--limit N] [--json out.json]
+        [--methods hierarchy,filter] [--occlusions 0,0.3,0.6] [--limit N] [--repeats K]
+        [--json out.json]
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from hierloc.localize import METHODS, Localizer, kidnap_report, score
 
 
 def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const", seed=0,
-             every=1):
+             every=1, repeats=1):
     hmap = HierarchicalMap.load(map_path)
     ds = read_dataset(data_path, size=tuple(hmap.image_shape), split="test")
     if every > 1:
@@ -38,19 +39,27 @@ def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const",
     out = []
     for method in methods:
         for occ in occlusions:
-            loc = Localizer(hmap, method, rng=seed)
-            t0 = time.perf_counter()
-            est = loc.run(ds, occlusion=occ, fill=fill, limit=limit, rng=seed + 1)
-            dt = time.perf_counter() - t0
-            s = score(hmap, est, ds.poses[: len(est)])
-            s.update(method=method, occlusion=occ, seconds=dt, fps=len(est) / dt)
-            out.append(s)
-            print(f"{method:14s} occ {occ:4.2f}  aspect {100 * s['correct_aspect_rate']:5.1f}%"
-                  f" (clear {100 * s['correct_aspect_rate_clear']:5.1f}%,"
-                  f" wrong within 0.1 m {100 * s['wrong_within_ambiguity']:3.0f}%)"
-                  f"  median pos err {s['median_position_error']:.3f} m"
-                  f"  heading {s.get('median_heading_error_deg', float('nan')):.2f} deg"
-                  f"  flags {s['n_kidnap_flags']}  {s['fps']:.0f} fps", flush=True)
+            rates = []
+            for sd in range(seed, seed + repeats):
+                loc = Localizer(hmap, method, rng=sd)
+                t0 = time.perf_counter()
+                est = loc.run(ds, occlusion=occ, fill=fill, limit=limit, rng=sd + 1)
+                dt = time.perf_counter() - t0
+                s = score(hmap, est, ds.poses[: len(est)])
+                s.update(method=method, occlusion=occ, seed=sd, seconds=dt, fps=len(est) / dt)
+                out.append(s)
+                rates.append(s["correct_aspect_rate"])
+                print(f"{method:14s} occ {occ:4.2f}  seed {sd}"
+                      f"  aspect {100 * s['correct_aspect_rate']:5.1f}%"
+                      f" (clear {100 * s['correct_aspect_rate_clear']:5.1f}%,"
+                      f" wrong within 0.1 m {100 * s['wrong_within_ambiguity']:3.0f}%)"
+                      f"  median pos err {s['median_position_error']:.3f} m"
+                      f"  heading {s.get('median_heading_error_deg', float('nan')):.2f} deg"
+                      f"  flags {s['n_kidnap_flags']}  {s['fps']:.0f} fps", flush=True)
+            if repeats > 1:
+                print(f"{method:14s} occ {occ:4.2f}  mean of {repeats} seeds: aspect"
+                      f" {100 * np.mean(rates):5.1f}% (min {100 * np.min(rates):5.1f}%,"
+                      f" max {100 * np.max(rates):5.1f}%)", flush=True)
     return out
 
 
@@ -83,13 +92,18 @@ def main(argv=None):
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--every", type=int, default=1, help="use every k-th test frame")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="run seeds seed .. seed + repeats - 1 (localizer and occlusion) and "
+                         "report their mean too")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    if a.repeats < 1:
+        ap.error(f"--repeats: expected a positive number of seeds, got {a.repeats}")
     res = {"map": a.map, "data": a.data}
     if a.methods:
         res["runs"] = evaluate(a.map, a.data, a.methods.split(","),
                                [float(v) for v in a.occlusions.split(",")], a.limit, a.fill,
-                               a.seed, a.every)
+                               a.seed, a.every, a.repeats)
     if a.kidnap_data:
         res["kidnap"] = kidnapped(a.kidnap_map or a.map, a.kidnap_data, a.seed)
     if a.json:
