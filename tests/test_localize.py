@@ -469,3 +469,52 @@ def test_path_row_follows_the_direction_of_travel(planted):
     assert a == 1
     assert fwd[2] > 0.5 > back[2] and back[0] > 0.5 > fwd[0]
     assert abs(side[0] - side[2]) < 0.1 * side[0]
+
+
+def test_global_robust_rotation_by_least_robust_error(planted):
+    """``global-robust`` projects the compass's rotation and ``global_candidates`` more, and keeps
+    the one of least robust error: its headings under structured occlusion are at least as
+    often right as the compass's alone (``global_candidates=0``), and the chosen rotation's
+    truncated error is the least among the candidates."""
+    from hierloc.compass import heading_from_shift
+    from hierloc.subspace.robust_fast import robust_project, truncated_errors
+
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=40, seed=31)
+    occ_rng = np.random.default_rng(5)
+    occluded = [occlude(im, 0.5, occ_rng, "const")[0] for im in imgs]
+    right = {}
+    for k in (0, 4):
+        loc = Localizer(hmap, "global-robust", rng=0,
+                        params=LocalizeParams(global_candidates=k))
+        h = np.array([loc.step(im).heading for im in occluded])
+        right[k] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
+    assert right[4] >= right[0]
+    # the choice is the least truncated error (one common threshold) among the candidates:
+    # the compass's rotation and the deepest minima of the trimmed score, projected with the
+    # localizer's random stream in that order
+    w = SHAPE[1]
+    picked = []
+    for im in occluded[:12]:
+        loc = Localizer(hmap, "global-robust", rng=3)
+        c, heading = loc._global_robust(im)
+        m = loc.model
+        _, shift, _ = m.aligner.align(im)
+        base = int(round(shift)) % w
+        sc, _ = m.aligner.robust_scores(im, np.arange(w))
+        mins = [s for s in range(w) if sc[s] <= sc[(s - 1) % w] and sc[s] <= sc[(s + 1) % w]]
+        mins = sorted(mins, key=lambda s: sc[s])[:4]
+        cand = [base] + [s for s in mins if s != base]
+        rng = np.random.default_rng(3)
+        res = [robust_project(np.roll(im, s, axis=1).reshape(-1), m.g_stack, rng,
+                              loc.params.projection) for s in cand]
+        theta = min(float(r.thetas[0]) for r in res)
+        e = [float(truncated_errors(r.residual, theta)[0]) for r in res]
+        k = int(np.argmin(e))
+        assert np.allclose(c, res[k].coeffs[0])
+        if k > 0:
+            assert heading == pytest.approx(heading_from_shift(cand[k], w))
+        picked.append(k)
+    assert max(picked) > 0          # some query was decided by another rotation than the compass's
+    with pytest.raises(HierlocError, match="global_candidates"):
+        LocalizeParams(global_candidates=-1)

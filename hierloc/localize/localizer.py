@@ -393,13 +393,39 @@ class Localizer:
         m = self.model
         if self.method == "hierarchy":
             return self._hierarchy(img)
-        aligned, _, heading = m.aligner.align(img)
-        x = aligned.reshape(-1)
         if self.method == "global":
+            aligned, _, heading = m.aligner.align(img)
+            x = aligned.reshape(-1)
             c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
         else:
-            c = robust_project(x, m.g_stack, self.rng, self.params.projection).coeffs[0]
+            c, heading = self._global_robust(img)
         return self._global(c, heading)
+
+    def _global_robust(self, img: np.ndarray) -> tuple[np.ndarray, float]:
+        """Robust coefficients in the global eigenspace and the heading, jointly over the
+        rotations: the compass's rotation and the ``global_candidates`` deepest local minima
+        of the compass's trimmed score over all rotations are each robustly projected, and the
+        one of least robust reconstruction error (truncated at one common threshold) wins
+        (seed 000 Appendix A: the rotation of least reconstruction error, here with robust
+        projection).  The compass alone picked a rotation more than 20 degrees off for 51% of
+        office's test frames at 45% occlusion (38% this way), which broke the method there."""
+        m = self.model
+        w = self.shape[1]
+        aligned, shift, heading = m.aligner.align(img)
+        base = int(round(shift)) % w
+        sc, _ = m.aligner.robust_scores(img, np.arange(w))
+        sc = np.asarray(sc)
+        mins = np.flatnonzero((sc <= np.roll(sc, 1)) & (sc <= np.roll(sc, -1)))
+        mins = mins[np.argsort(sc[mins], kind="stable")][: self.params.global_candidates]
+        cand = [base] + [int(c) for c in mins if int(c) != base]
+        results = [robust_project(np.roll(img, c, axis=1).reshape(-1), m.g_stack, self.rng,
+                                  self.params.projection) for c in cand]
+        theta = float(min(float(r.thetas[0]) for r in results))
+        err = [float(truncated_errors(r.residual, theta)[0]) for r in results]
+        k = int(np.argmin(err))
+        if k == 0:
+            return results[0].coeffs[0], heading
+        return results[k].coeffs[0], float(heading_from_shift(cand[k], w))
 
     def _global(self, c: np.ndarray, heading: float) -> Estimate:
         m = self.model

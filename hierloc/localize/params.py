@@ -34,6 +34,12 @@ class LocalizeParams:
     compass_dim : eigenimages of the global eigenspace used to score rotations (default 12).
     align_robust : re-score the FFT candidate rotations by a trimmed fit (default True).
     align_candidates : FFT candidates re-scored (default 6).
+    global_candidates : ``global-robust``: rotations besides the compass's that are robustly
+        projected into the global eigenspace, the deepest local minima of the compass's trimmed
+        score over all rotations; the rotation of least robust error wins (default 4; 0: the
+        compass alone).  Office test run (every other frame), correct aspect at 30 / 45 /
+        60% occlusion: 88.2 / 43.8 / 22.2% with the compass alone, 96.5 / 56.2 / 26.4% with
+        4, 95.8 / 59.0 / 28.5% with 10 (at half the speed).
     heading_window : filter only: columns either side of the heading predicted from the last
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
@@ -220,6 +226,7 @@ class LocalizeParams:
     """
 
     compass_dim: int = 12
+    global_candidates: int = 4
     align_robust: bool = True
     align_candidates: int = 6
     heading_window: int = 2
@@ -266,6 +273,7 @@ class LocalizeParams:
             return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
 
         for name, lo in (("compass_dim", 1), ("align_candidates", 1), ("heading_window", 0),
+                         ("global_candidates", 0),
                          ("kidnap_window", 1),
                          ("gate_release", 0), ("n_particles", 1), ("match_candidates", 0),
                          ("match_bins", 2)):
