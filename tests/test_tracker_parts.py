@@ -35,6 +35,14 @@ def test_path_directions_from_odometry_and_compass():
     od2[3, :2] = od2[2, :2]
     assert np.isnan(path_directions(od2, headings)[2])
     assert np.isnan(path_directions(None, headings)).all()
+    # turning: the robot drives around a circle counterclockwise facing along each chord to
+    # the next frame: the step out of every frame is straight ahead (0); the last frame has no
+    # step out, and the step into it lies dt behind its heading (it has turned on by dt)
+    t = np.linspace(0, np.pi, 30)
+    dt = t[1] - t[0]
+    circ = np.stack([np.cos(t), np.sin(t), t + np.pi / 2 + dt / 2], axis=1)
+    d = path_directions(circ, np.zeros(30))
+    assert np.allclose(d[:-1], 0.0, atol=1e-9) and np.isclose(d[-1], -dt)
 
 
 def test_forward_share():
@@ -43,6 +51,16 @@ def test_forward_share():
     assert np.allclose(f, [0.95, 0.05, 0.5, 0.5])
     assert np.allclose(forward_share(None, pd, 0.05), 0.5)
     assert np.allclose(forward_share(0.0, pd, 0.5), 0.5)
+
+
+def test_colocated_frames_in_blocks_match_one_block():
+    rng = np.random.default_rng(3)
+    c = np.cumsum(rng.normal(0, 1, (300, 4)), axis=0)
+    c = np.concatenate([c, c + rng.normal(0, 0.3, c.shape)])
+    one = colocated_frames(c, block=10_000)
+    many = colocated_frames(c, block=37)
+    assert all(np.array_equal(a, b) for a, b in zip(one, many, strict=True))
+    assert one[1].size > 0
 
 
 def test_colocated_frames_find_the_second_pass():

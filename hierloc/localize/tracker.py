@@ -193,7 +193,7 @@ def path_directions(odometry: np.ndarray | None, headings: np.ndarray) -> np.nda
     inc = odometry_increments(odometry)
     step = np.r_[inc[1:], inc[-1:]]            # the step out of frame f (into it, last frame)
     body = np.arctan2(step[:, 1], step[:, 0])
-    body[-1] = np.arctan2(inc[-1, 1], inc[-1, 0]) + inc[-1, 2]   # in the last frame's own frame
+    body[-1] = np.arctan2(inc[-1, 1], inc[-1, 0]) - inc[-1, 2]   # in the last frame's own frame
     moving = np.hypot(step[:, 0], step[:, 1]) > 0
     out[moving] = h[moving] + body[moving]
     return out
@@ -211,7 +211,8 @@ def forward_share(direction: float | None, path_dir: np.ndarray, floor: float) -
     return np.clip(f, floor, 1.0 - floor)
 
 
-def colocated_frames(coeffs: np.ndarray, separation: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def colocated_frames(coeffs: np.ndarray, separation: int = 3,
+                     block: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Training frames of other passes that look like every training frame, as CSR arrays
     ``(indptr (n+1,), indices)``: the frames g more than ``separation`` frames away in capture
     order whose global coefficients lie within the median distance between consecutive
@@ -223,10 +224,16 @@ def colocated_frames(coeffs: np.ndarray, separation: int = 3) -> tuple[np.ndarra
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     step = float(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     sq = np.einsum("ij,ij->i", c, c)
-    d2 = sq[:, None] + sq[None, :] - 2.0 * (c @ c.T)
     idx = np.arange(n)
-    near = (d2 <= step * step) & (np.abs(idx[:, None] - idx[None, :]) > separation)
-    rows, cols = np.nonzero(near)
+    rows, cols = [], []
+    for lo in range(0, n, block):             # blocks of rows: memory O(block n), not O(n^2)
+        hi = min(lo + block, n)
+        d2 = sq[lo:hi, None] + sq[None, :] - 2.0 * (c[lo:hi] @ c.T)
+        near = (d2 <= step * step) & (np.abs(idx[lo:hi, None] - idx[None, :]) > separation)
+        r, k = np.nonzero(near)
+        rows.append(r + lo)
+        cols.append(k)
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
     indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))].astype(np.int64)
     return indptr, cols.astype(np.int64)
 
