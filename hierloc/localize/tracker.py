@@ -212,7 +212,7 @@ def forward_share(direction: float | None, path_dir: np.ndarray, floor: float) -
 
 
 def colocated_frames(coeffs: np.ndarray, separation: int = 3,
-                     block: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+                     block: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Training frames of other passes that look like every training frame, as CSR arrays
     ``(indptr (n+1,), indices)``: the frames g more than ``separation`` frames away in capture
     order whose global coefficients lie within the median distance between consecutive
@@ -226,6 +226,8 @@ def colocated_frames(coeffs: np.ndarray, separation: int = 3,
     sq = np.einsum("ij,ij->i", c, c)
     idx = np.arange(n)
     rows, cols = [], []
+    if block is None:
+        block = max(1, 4_000_000 // n)        # about 32 MB of distances at a time
     for lo in range(0, n, block):             # blocks of rows: memory O(block n), not O(n^2)
         hi = min(lo + block, n)
         d2 = sq[lo:hi, None] + sq[None, :] - 2.0 * (c[lo:hi] @ c.T)
