@@ -100,9 +100,7 @@ class QueryAligner:
     def candidates(self, r: np.ndarray, extra=()) -> np.ndarray:
         """The deepest circular local minima of ``r`` (at most ``n_candidates``) + ``extra``."""
         w = r.shape[0]
-        is_min = (r <= np.roll(r, 1)) & (r <= np.roll(r, -1))
-        mins = np.flatnonzero(is_min)
-        mins = mins[np.argsort(r[mins], kind="stable")][: self.n_candidates]
+        mins = deepest_minima(r, self.n_candidates)
         if extra is not None and len(extra):
             mins = np.concatenate([mins, np.asarray(extra, dtype=np.int64) % w])
         return np.unique(mins)
@@ -184,6 +182,14 @@ class QueryAligner:
         shift = wrap_shift(best + off, w)
         aligned = np.roll(img, best, axis=1)
         return aligned, float(shift), float(heading_from_shift(shift, w))
+
+
+def deepest_minima(r: np.ndarray, k: int) -> np.ndarray:
+    """The at most ``k`` deepest circular local minima of the scores ``r`` (W,), deepest first
+    (ties in capture order of the shifts)."""
+    r = np.asarray(r)
+    mins = np.flatnonzero((r <= np.roll(r, 1)) & (r <= np.roll(r, -1)))
+    return mins[np.argsort(r[mins], kind="stable")][: int(k)]
 
 
 def _circ(d: float, w: int) -> float:

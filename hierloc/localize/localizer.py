@@ -42,7 +42,7 @@ from tqdm import tqdm
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
 from hierloc.compass import heading_from_shift, wrap_shift
-from hierloc.localize.align import MatchCompass, QueryAligner
+from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
@@ -411,12 +411,10 @@ class Localizer:
         office's test frames at 45% occlusion (38% this way), which broke the method there."""
         m = self.model
         w = self.shape[1]
-        aligned, shift, heading = m.aligner.align(img)
+        _, shift, heading = m.aligner.align(img)
         base = int(round(shift)) % w
         sc, _ = m.aligner.robust_scores(img, np.arange(w))
-        sc = np.asarray(sc)
-        mins = np.flatnonzero((sc <= np.roll(sc, 1)) & (sc <= np.roll(sc, -1)))
-        mins = mins[np.argsort(sc[mins], kind="stable")][: self.params.global_candidates]
+        mins = deepest_minima(sc, self.params.global_candidates)
         cand = [base] + [int(c) for c in mins if int(c) != base]
         results = [robust_project(np.roll(img, c, axis=1).reshape(-1), m.g_stack, self.rng,
                                   self.params.projection) for c in cand]
