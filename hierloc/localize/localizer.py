@@ -47,7 +47,6 @@ from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
     common_inlier_errors,
-    inlier_errors,
     robust_project,
     truncated_errors,
 )
@@ -446,7 +445,7 @@ class Localizer:
         if how == "common":
             return res, common_inlier_errors(res.residual, res.thetas)
         if how == "inlier":
-            return res, inlier_errors(res.residual, res.thetas)
+            return res, res.inlier_errors
         return res, truncated_errors(res.residual, float(res.thetas.min()))
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
@@ -483,7 +482,7 @@ class Localizer:
             cands.append((s2, h2, r2, e2, a2.reshape(-1)))
         accepted = m.matcher is None or (
             m.match_level is not None and
-            float(np.min(inlier_errors(res.residual, res.thetas))) <= m.match_level)
+            float(np.min(res.inlier_errors)) <= m.match_level)
         if not accepted:
             best = float(np.min(err))
             for c in m.matcher.candidates(img, self.params.match_candidates):

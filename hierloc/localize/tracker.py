@@ -90,7 +90,6 @@ from hierloc.bayes import (
 )
 from hierloc.bayes.resample import log_sum_exp
 from hierloc.localize.params import LocalizeParams
-from hierloc.subspace.robust_fast import inlier_errors
 
 __all__ = ["Tracker", "aspect_extents", "layout_scales", "NO_ODOMETRY_WARNING"]
 
@@ -346,8 +345,7 @@ class Tracker:
         return TransitionModel.matrix(self.transition, dist)
 
     def _filter_errors(self, res, tq):
-        return inlier_errors(res.residual, res.thetas) if self.p.filter_error == "inlier" \
-            else tq
+        return res.inlier_errors if self.p.filter_error == "inlier" else tq
 
     def _rotation_evidence(self):
         """Score of a candidate rotation of the query: ``log sum_a p'_a exp(-e_a / T)`` with the

@@ -31,6 +31,7 @@ trimming and refitting rounds.  ``tests/test_localize.py`` checks the result aga
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -106,6 +107,15 @@ class ProjectionResult:
     coeffs: np.ndarray
     residual: np.ndarray
     thetas: np.ndarray
+
+    @functools.cached_property
+    def inlier_errors(self) -> np.ndarray:
+        """:func:`inlier_errors` of this result, computed once (read-only): a query's
+        rotation is scored, tested against the MatchCompass acceptance level and fed to the
+        filter, each from the same (A, D) residual."""
+        e = inlier_errors(self.residual, self.thetas)
+        e.setflags(write=False)
+        return e
 
 
 _ZQ: dict[float, float] = {}
