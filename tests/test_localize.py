@@ -194,6 +194,13 @@ def test_fast_projection_matches_stack_robust(planted):
     # the residual returned is the whole-image residual of the returned coefficients
     r = xo.ravel() - a.mean - a.basis @ fast.coeffs[1, :2]
     assert np.allclose(fast.residual[1], r, atol=1e-4)
+    # its inlier errors, computed once, are those of the residual, and read-only
+    from hierloc.subspace.robust_fast import inlier_errors
+    e = fast.inlier_errors
+    assert e is fast.inlier_errors
+    assert np.array_equal(e, inlier_errors(fast.residual, fast.thetas))
+    with pytest.raises(ValueError):
+        e[0] = 0.0
 
 
 # ---------------------------------------------------------------------------- methods
