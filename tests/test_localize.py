@@ -491,15 +491,15 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     occ_rng = np.random.default_rng(5)
     occluded = [occlude(im, 0.5, occ_rng, "const")[0] for im in imgs]
     right = {}
-    for k in (0, 4):
+    for k, t in ((0, 0), (4, 0), (4, 16)):
         loc = Localizer(hmap, "global-robust", rng=0,
-                        params=LocalizeParams(global_candidates=k))
+                        params=LocalizeParams(global_candidates=k, global_templates=t))
         h = np.array([loc.step(im).heading for im in occluded])
-        right[k] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
-    assert right[4] >= right[0]
+        right[k, t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
+    assert right[4, 16] >= right[4, 0] + 0.2 and right[4, 0] >= right[0, 0]
     # the choice is the least truncated error (one common threshold) among the candidates:
-    # the compass's rotation and the deepest minima of the trimmed score, projected with the
-    # localizer's random stream in that order
+    # the compass's rotation, the deepest minima of the trimmed score and the global
+    # templates' best matches, projected with the localizer's random stream in that order
     w = SHAPE[1]
     picked = []
     for im in occluded[:12]:
@@ -512,6 +512,9 @@ def test_global_robust_rotation_by_least_robust_error(planted):
         mins = [s for s in range(w) if sc[s] <= sc[(s - 1) % w] and sc[s] <= sc[(s + 1) % w]]
         mins = sorted(mins, key=lambda s: sc[s])[:4]
         cand = [base] + [s for s in mins if s != base]
+        for s in loc._g_matcher.candidates(im, loc.params.match_candidates):
+            if int(s) not in cand:
+                cand.append(int(s))
         rng = np.random.default_rng(3)
         res = [robust_project(np.roll(im, s, axis=1).reshape(-1), m.g_stack, rng,
                               loc.params.projection) for s in cand]
@@ -525,3 +528,30 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     assert max(picked) > 0          # some query was decided by another rotation than the compass's
     with pytest.raises(HierlocError, match="global_candidates"):
         LocalizeParams(global_candidates=-1)
+    with pytest.raises(HierlocError, match="global_templates"):
+        LocalizeParams(global_templates=1.5)
+
+
+def test_global_templates_are_global_reconstructions_of_spread_training_frames(planted):
+    """``global-robust``'s MatchCompass templates are ``mean + V g_j`` of training frames at
+    regular steps of capture order (first and last included), at most one per frame; none
+    with ``global_templates=0`` (or without MatchCompass candidates)."""
+    from hierloc.localize.localizer import global_templates
+
+    _, hmap = planted
+    loc = Localizer(hmap, "global-robust", rng=0)
+    m = loc.model
+    n = m.g_coeffs.shape[0]
+    t = global_templates(m, 5)
+    assert t.shape == (5, *SHAPE)
+    V = np.asarray(hmap.global_basis, dtype=np.float64)
+    mean = np.asarray(hmap.global_mean, dtype=np.float64)
+    for row, j in zip(t, (0, round((n - 1) / 4), round((n - 1) / 2), round(3 * (n - 1) / 4),
+                          n - 1), strict=True):
+        ref = mean + V @ np.asarray(hmap.global_coeffs, dtype=np.float64)[j]
+        assert np.allclose(row.reshape(-1), ref, atol=1e-5)
+    assert global_templates(m, 10 * n).shape[0] == n
+    assert loc._g_matcher is not None and loc._g_matcher.shape == SHAPE
+    for params in (LocalizeParams(global_templates=0), LocalizeParams(match_candidates=0)):
+        assert Localizer(hmap, "global-robust", rng=0, params=params)._g_matcher is None
+    assert Localizer(hmap, "hierarchy", rng=0)._g_matcher is None

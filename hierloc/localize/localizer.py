@@ -129,6 +129,17 @@ def odometry_increments(odometry) -> np.ndarray:
 # ---------------------------------------------------------------------------- the map model
 
 
+def global_templates(model, k: int) -> np.ndarray:
+    """(min(k, n), H, W) training views for ``global-robust``'s MatchCompass: the global
+    eigenspace's reconstructions ``mean + V g_j`` of the training frames j at regular steps of
+    capture order, first and last included (``LocalizeParams.global_templates``)."""
+    n = model.g_coeffs.shape[0]
+    idx = np.unique(np.linspace(0, n - 1, max(1, min(int(k), n))).round().astype(np.int64))
+    rec = model.g_mean.astype(np.float64) + model.g_coeffs[idx] @ \
+        model.g_basis.astype(np.float64).T
+    return rec.reshape(idx.size, *model.shape)
+
+
 class _MapModel:
     """Everything derived from the map once, at Localizer construction."""
 
@@ -337,6 +348,12 @@ class Localizer:
         self._given = rng if isinstance(rng, np.random.Generator) else None
         self.warning: str | None = None
         self._tracker = None
+        self._g_matcher = None
+        if self.method == "global-robust" and self.params.global_templates > 0 \
+                and self.params.match_candidates > 0:
+            self._g_matcher = MatchCompass(global_templates(self.model,
+                                                            self.params.global_templates),
+                                           n_bins=self.params.match_bins)
         self.reset()
 
     @property
@@ -402,19 +419,25 @@ class Localizer:
 
     def _global_robust(self, img: np.ndarray) -> tuple[np.ndarray, float]:
         """Robust coefficients in the global eigenspace and the heading, jointly over the
-        rotations: the compass's rotation and the ``global_candidates`` deepest local minima
-        of the compass's trimmed score over all rotations are each robustly projected, and the
-        one of least robust reconstruction error (truncated at one common threshold) wins
-        (seed 000 Appendix A: the rotation of least reconstruction error, here with robust
-        projection).  The compass alone picked a rotation more than 20 degrees off for 51% of
-        office's test frames at 45% occlusion (38% this way), which broke the method there."""
+        rotations: the compass's rotation, the ``global_candidates`` deepest local minima of
+        the compass's trimmed score over all rotations and the ``match_candidates`` best
+        matches of the global templates (``global_templates``) are each robustly projected,
+        and the one of least robust reconstruction error (truncated at one common threshold)
+        wins (seed 000 Appendix A: the rotation of least reconstruction error, here with
+        robust projection).  The compass alone picked a rotation more than 20 degrees off for
+        51% of office's test frames at 45% occlusion, which broke the method there."""
         m = self.model
         w = self.shape[1]
         _, shift, heading = m.aligner.align(img)
         base = int(round(shift)) % w
         sc, _ = m.aligner.robust_scores(img, np.arange(w))
-        mins = deepest_minima(sc, self.params.global_candidates)
-        cand = [base] + [int(c) for c in mins if int(c) != base]
+        more = list(deepest_minima(sc, self.params.global_candidates))
+        if self._g_matcher is not None:
+            more += list(self._g_matcher.candidates(img, self.params.match_candidates))
+        cand = [base]
+        for c in more:              # distinct rotations, in this order
+            if int(c) not in cand:
+                cand.append(int(c))
         results = [robust_project(np.roll(img, c, axis=1).reshape(-1), m.g_stack, self.rng,
                                   self.params.projection) for c in cand]
         theta = float(min(float(r.thetas[0]) for r in results))
