@@ -479,12 +479,14 @@ def test_path_row_follows_the_direction_of_travel(planted):
 
 
 def test_global_robust_rotation_by_least_robust_error(planted):
-    """``global-robust`` projects the compass's rotation and ``global_candidates`` more, and keeps
-    the one of least robust error: its headings under structured occlusion are at least as
-    often right as the compass's alone (``global_candidates=0``), and the chosen rotation's
-    truncated error is the least among the candidates."""
+    """``global-robust`` projects the compass's rotation, ``global_candidates`` more and the
+    global templates' matches, and keeps the one whose recognized training view explains the
+    query best: its headings under structured occlusion are right more often than the
+    compass's alone (``global_candidates=0``), and the chosen rotation's truncated error
+    against its nearest training projection's reconstruction is the least among the
+    candidates."""
     from hierloc.compass import heading_from_shift
-    from hierloc.subspace.robust_fast import robust_project, truncated_errors
+    from hierloc.subspace.robust_fast import robust_project
 
     pl, hmap = planted
     imgs, _, _, poses = _queries(pl, n=40, seed=31)
@@ -519,7 +521,15 @@ def test_global_robust_rotation_by_least_robust_error(planted):
         res = [robust_project(np.roll(im, s, axis=1).reshape(-1), m.g_stack, rng,
                               loc.params.projection) for s in cand]
         theta = min(float(r.thetas[0]) for r in res)
-        e = [float(truncated_errors(r.residual, theta)[0]) for r in res]
+        # against the reconstruction of the nearest training projection, the slow way
+        G = np.asarray(hmap.global_coeffs, dtype=np.float64)
+        V = np.asarray(hmap.global_basis, dtype=np.float64)
+        e = []
+        for s, r in zip(cand, res, strict=True):
+            j = int(np.argmin(np.linalg.norm(G - r.coeffs[0], axis=1)))
+            rec = np.asarray(hmap.global_mean, dtype=np.float64) + V @ G[j]
+            x = np.roll(im, s, axis=1).reshape(-1).astype(np.float64)
+            e.append(float(np.mean(np.minimum((x - rec) ** 2, theta ** 2))))
         k = int(np.argmin(e))
         assert np.allclose(c, res[k].coeffs[0])
         if k > 0:

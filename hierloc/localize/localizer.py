@@ -421,11 +421,18 @@ class Localizer:
         """Robust coefficients in the global eigenspace and the heading, jointly over the
         rotations: the compass's rotation, the ``global_candidates`` deepest local minima of
         the compass's trimmed score over all rotations and the ``match_candidates`` best
-        matches of the global templates (``global_templates``) are each robustly projected,
-        and the one of least robust reconstruction error (truncated at one common threshold)
-        wins (seed 000 Appendix A: the rotation of least reconstruction error, here with
-        robust projection).  The compass alone picked a rotation more than 20 degrees off for
-        51% of office's test frames at 45% occlusion, which broke the method there."""
+        matches of the global templates (``global_templates``) are each robustly projected.
+        The rotation whose recognized training view explains the query best wins: the
+        truncated error (one common threshold) of the query against ``mean + V g_j``, the
+        reconstruction of its nearest training projection j (seed 000 Appendix A: the
+        rotation of least reconstruction error; Sect. 3.2: recognition by the nearest
+        training projection).  The compass alone picked a rotation more than 20 degrees off
+        for 51% of office's test frames at 45% occlusion, which broke the method there.  The
+        query's own robust residual as the criterion, every other test frame at 45 / 60%:
+        office 68.8 / 31.2%, outdoor 69.8 / 46.2%, campus 61.5 / 27.1% correct aspect; the
+        recognized view's: 76.4 / 35.4%, 80.8 / 55.5%, 72.9 / 36.9%.  In 66 dimensions a
+        wrong rotation is often fitted closely by coefficients that lie near no training
+        view."""
         m = self.model
         w = self.shape[1]
         _, shift, heading = m.aligner.align(img)
@@ -438,10 +445,14 @@ class Localizer:
         for c in more:              # distinct rotations, in this order
             if int(c) not in cand:
                 cand.append(int(c))
-        results = [robust_project(np.roll(img, c, axis=1).reshape(-1), m.g_stack, self.rng,
-                                  self.params.projection) for c in cand]
+        xs = [np.roll(img, c, axis=1).reshape(-1) for c in cand]
+        results = [robust_project(x, m.g_stack, self.rng, self.params.projection) for x in xs]
         theta = float(min(float(r.thetas[0]) for r in results))
-        err = [float(truncated_errors(r.residual, theta)[0]) for r in results]
+        err = []
+        for x, r in zip(xs, results, strict=True):
+            j, _ = m.nearest(r.coeffs[0], m.g_coeffs, m.g_sq)
+            rec = m.g_mean + m.g_basis @ m.g_coeffs[j].astype(np.float32)
+            err.append(float(truncated_errors((x.astype(np.float32) - rec)[None], theta)[0]))
         k = int(np.argmin(err))
         if k == 0:
             return results[0].coeffs[0], heading

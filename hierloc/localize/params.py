@@ -38,8 +38,10 @@ class LocalizeParams:
         projected into the global eigenspace, the deepest local minima of the compass's trimmed
         score over all rotations; the rotation of least robust error wins (default 4; 0: the
         compass alone).  Office test run (every other frame), correct aspect at 30 / 45 /
-        60% occlusion: 88.2 / 43.8 / 22.2% with the compass alone, 96.5 / 56.2 / 26.4% with
-        4, 95.8 / 59.0 / 28.5% with 10 (at half the speed).
+        60% occlusion, without the templates and with the query's own robust residual as the
+        criterion (see ``Localizer._global_robust`` for the criterion now): 88.2 / 43.8 /
+        22.2% with the compass alone, 96.5 / 56.2 / 26.4% with 4, 95.8 / 59.0 / 28.5% with 10
+        (at half the speed).
     global_templates : ``global-robust``: the ``match_candidates`` best rotations of a
         :class:`~hierloc.localize.align.MatchCompass` over this many training views are
         robustly projected too (default 16; 0: none).  The views are the global eigenspace's
@@ -48,9 +50,9 @@ class LocalizeParams:
         With the true heading given, ``global-robust`` gets 88.9 / 56.2% at 45 / 60% on
         office (every other frame), ``hierarchy`` 89.6 / 62.5%: the rotation, not the robust
         projection, is what breaks it first.  Every other frame, correct aspect at 45 / 60%,
-        without / with the templates: office 56.2 / 26.4 and 68.8 / 31.2%, outdoor 62.6 /
-        38.5 and 69.8 / 46.2%, campus 49.9 / 21.8 and 61.5 / 27.1%; 8 or 32 templates gave
-        office 67.4 / 31.9 and 72.2 / 29.9%.
+        without / with the templates (the query's own residual as the criterion): office
+        56.2 / 26.4 and 68.8 / 31.2%, outdoor 62.6 / 38.5 and 69.8 / 46.2%, campus 49.9 /
+        21.8 and 61.5 / 27.1%; 8 or 32 templates gave office 67.4 / 31.9 and 72.2 / 29.9%.
     heading_window : filter only: columns either side of the heading predicted from the last
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
