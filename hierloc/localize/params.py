@@ -53,6 +53,9 @@ class LocalizeParams:
         without / with the templates (the query's own residual as the criterion): office
         56.2 / 26.4 and 68.8 / 31.2%, outdoor 62.6 / 38.5 and 69.8 / 46.2%, campus 49.9 /
         21.8 and 61.5 / 27.1%; 8 or 32 templates gave office 67.4 / 31.9 and 72.2 / 29.9%.
+        With the recognized-view criterion (office 76.4 / 35.4%): 32 templates 75.0 / 31.9%,
+        4 matches 75.0 / 40.3%, 8 compass minima 72.9 / 36.1%, all three 76.4 / 40.3% at 0.7
+        times the speed; the defaults stay.
     heading_window : filter only: columns either side of the heading predicted from the last
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
