@@ -479,13 +479,13 @@ def test_path_row_follows_the_direction_of_travel(planted):
 
 
 def test_global_robust_rotation_by_least_robust_error(planted):
-    """``global-robust`` projects the compass's rotation, ``global_candidates`` more and the
-    global templates' matches, and keeps the one whose recognized training view explains the
-    query best: its headings under structured occlusion are right more often than the
-    compass's alone (``global_candidates=0``), and the chosen rotation's truncated error
-    against its nearest training projection's reconstruction is the least among the
-    candidates."""
+    """Without templates ``global-robust`` projects the compass's rotation and
+    ``global_candidates`` more and keeps the one whose recognized training view explains the
+    query best; with templates (the default) the rotation of most compatible pixels against
+    one of them.  Under structured occlusion the headings are right more often each way, and
+    each choice is the one its rule makes, computed here the slow way."""
     from hierloc.compass import heading_from_shift
+    from hierloc.localize.localizer import global_templates
     from hierloc.subspace.robust_fast import robust_project
 
     pl, hmap = planted
@@ -493,19 +493,22 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     occ_rng = np.random.default_rng(5)
     occluded = [occlude(im, 0.5, occ_rng, "const")[0] for im in imgs]
     right = {}
-    for k, t in ((0, 0), (4, 0), (4, 16)):
+    for k, t in ((0, 0), (4, 0), (4, 128)):
         loc = Localizer(hmap, "global-robust", rng=0,
                         params=LocalizeParams(global_candidates=k, global_templates=t))
         h = np.array([loc.step(im).heading for im in occluded])
         right[k, t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
-    assert right[4, 16] >= right[4, 0] + 0.2 and right[4, 0] >= right[0, 0]
-    # the choice is the least truncated error (one common threshold) among the candidates:
-    # the compass's rotation, the deepest minima of the trimmed score and the global
-    # templates' best matches, projected with the localizer's random stream in that order
+    assert right[4, 128] >= right[4, 0] + 0.2 and right[4, 0] >= right[0, 0]
     w = SHAPE[1]
+    G = np.asarray(hmap.global_coeffs, dtype=np.float64)
+    V = np.asarray(hmap.global_basis, dtype=np.float64)
+    mean = np.asarray(hmap.global_mean, dtype=np.float64)
+    # without templates: the least truncated error (one common threshold) against the
+    # reconstruction of the nearest training projection among the compass's rotation and
+    # the deepest minima of the trimmed score, projected with the localizer's stream in order
     picked = []
     for im in occluded[:12]:
-        loc = Localizer(hmap, "global-robust", rng=3)
+        loc = Localizer(hmap, "global-robust", rng=3, params=LocalizeParams(global_templates=0))
         c, heading = loc._global_robust(im)
         m = loc.model
         _, shift, _ = m.aligner.align(im)
@@ -514,28 +517,38 @@ def test_global_robust_rotation_by_least_robust_error(planted):
         mins = [s for s in range(w) if sc[s] <= sc[(s - 1) % w] and sc[s] <= sc[(s + 1) % w]]
         mins = sorted(mins, key=lambda s: sc[s])[:4]
         cand = [base] + [s for s in mins if s != base]
-        for s in loc._g_matcher.candidates(im, loc.params.match_candidates):
-            if int(s) not in cand:
-                cand.append(int(s))
         rng = np.random.default_rng(3)
         res = [robust_project(np.roll(im, s, axis=1).reshape(-1), m.g_stack, rng,
                               loc.params.projection) for s in cand]
         theta = min(float(r.thetas[0]) for r in res)
-        # against the reconstruction of the nearest training projection, the slow way
-        G = np.asarray(hmap.global_coeffs, dtype=np.float64)
-        V = np.asarray(hmap.global_basis, dtype=np.float64)
         e = []
         for s, r in zip(cand, res, strict=True):
             j = int(np.argmin(np.linalg.norm(G - r.coeffs[0], axis=1)))
-            rec = np.asarray(hmap.global_mean, dtype=np.float64) + V @ G[j]
             x = np.roll(im, s, axis=1).reshape(-1).astype(np.float64)
-            e.append(float(np.mean(np.minimum((x - rec) ** 2, theta ** 2))))
+            e.append(float(np.mean(np.minimum((x - mean - V @ G[j]) ** 2, theta ** 2))))
         k = int(np.argmin(e))
         assert np.allclose(c, res[k].coeffs[0])
         if k > 0:
             assert heading == pytest.approx(heading_from_shift(cand[k], w))
         picked.append(k)
     assert max(picked) > 0          # some query was decided by another rotation than the compass's
+    # with templates: the rotation of most pixels in a template's grey-level bin, counted
+    # directly; the heading within half a column of it; the coefficients those of the
+    # robust projection there
+    loc = Localizer(hmap, "global-robust", rng=3)
+    tmpl = global_templates(loc.model, loc.params.global_templates)
+    mc = loc._g_matcher
+    for im in occluded[:6]:
+        count = np.array([[np.sum(mc._bins(np.roll(im, s, axis=1)[mc._rows])
+                                  == mc._bins(t[mc._rows])) for s in range(w)] for t in tmpl])
+        s = int(np.argmax(count.max(axis=0)))
+        loc.rng = np.random.default_rng(4)
+        c, heading = loc._global_robust(im)
+        d = np.angle(np.exp(1j * (heading - heading_from_shift(s, w))))
+        assert abs(d) <= np.pi / w + 1e-9
+        r = robust_project(np.roll(im, s, axis=1).reshape(-1), loc.model.g_stack,
+                           np.random.default_rng(4), loc.params.projection)
+        assert np.allclose(c, r.coeffs[0])
     with pytest.raises(HierlocError, match="global_candidates"):
         LocalizeParams(global_candidates=-1)
     with pytest.raises(HierlocError, match="global_templates"):
@@ -562,6 +575,6 @@ def test_global_templates_are_global_reconstructions_of_spread_training_frames(p
         assert np.allclose(row.reshape(-1), ref, atol=1e-5)
     assert global_templates(m, 10 * n).shape[0] == n
     assert loc._g_matcher is not None and loc._g_matcher.shape == SHAPE
-    for params in (LocalizeParams(global_templates=0), LocalizeParams(match_candidates=0)):
-        assert Localizer(hmap, "global-robust", rng=0, params=params)._g_matcher is None
+    assert Localizer(hmap, "global-robust", rng=0,
+                     params=LocalizeParams(global_templates=0))._g_matcher is None
     assert Localizer(hmap, "hierarchy", rng=0)._g_matcher is None

@@ -9,7 +9,10 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
     gives the matched frame, its aspect the top-level location (the aspect of the nearest
     non-transitional training projection when the match is transitional).
 ``global-robust``
-    the same eigenspace, robust coefficients (Leonardis & Bischof; seed 001 Sect. 3.2).
+    the same eigenspace, robust coefficients (Leonardis & Bischof; seed 001 Sect. 3.2), at
+    the rotation with the most compatible pixels against one of the global templates,
+    training views reconstructed from the same eigenspace (``Localizer._global_robust``:
+    under heavy occlusion the compass, not the robust projection, broke this method first).
 ``hierarchy``
     robust projections ``w^{U_i}(y)`` into every aspect's eigenspace (one
     :class:`~hierloc.subspace.robust.EigenspaceStack`), the aspect of least reconstruction
@@ -349,8 +352,7 @@ class Localizer:
         self.warning: str | None = None
         self._tracker = None
         self._g_matcher = None
-        if self.method == "global-robust" and self.params.global_templates > 0 \
-                and self.params.match_candidates > 0:
+        if self.method == "global-robust" and self.params.global_templates > 0:
             self._g_matcher = MatchCompass(global_templates(self.model,
                                                             self.params.global_templates),
                                            n_bins=self.params.match_bins)
@@ -418,33 +420,49 @@ class Localizer:
         return self._global(c, heading)
 
     def _global_robust(self, img: np.ndarray) -> tuple[np.ndarray, float]:
-        """Robust coefficients in the global eigenspace and the heading, jointly over the
-        rotations: the compass's rotation, the ``global_candidates`` deepest local minima of
-        the compass's trimmed score over all rotations and the ``match_candidates`` best
-        matches of the global templates (``global_templates``) are each robustly projected.
-        The rotation whose recognized training view explains the query best wins: the
-        truncated error (one common threshold) of the query against ``mean + V g_j``, the
-        reconstruction of its nearest training projection j (seed 000 Appendix A: the
-        rotation of least reconstruction error; Sect. 3.2: recognition by the nearest
-        training projection).  The compass alone picked a rotation more than 20 degrees off
-        for 51% of office's test frames at 45% occlusion, which broke the method there.  The
-        query's own robust residual as the criterion, every other test frame at 45 / 60%:
-        office 68.8 / 31.2%, outdoor 69.8 / 46.2%, campus 61.5 / 27.1% correct aspect; the
-        recognized view's: 76.4 / 35.4%, 80.8 / 55.5%, 72.9 / 36.9%.  In 66 dimensions a
-        wrong rotation is often fitted closely by coefficients that lie near no training
-        view."""
+        """Robust coefficients in the global eigenspace and the heading.
+
+        The rotation: with ``global_templates`` (the default), the one at which the query has
+        the most compatible pixels with one of the global templates, the global eigenspace's
+        reconstructions of spread training frames (:func:`global_templates`,
+        :class:`~hierloc.localize.align.MatchCompass`; the ``K1 |C|`` term of seed 001's MDL
+        savings with a training view as the model), to a fraction of a column by a parabola
+        through the neighbouring scores.  An occluded pixel there simply does not count,
+        where in a least-squares fit it pulls the coefficients.  Without templates: the
+        compass's rotation and the ``global_candidates`` deepest local minima of its trimmed
+        score are robustly projected, and the one whose recognized training view explains
+        the query best wins (the truncated error, one common threshold, of the query against
+        ``mean + V g_j``, the reconstruction of its nearest training projection j; seed 000
+        Appendix A: the rotation of least reconstruction error).  Then the robust projection
+        at that rotation.
+
+        Measured on every other test frame, correct aspect at 30 / 45 / 60% occlusion:
+        the compass alone office 88.2 / 43.8 / 22.2%; compass and minima by the query's own
+        robust residual 96.5 / 56.2 / 26.4%; by the recognized view's, with the 2 best
+        matches of 16 templates among the candidates, office 95.8 / 76.4 / 35.4%, outdoor
+        96.7 / 80.8 / 55.5%, campus 87.5 / 72.9 / 36.9%.  Among those candidates the right
+        rotation (within 5 columns) was present for 85% of office's frames at 60%, and the
+        recognized-view error picked it for 46% of them, the templates' count for 87%.  By
+        the templates' count over all rotations, 128 templates: office 94.4 / 84.7 / 46.5%,
+        outdoor 95.6 / 84.1 / 64.8%, campus 93.9 / 83.3 / 54.9% (64: office 95.1 / 85.4 /
+        47.9%, campus 92.8 / 79.6 / 47.7%; 16: campus 66.6 / 52.5 / 33.7%, too few views for
+        a large world).  Given the true heading, office gets 88.9 / 56.2% at 45 / 60%."""
         m = self.model
         w = self.shape[1]
+        if self._g_matcher is not None:
+            best = self._g_matcher.scores(img).max(axis=0)              # (W,) compatible pixels
+            s = int(np.argmax(best))
+            lo, mid, hi = best[(s - 1) % w], best[s], best[(s + 1) % w]
+            denom = lo - 2.0 * mid + hi
+            off = float(np.clip(0.5 * (lo - hi) / denom, -0.5, 0.5)) if denom < 0 else 0.0
+            r = robust_project(np.roll(img, s, axis=1).reshape(-1), m.g_stack, self.rng,
+                               self.params.projection)
+            return r.coeffs[0], float(heading_from_shift(wrap_shift(s + off, w), w))
         _, shift, heading = m.aligner.align(img)
         base = int(round(shift)) % w
         sc, _ = m.aligner.robust_scores(img, np.arange(w))
-        more = list(deepest_minima(sc, self.params.global_candidates))
-        if self._g_matcher is not None:
-            more += list(self._g_matcher.candidates(img, self.params.match_candidates))
-        cand = [base]
-        for c in more:              # distinct rotations, in this order
-            if int(c) not in cand:
-                cand.append(int(c))
+        cand = [base] + [int(c) for c in deepest_minima(sc, self.params.global_candidates)
+                         if int(c) != base]
         xs = [np.roll(img, c, axis=1).reshape(-1) for c in cand]
         results = [robust_project(x, m.g_stack, self.rng, self.params.projection) for x in xs]
         theta = float(min(float(r.thetas[0]) for r in results))

@@ -34,28 +34,21 @@ class LocalizeParams:
     compass_dim : eigenimages of the global eigenspace used to score rotations (default 12).
     align_robust : re-score the FFT candidate rotations by a trimmed fit (default True).
     align_candidates : FFT candidates re-scored (default 6).
-    global_candidates : ``global-robust``: rotations besides the compass's that are robustly
-        projected into the global eigenspace, the deepest local minima of the compass's trimmed
-        score over all rotations; the rotation of least robust error wins (default 4; 0: the
-        compass alone).  Office test run (every other frame), correct aspect at 30 / 45 /
-        60% occlusion, without the templates and with the query's own robust residual as the
-        criterion (see ``Localizer._global_robust`` for the criterion now): 88.2 / 43.8 /
-        22.2% with the compass alone, 96.5 / 56.2 / 26.4% with 4, 95.8 / 59.0 / 28.5% with 10
-        (at half the speed).
-    global_templates : ``global-robust``: the ``match_candidates`` best rotations of a
-        :class:`~hierloc.localize.align.MatchCompass` over this many training views are
-        robustly projected too (default 16; 0: none).  The views are the global eigenspace's
-        reconstructions of training frames at regular steps of capture order: the global
-        model alone, no aspect (``hierarchy``'s MatchCompass matches the aspects' means).
-        With the true heading given, ``global-robust`` gets 88.9 / 56.2% at 45 / 60% on
-        office (every other frame), ``hierarchy`` 89.6 / 62.5%: the rotation, not the robust
-        projection, is what breaks it first.  Every other frame, correct aspect at 45 / 60%,
-        without / with the templates (the query's own residual as the criterion): office
-        56.2 / 26.4 and 68.8 / 31.2%, outdoor 62.6 / 38.5 and 69.8 / 46.2%, campus 49.9 /
-        21.8 and 61.5 / 27.1%; 8 or 32 templates gave office 67.4 / 31.9 and 72.2 / 29.9%.
-        With the recognized-view criterion (office 76.4 / 35.4%): 32 templates 75.0 / 31.9%,
-        4 matches 75.0 / 40.3%, 8 compass minima 72.9 / 36.1%, all three 76.4 / 40.3% at 0.7
-        times the speed; the defaults stay.
+    global_candidates : ``global-robust`` without templates (``global_templates=0``):
+        rotations besides the compass's that are robustly projected into the global
+        eigenspace, the deepest local minima of the compass's trimmed score over all
+        rotations (default 4; 0: the compass alone).  Figures in
+        ``Localizer._global_robust``.
+    global_templates : ``global-robust``: the rotation is the one with the most compatible
+        pixels against one of this many training views, the global eigenspace's
+        reconstructions of training frames at regular steps of capture order (a
+        :class:`~hierloc.localize.align.MatchCompass` over the global model alone, no aspect;
+        ``hierarchy``'s matches the aspects' means) (default 128; 0: the compass and
+        ``global_candidates``).  Given the true heading, ``global-robust`` gets 88.9 / 56.2%
+        at 45 / 60% on office (every other frame), ``hierarchy`` 89.6 / 62.5%: the rotation,
+        not the robust projection, was what broke it first.  Correct aspect at 30 / 45 / 60%
+        for 16, 64 and 128 templates and the figures without them: in
+        ``Localizer._global_robust``.  128 templates hold about 75 MB of spectra.
     heading_window : filter only: columns either side of the heading predicted from the last
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
@@ -243,7 +236,7 @@ class LocalizeParams:
 
     compass_dim: int = 12
     global_candidates: int = 4
-    global_templates: int = 16
+    global_templates: int = 128
     align_robust: bool = True
     align_candidates: int = 6
     heading_window: int = 2
