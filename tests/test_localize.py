@@ -577,4 +577,28 @@ def test_global_templates_are_global_reconstructions_of_spread_training_frames(p
     assert loc._g_matcher is not None and loc._g_matcher.shape == SHAPE
     assert Localizer(hmap, "global-robust", rng=0,
                      params=LocalizeParams(global_templates=0))._g_matcher is None
-    assert Localizer(hmap, "hierarchy", rng=0)._g_matcher is None
+    assert Localizer(hmap, "hierarchy", rng=0)._g_matcher is not None
+    assert Localizer(hmap, "filter", rng=0)._g_matcher is None
+
+
+def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
+    """``hierarchy`` also tries the rotation of most compatible pixels against a global
+    template for a view its compass's rotation does not explain like a training frame: under
+    heavy structured occlusion its headings are right at least as often as without, and a
+    clean view is localized exactly as without (the templates are not consulted)."""
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=40, seed=37)
+    occ_rng = np.random.default_rng(6)
+    occluded = [occlude(im, 0.6, occ_rng, "const")[0] for im in imgs]
+    right = {}
+    for t in (0, 128):
+        loc = Localizer(hmap, "hierarchy", rng=0, params=LocalizeParams(global_templates=t))
+        h = np.array([loc.step(im).heading for im in occluded])
+        right[t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
+        loc = Localizer(hmap, "hierarchy", rng=1, params=LocalizeParams(global_templates=t))
+        clean = [loc.step(im) for im in imgs[:10]]
+        if t == 0:
+            ref = clean
+    assert right[128] - right[0] > 0.04          # 38 of 40 right against 36
+    for a, b in zip(ref, clean, strict=True):
+        assert (a.aspect, a.matched_frame, a.heading) == (b.aspect, b.matched_frame, b.heading)

@@ -352,7 +352,7 @@ class Localizer:
         self.warning: str | None = None
         self._tracker = None
         self._g_matcher = None
-        if self.method == "global-robust" and self.params.global_templates > 0:
+        if self.method in ("global-robust", "hierarchy") and self.params.global_templates > 0:
             self._g_matcher = MatchCompass(global_templates(self.model,
                                                             self.params.global_templates),
                                            n_bins=self.params.match_bins)
@@ -537,7 +537,14 @@ class Localizer:
             float(np.min(res.inlier_errors)) <= m.match_level)
         if not accepted:
             best = float(np.min(err))
-            for c in m.matcher.candidates(img, self.params.match_candidates):
+            more = list(m.matcher.candidates(img, self.params.match_candidates))
+            if self._g_matcher is not None and select is None and not m.is_clean_anywhere(x):
+                # hierarchy, a view not explained like a training frame at the compass's
+                # rotation: also the rotation of most compatible pixels against a global
+                # template (LocalizeParams.global_templates)
+                g = int(np.argmax(self._g_matcher.scores(img).max(axis=0)))
+                more = [g] + [c for c in more if int(c) != g]
+            for c in more:
                 c = int(c)
                 if min((c - base) % w, (base - c) % w) <= 1:
                     continue

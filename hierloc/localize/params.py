@@ -48,7 +48,17 @@ class LocalizeParams:
         at 45 / 60% on office (every other frame), ``hierarchy`` 89.6 / 62.5%: the rotation,
         not the robust projection, was what broke it first.  Correct aspect at 30 / 45 / 60%
         for 16, 64 and 128 templates and the figures without them: in
-        ``Localizer._global_robust``.  128 templates hold about 75 MB of spectra.
+        ``Localizer._global_robust``.  128 templates hold about 75 MB of spectra and take
+        about 3 ms per query.  ``hierarchy`` tries that rotation too (one more MatchCompass
+        candidate) for a view that its compass's rotation does not explain like a training
+        frame (:meth:`_MapModel.is_clean_anywhere`; clean views skip it, so clean-frame
+        speed stays).  ``hierarchy``, seed 0, 0 / 30 / 45 / 60% occlusion, without / with:
+        office 98.6 / 96.2 / 91.0 / 68.4 and 98.6 / 95.5 / 92.4 / 75.3%, outdoor 99.2 / 97.3 /
+        91.8 / 79.4 and 99.2 / 97.8 / 94.0 / 83.2%, campus 98.0 / 96.2 / 89.9 / 67.2 and
+        98.0 / 96.9 / 93.1 / 77.3%.  Not for ``filter``, whose heading was already within 10
+        degrees for 97% of office's frames at 60%: its rotations compete by their evidence
+        under the predicted belief, and the extra candidate moved office (seed 0) at 30 /
+        60% from 96.2 / 89.6 to 94.8 / 92.4%.
     heading_window : filter only: columns either side of the heading predicted from the last
         heading and the odometry turn that are always re-scored (default 2; 0 disables).
     heading_gate : filter only: while tracking (no kidnap flagged for ``gate_release`` frames)
