@@ -537,7 +537,7 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     # robust projection there
     loc = Localizer(hmap, "global-robust", rng=3)
     tmpl = global_templates(loc.model, loc.params.global_templates)
-    mc = loc._g_matcher
+    mc = loc._global_matcher
     for im in occluded[:6]:
         count = np.array([[np.sum(mc._bins(np.roll(im, s, axis=1)[mc._rows])
                                   == mc._bins(t[mc._rows])) for s in range(w)] for t in tmpl])
@@ -574,11 +574,11 @@ def test_global_templates_are_global_reconstructions_of_spread_training_frames(p
         ref = mean + V @ np.asarray(hmap.global_coeffs, dtype=np.float64)[j]
         assert np.allclose(row.reshape(-1), ref, atol=1e-5)
     assert global_templates(m, 10 * n).shape[0] == n
-    assert loc._g_matcher is not None and loc._g_matcher.shape == SHAPE
+    assert loc._global_matcher is not None and loc._global_matcher.shape == SHAPE
     assert Localizer(hmap, "global-robust", rng=0,
-                     params=LocalizeParams(global_templates=0))._g_matcher is None
-    assert Localizer(hmap, "hierarchy", rng=0)._g_matcher is not None
-    assert Localizer(hmap, "filter", rng=0)._g_matcher is None
+                     params=LocalizeParams(global_templates=0))._global_matcher is None
+    assert Localizer(hmap, "hierarchy", rng=0)._global_matcher is not None
+    assert Localizer(hmap, "filter", rng=0)._global_matcher is None
 
 
 def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):

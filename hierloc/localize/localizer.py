@@ -37,6 +37,7 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,9 +134,10 @@ def odometry_increments(odometry) -> np.ndarray:
 
 
 def global_templates(model, k: int) -> np.ndarray:
-    """(min(k, n), H, W) training views for ``global-robust``'s MatchCompass: the global
-    eigenspace's reconstructions ``mean + V g_j`` of the training frames j at regular steps of
-    capture order, first and last included (``LocalizeParams.global_templates``)."""
+    """(min(k, n), H, W) training views for the global MatchCompass of ``global-robust`` and
+    ``hierarchy`` (:attr:`Localizer._global_matcher`): the global eigenspace's reconstructions
+    ``mean + V g_j`` of the training frames j at regular steps of capture order, first and
+    last included (``LocalizeParams.global_templates``)."""
     n = model.g_coeffs.shape[0]
     idx = np.unique(np.linspace(0, n - 1, max(1, min(int(k), n))).round().astype(np.int64))
     rec = model.g_mean.astype(np.float64) + model.g_coeffs[idx] @ \
@@ -351,12 +353,17 @@ class Localizer:
         self._given = rng if isinstance(rng, np.random.Generator) else None
         self.warning: str | None = None
         self._tracker = None
-        self._g_matcher = None
-        if self.method in ("global-robust", "hierarchy") and self.params.global_templates > 0:
-            self._g_matcher = MatchCompass(global_templates(self.model,
-                                                            self.params.global_templates),
-                                           n_bins=self.params.match_bins)
         self.reset()
+
+    @functools.cached_property
+    def _global_matcher(self) -> MatchCompass | None:
+        """The MatchCompass over the global templates (``LocalizeParams.global_templates``)
+        of ``global-robust`` and ``hierarchy``, built on first use (about 0.2 s and 75 MB for
+        128 templates); None for the other methods or without templates."""
+        if self.method not in ("global-robust", "hierarchy") or self.params.global_templates < 1:
+            return None
+        return MatchCompass(global_templates(self.model, self.params.global_templates),
+                            n_bins=self.params.match_bins)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -449,8 +456,8 @@ class Localizer:
         a large world).  Given the true heading, office gets 88.9 / 56.2% at 45 / 60%."""
         m = self.model
         w = self.shape[1]
-        if self._g_matcher is not None:
-            best = self._g_matcher.scores(img).max(axis=0)              # (W,) compatible pixels
+        if self._global_matcher is not None:
+            best = self._global_matcher.scores(img).max(axis=0)         # (W,) compatible pixels
             s = int(np.argmax(best))
             lo, mid, hi = best[(s - 1) % w], best[s], best[(s + 1) % w]
             denom = lo - 2.0 * mid + hi
@@ -538,11 +545,12 @@ class Localizer:
         if not accepted:
             best = float(np.min(err))
             more = list(m.matcher.candidates(img, self.params.match_candidates))
-            if self._g_matcher is not None and select is None and not m.is_clean_anywhere(x):
+            if select is None and self.method == "hierarchy" and \
+                    self._global_matcher is not None and not m.is_clean_anywhere(x):
                 # hierarchy, a view not explained like a training frame at the compass's
                 # rotation: also the rotation of most compatible pixels against a global
                 # template (LocalizeParams.global_templates)
-                g = int(np.argmax(self._g_matcher.scores(img).max(axis=0)))
+                g = int(np.argmax(self._global_matcher.scores(img).max(axis=0)))
                 more = [g] + [c for c in more if int(c) != g]
             for c in more:
                 c = int(c)
