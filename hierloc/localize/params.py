@@ -292,6 +292,10 @@ class LocalizeParams:
         def is_int(v, lo):
             return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
 
+        def is_num(v):
+            return not isinstance(v, bool) and isinstance(v, (int, float, np.floating,
+                                                             np.integer))
+
         for name, lo in (("compass_dim", 1), ("align_candidates", 1), ("heading_window", 0),
                          ("global_candidates", 0), ("global_templates", 0),
                          ("kidnap_window", 1),
@@ -317,10 +321,8 @@ class LocalizeParams:
             bad(f"match_outside_gate must be in [0, 1], got {self.match_outside_gate!r}")
         if self.match_accept is not None and not 0 <= self.match_accept <= 1:
             bad(f"match_accept must be in [0, 1] or None, got {self.match_accept!r}")
-        if self.plain_match is not None and (
-                isinstance(self.plain_match, bool)
-                or not isinstance(self.plain_match, (int, float, np.floating, np.integer))
-                or not 0 <= self.plain_match <= 1):
+        if self.plain_match is not None and (not is_num(self.plain_match)
+                                             or not 0 <= self.plain_match <= 1):
             bad(f"plain_match must be a quantile in [0, 1] or None, got {self.plain_match!r}")
         if self.aspect_error not in ASPECT_ERRORS:
             bad(f"aspect_error must be one of {', '.join(ASPECT_ERRORS)}, got "
@@ -334,40 +336,29 @@ class LocalizeParams:
         if self.kidnap_test not in KIDNAP_TESTS:
             bad(f"kidnap_test must be one of {', '.join(KIDNAP_TESTS)}, got "
                 f"{self.kidnap_test!r}")
-        if isinstance(self.direction_floor, bool) or not isinstance(
-                self.direction_floor, (int, float, np.floating, np.integer)) or \
-                not 0 <= self.direction_floor <= 0.5:
+        if not is_num(self.direction_floor) or not 0 <= self.direction_floor <= 0.5:
             bad(f"direction_floor must be in [0, 0.5], got {self.direction_floor!r}")
-        v = self.particle_hop
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
-                or not 0 <= v <= 1:
-            bad(f"particle_hop must be a number in [0, 1], got {v!r}")
+        if not is_num(self.particle_hop) or not 0 <= self.particle_hop <= 1:
+            bad(f"particle_hop must be a number in [0, 1], got {self.particle_hop!r}")
         if self.off_path is not None and (
-                isinstance(self.off_path, bool) or
-                not isinstance(self.off_path, (int, float, np.floating, np.integer)) or
-                not (np.isfinite(self.off_path) and self.off_path > 0)):
+                not is_num(self.off_path) or not (np.isfinite(self.off_path)
+                                                  and self.off_path > 0)):
             bad(f"off_path must be a positive number of frame spacings or None, got "
                 f"{self.off_path!r}")
         if not isinstance(self.rotation_evidence, (bool, np.bool_)):
             bad(f"rotation_evidence must be True or False, got {self.rotation_evidence!r}")
-        if self.occluded_outlier is not None:
-            v = self.occluded_outlier
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
-                    or not 0 <= v < 1:
-                bad(f"occluded_outlier must be a probability in [0, 1) or None, got {v!r}")
+        v = self.occluded_outlier
+        if v is not None and (not is_num(v) or not 0 <= v < 1):
+            bad(f"occluded_outlier must be a probability in [0, 1) or None, got {v!r}")
         for name in ("kidnap_level", "relocalize", "relocalize_level"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
-                    or not (0 < v < 1 if name == "kidnap_level" else 0 <= v < 1):
+            if not is_num(v) or not (0 < v < 1 if name == "kidnap_level" else 0 <= v < 1):
                 rng_txt = "(0, 1)" if name == "kidnap_level" else "[0, 1)"
                 bad(f"{name} must be a probability in {rng_txt}, got {v!r}")
-        if isinstance(self.relocalize_surprise, bool) or not isinstance(
-                self.relocalize_surprise, (int, float, np.floating, np.integer)) or \
-                not 0 <= self.relocalize_surprise <= 1:
+        if not is_num(self.relocalize_surprise) or not 0 <= self.relocalize_surprise <= 1:
             bad(f"relocalize_surprise must be in [0, 1], got {self.relocalize_surprise!r}")
-        if isinstance(self.overlap_reach, bool) or not isinstance(
-                self.overlap_reach, (int, float, np.floating, np.integer)) or \
-                not (np.isfinite(self.overlap_reach) and self.overlap_reach >= 0):
+        if not is_num(self.overlap_reach) or not (np.isfinite(self.overlap_reach)
+                                                  and self.overlap_reach >= 0):
             bad(f"overlap_reach must be a finite number >= 0, got {self.overlap_reach!r}")
         if self.implausible is not None and not 0 < self.implausible <= 1:
             bad(f"implausible must be in (0, 1] or None, got {self.implausible!r}")
