@@ -255,9 +255,13 @@ class MatchCompass:
         C = np.matmul(self._G, F.T[:, :, None])[..., 0]                    # (F, A)
         return np.fft.irfft(C.T, n=w, axis=-1)
 
+    def best_scores(self, image) -> np.ndarray:
+        """(W,) matching pixels of the best-matching template at every rotation."""
+        return self.scores(image).max(axis=0)
+
     def candidates(self, image, n: int) -> np.ndarray:
         """The ``n`` best circular local maxima of the best template's score (rotations)."""
-        best = self.scores(image).max(axis=0)
+        best = self.best_scores(image)
         is_max = (best >= np.roll(best, 1)) & (best >= np.roll(best, -1))
         mx = np.flatnonzero(is_max)
         return mx[np.argsort(-best[mx], kind="stable")][: max(1, int(n))]

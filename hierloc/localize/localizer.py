@@ -45,7 +45,7 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
-from hierloc.compass import heading_from_shift, wrap_shift
+from hierloc.compass import heading_from_shift, refine_shifts, wrap_shift
 from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
@@ -457,11 +457,9 @@ class Localizer:
         m = self.model
         w = self.shape[1]
         if self._global_matcher is not None:
-            best = self._global_matcher.scores(img).max(axis=0)         # (W,) compatible pixels
+            best = self._global_matcher.best_scores(img)                # (W,) compatible pixels
             s = int(np.argmax(best))
-            lo, mid, hi = best[(s - 1) % w], best[s], best[(s + 1) % w]
-            denom = lo - 2.0 * mid + hi
-            off = float(np.clip(0.5 * (lo - hi) / denom, -0.5, 0.5)) if denom < 0 else 0.0
+            off = float(refine_shifts(-best, s)[0])                      # a maximum: negated
             r = robust_project(np.roll(img, s, axis=1).reshape(-1), m.g_stack, self.rng,
                                self.params.projection)
             return r.coeffs[0], float(heading_from_shift(wrap_shift(s + off, w), w))
@@ -550,7 +548,7 @@ class Localizer:
                 # hierarchy, a view not explained like a training frame at the compass's
                 # rotation: also the rotation of most compatible pixels against a global
                 # template (LocalizeParams.global_templates)
-                g = int(np.argmax(self._global_matcher.scores(img).max(axis=0)))
+                g = int(np.argmax(self._global_matcher.best_scores(img)))
                 more = [g] + [c for c in more if int(c) != g]
             for c in more:
                 c = int(c)
