@@ -96,14 +96,15 @@ def planted_map(X, aof, s, top_edges, global_dim, own=False) -> HierarchicalMap:
         own_errors=own_errors(X, spaces, members) if own else None, truth=poses.copy())
 
 
-def _build_planted(seed=0):
+def _build_planted(seed=0, own=False, images=False):
     pl = Planted(seed)
     rng = np.random.default_rng(seed + 1)
     n = A * PER
     s = np.arange(n) * STEP
     X = np.stack([pl.image(v, rng)[0] for v in s]).reshape(n, -1).astype(np.float64)
     aof = np.repeat(np.arange(A), PER)
-    return pl, planted_map(X, aof, s, [[0, 1], [1, 2]], global_dim=6)
+    hmap = planted_map(X, aof, s, [[0, 1], [1, 2]], global_dim=6, own=own)
+    return (pl, hmap, X) if images else (pl, hmap)
 
 
 @pytest.fixture(scope="module")
@@ -599,6 +600,19 @@ def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
         clean = [loc.step(im) for im in imgs[:10]]
         if t == 0:
             ref = clean
+    # views explained like training frames (the training views, on a map with the members'
+    # own errors) never build them, occluded ones do
+    _, hmap_own, X = _build_planted(own=True, images=True)
+    loc = Localizer(hmap_own, "hierarchy", rng=1)
+    m = loc.model
+    views = [x.reshape(SHAPE).astype(np.float32) for x in X[::3]]
+    assert all(m.is_clean_anywhere(m.aligner.align(v)[0].reshape(-1)) for v in views)
+    for v in views:
+        loc.step(v)
+    assert "_global_matcher" not in vars(loc)
+    for im in occluded[:5]:
+        loc.step(im)
+    assert vars(loc).get("_global_matcher") is not None
     assert right[128] - right[0] > 0.04          # 38 of 40 right against 36
     for a, b in zip(ref, clean, strict=True):
         assert (a.aspect, a.matched_frame, a.heading) == (b.aspect, b.matched_frame, b.heading)

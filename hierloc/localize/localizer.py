@@ -543,11 +543,12 @@ class Localizer:
         if not accepted:
             best = float(np.min(err))
             more = list(m.matcher.candidates(img, self.params.match_candidates))
-            if select is None and self.method == "hierarchy" and \
-                    self._global_matcher is not None and not m.is_clean_anywhere(x):
+            if self.method == "hierarchy" and not m.is_clean_anywhere(x) and \
+                    self._global_matcher is not None:
                 # hierarchy, a view not explained like a training frame at the compass's
                 # rotation: also the rotation of most compatible pixels against a global
-                # template (LocalizeParams.global_templates)
+                # template (LocalizeParams.global_templates); the view is tested before the
+                # templates are asked for, so that clean views never build them
                 g = int(np.argmax(self._global_matcher.best_scores(img)))
                 more = [g] + [c for c in more if int(c) != g]
             for c in more:
