@@ -444,6 +444,8 @@ def test_bad_input(planted):
         LocalizeParams(compass_dim=0)
     with pytest.raises(HierlocError):
         LocalizeParams(outlier=1.0)
+    with pytest.raises(HierlocError, match="heading_filter"):
+        LocalizeParams(heading_filter={"noise_var": 4.0})
     no_cal = HierarchicalMap(**{**hmap.__dict__, "aspect_errors": None})
     with pytest.raises(HierlocError, match="aspect_errors"):
         Localizer(no_cal, "filter")
@@ -616,3 +618,25 @@ def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
     assert right[128] - right[0] > 0.04          # 38 of 40 right against 36
     for a, b in zip(ref, clean, strict=True):
         assert (a.aspect, a.matched_frame, a.heading) == (b.aspect, b.matched_frame, b.heading)
+
+
+def test_filter_heading_filter_steadies_occluded_headings(planted):
+    """The heading filter (Kalman filter of the compass shift with the odometry turns) on an
+    occluded run with exact odometry: the median heading error falls to less than half of the
+    compass's alone (0.56 -> 0.14 columns here), big errors do not become more frequent, and
+    clean views stay within a tenth of a column."""
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=60, seed=37)
+    ds = _dataset(imgs, poses)
+    w = SHAPE[1]
+    med, big = {}, {}
+    for name, hf in (("off", None), ("on", LocalizeParams().heading_filter)):
+        prm = LocalizeParams(heading_filter=hf)
+        for occ in (0.0, 0.5):
+            est = Localizer(hmap, "filter", rng=0, params=prm).run(ds, occlusion=occ, rng=2)
+            h = np.array([e.heading for e in est])
+            err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)
+            med[name, occ], big[name, occ] = np.median(err), np.mean(err > 2)
+    assert med["on", 0.5] < 0.5 * med["off", 0.5]
+    assert big["on", 0.5] <= big["off", 0.5]
+    assert med["on", 0.0] < 0.1

@@ -42,7 +42,7 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.compass import RotationScorer, heading_from_shift, wrap_shift
 
-__all__ = ["QueryAligner", "MatchCompass"]
+__all__ = ["QueryAligner", "MatchCompass", "roll_columns"]
 
 
 class QueryAligner:
@@ -182,6 +182,20 @@ class QueryAligner:
         shift = wrap_shift(best + off, w)
         aligned = np.roll(img, best, axis=1)
         return aligned, float(shift), float(heading_from_shift(shift, w))
+
+
+def roll_columns(image: np.ndarray, shift: float, fractional: bool = True) -> np.ndarray:
+    """``np.roll(image, shift, axis=1)`` for a shift in columns; a fractional shift
+    ``b + f`` (``0 <= f < 1``) gives ``(1 - f) roll(b) + f roll(b + 1)`` (linear interpolation
+    around the circle), or with ``fractional=False`` the nearest whole column."""
+    img = np.asarray(image)
+    if not fractional:
+        return np.roll(img, int(round(float(shift))), axis=1)
+    b = int(np.floor(float(shift)))
+    f = float(shift) - b
+    if f == 0.0:
+        return np.roll(img, b, axis=1)
+    return (1.0 - f) * np.roll(img, b, axis=1) + f * np.roll(img, b + 1, axis=1)
 
 
 def deepest_minima(r: np.ndarray, k: int) -> np.ndarray:

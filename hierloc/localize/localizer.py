@@ -46,7 +46,7 @@ from tqdm import tqdm
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
 from hierloc.compass import heading_from_shift, refine_shifts, wrap_shift
-from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima
+from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima, roll_columns
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
@@ -506,7 +506,8 @@ class Localizer:
         return res, truncated_errors(res.residual, float(res.thetas.min()))
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
-                          gate_margin: float = 0.0, select=None):
+                          gate_margin: float = 0.0, select=None, fuse=None,
+                          subcolumn: bool = False):
         """Compass, then robust projection into every aspect, jointly over the rotations.
 
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
@@ -522,6 +523,10 @@ class Localizer:
         better, e.g. the evidence of the rotation under the predicted aspect belief).  The
         rotations then compete by it instead of by their least error, and when the compass's
         rotation lies outside the gate the best rotation inside it competes too.
+        ``fuse`` (the filter's heading filter): a function ``(compass shift, aligned vector) ->
+        shift or None``; a shift it returns replaces the compass's as the first candidate, the
+        view rotated there (by a fraction of a column too with ``subcolumn``, see
+        :func:`~hierloc.localize.align.roll_columns`).
         Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
         query, as a (D,) vector, is kept in ``last_aligned``.
         """
@@ -530,6 +535,11 @@ class Localizer:
         aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
         base = int(round(shift)) % w
         x = aligned.reshape(-1)
+        if fuse is not None:
+            h = fuse(shift, x)
+            if h is not None:
+                x = roll_columns(img, h, subcolumn).reshape(-1)
+                shift, heading = float(h), float(heading_from_shift(h, w))
         res, err = self.aspect_errors(x)
         cands = [(shift, heading, res, err, x)]
         if select is not None and gate is not None and predicted is not None and \

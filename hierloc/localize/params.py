@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hierloc._util import HierlocError
-from hierloc.bayes import KidnapParams, MotionNoise
+from hierloc.bayes import HeadingParams, KidnapParams, MotionNoise
 from hierloc.subspace.robust_fast import ProjectionParams
 
 __all__ = ["METHODS", "FILLS", "LocalizeParams"]
@@ -233,6 +233,18 @@ class LocalizeParams:
         92.2 / 95.5 / 95.2; ``rotation_evidence=False`` 90.0 / 95.3 / 95.4.  Also moving half of
         the belief along the other passes through a place in the transition row changed
         nothing by more than 0.4 points and was not kept.
+    heading_filter : ``filter``: a :class:`~hierloc.bayes.HeadingParams` (default
+        ``HeadingParams()``) or None.  While the heading gate is on, the compass shift is
+        Kalman-filtered with the odometry turns (:class:`~hierloc.bayes.HeadingFilter`): the
+        filter's prediction is the one the compass is gated and windowed around, and a
+        measurement the filter takes moves the view to the filtered (fractional) shift, where
+        the robust coefficients of every aspect are refitted from the compass rotation's
+        (:func:`~hierloc.subspace.robust_fast.robust_refit`); a measurement it refuses keeps the
+        compass's rotation and errors for the frame.  None: the prediction is the last
+        measured shift plus the turn, as before.  Without odometry the filter restarts at
+        every measurement (the turn is unknown).  Under heavy occlusion the compass's error
+        per frame is several columns; it lifted the filter on office at 60% occlusion by 2.5
+        points (means of 6 seeds, ``evaluation/README.md``, "The filter's heading").
     clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
         of the training frames', :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`)
         the aspect is the one of least full reconstruction error of the robust coefficients,
@@ -283,6 +295,7 @@ class LocalizeParams:
     particle_hop: float = 0.1
     off_path: float | None = 2.0
     rotation_evidence: bool = True
+    heading_filter: HeadingParams | None = field(default_factory=HeadingParams)
     clean_full_error: bool = True
 
     def __post_init__(self):
@@ -366,3 +379,6 @@ class LocalizeParams:
                           ("kidnap", KidnapParams)):
             if not isinstance(getattr(self, name), cls):
                 bad(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if self.heading_filter is not None and not isinstance(self.heading_filter, HeadingParams):
+            bad(f"heading_filter must be a HeadingParams or None, got "
+                f"{type(self.heading_filter).__name__}")

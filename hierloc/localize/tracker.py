@@ -12,7 +12,14 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    rotations of :class:`~hierloc.localize.align.MatchCompass` inside the gate compete
    (:meth:`Localizer.align_and_project`), while tracking by their evidence under the predicted
    aspect belief, ``log sum_a p'_a exp(-e_a / T)`` (``LocalizeParams.rotation_evidence``; the
-   prediction of step 2 is made first), otherwise by their least robust aspect error;
+   prediction of step 2 is made first), otherwise by their least robust aspect error.  While
+   tracking, the compass shift is Kalman-filtered with the odometry turns
+   (:class:`~hierloc.bayes.HeadingFilter`, ``LocalizeParams.heading_filter``): the gate and
+   window are centred on the filter's prediction, and a compass shift the filter takes is
+   replaced, as the first candidate, by the filtered shift, the view rotated there by a
+   fraction of a column too.  Under heavy occlusion the compass's shift alone is off by one
+   to two columns per frame (office, 60%: mean square 2.9 columns^2), and the aspect errors
+   at that rotation mislead the filter;
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
@@ -82,6 +89,7 @@ import numpy as np
 
 from hierloc.bayes import (
     AspectFilter,
+    HeadingFilter,
     KidnapDetector,
     KidnapPosterior,
     ParticleFilter,
@@ -305,6 +313,9 @@ class Tracker:
         self.kidnap_posterior = 0.0
         self.diffuse = replace(params.motion, position_sigma=max(params.motion.position_sigma,
                                                                  self.median_step))
+        self.heading_filter = None if params.heading_filter is None else \
+            HeadingFilter(int(model.shape[1]), params.heading_filter)
+        self._measured = (0.0, 0.0, None)     # the compass's (shift, variance, filtered)
         self.aspect: int | None = None
         self.shift: float | None = None
         self.heading: float | None = None
@@ -340,6 +351,32 @@ class Tracker:
         # KidnapPosterior); a floored base here hid 0.2 floor of teleport mass in the walk
         base = self.walk.matrix(dist)[a]
         return a, (1.0 - self.mix) * row / max(row.sum(), 1e-300) + self.mix * base
+
+    def _fuse(self, tracking: bool):
+        """The ``fuse`` hook of :meth:`Localizer.align_and_project` for this frame: the
+        compass's shift z and its variance r (clean view or not) go to the heading filter
+        without committing; the view is then projected at the shift the filter would give
+        (while tracking; None if it would refuse z) or at z itself (otherwise).  The
+        measurement is kept in ``self._measured`` for :meth:`_commit_heading`."""
+        hf, hp = self.heading_filter, self.p.heading_filter
+
+        def fuse(z, x):
+            r = hp.clean_var if self.m.is_clean_anywhere(x) else hp.noise_var
+            h = hf.peek(z, r) if tracking and hf.ready else float(z)
+            self._measured = (float(z), r, h)
+            return h
+        return fuse
+
+    def _commit_heading(self, tracking: bool, shift: float) -> None:
+        """Commit the winning rotation ``shift`` of the frame to the heading filter: the
+        compass's measurement when its filtered rotation won, the winner otherwise (an outlier
+        for the filter, unless it agrees with the prediction)."""
+        hf = self.heading_filter
+        z, r, h = self._measured
+        if not (tracking and hf.ready):
+            hf.reset(shift, r)
+        else:
+            hf.update(z if h is not None and shift == h else shift, r)
 
     def transition_base(self, dist):
         return TransitionModel.matrix(self.transition, dist)
@@ -377,11 +414,18 @@ class Tracker:
         # 1. heading, with the prediction from the last heading and the odometry turn
         predicted = None
         gate = None
+        # tracking: odometry, and no kidnap flagged lately (without odometry the turn is
+        # unknown; after a flag the robot may face anywhere)
+        tracking = self.shift is not None and od is not None and \
+            self.since_flag > p.gate_release
+        hf = self.heading_filter
         if self.shift is not None:
             turn = 0.0 if od is None else float(od[2])
             predicted = self.shift + turn * w / (2.0 * np.pi)
-            if od is not None and self.since_flag > p.gate_release:
-                gate = p.heading_gate     # without odometry the turn is unknown: no gate
+            if hf is not None and tracking and hf.ready:
+                predicted = hf.predict(turn)
+            if tracking:
+                gate = p.heading_gate
         # 2. top level: the prediction first, so that the rotations can compete by their
         # evidence under the predicted belief
         dist = None if od is None else float(np.hypot(od[0], od[1]))
@@ -392,8 +436,12 @@ class Tracker:
         self.af.predict(dist)
         select = self._rotation_evidence() if p.rotation_evidence and gate is not None \
             else None
-        shift, heading, res, tq = self.owner.align_and_project(img, predicted, p.heading_window,
-                                                               gate, p.gate_margin, select)
+        fuse = None if hf is None else self._fuse(tracking)
+        shift, heading, res, tq = self.owner.align_and_project(
+            img, predicted, p.heading_window, gate, p.gate_margin, select, fuse,
+            hf is not None and p.heading_filter.subcolumn)
+        if hf is not None:
+            self._commit_heading(tracking, shift)
         err = self._filter_errors(res, tq)
         self.last_errors = err
         ll = m.lik.tempered_log_likelihood(err, p.occluded_outlier, p.relocalize_surprise) \

@@ -1,0 +1,150 @@
+"""A Kalman filter of the panorama's rotation (the visual compass) fused with odometry turns.
+
+Seed 000, Appendix A gives every view its heading by the visual compass, one frame at a time;
+seed 001 (Sections 2 and 3.2) names "short range readings from the odometry" as the way to a
+"probabilistic function for the momentary positional estimate" and leaves it as future work.
+This module is this project's design of that function for the heading.
+
+The state is the compass shift ``h`` in columns on the circle of the panorama's width ``W``
+(the rotation ``np.roll(image, h)`` that aligns the view with the map).  Per frame:
+
+* predict with the odometry turn ``u`` (radians): ``h <- h + u W / (2 pi)``,
+  ``P <- P + q``; ``q`` covers the odometry's turn error and the slow drift of the map's own
+  headings along the path (both measured: ``HeadingParams``);
+* update with the compass's shift ``z`` and its variance ``r`` (``r`` is small for a view the
+  map explains like a training image, large for an occluded one): the innovation
+  ``v = wrap(z - h)`` is taken on the circle; if ``v^2 <= g^2 (P + r)`` (``g`` sigmas) the
+  usual scalar update ``K = P / (P + r)``, ``h <- wrap(h + K v)``, ``P <- (1 - K) P``;
+  otherwise the measurement is an outlier and the state is kept, and after ``resets_after``
+  outliers in a row the filter restarts at the measurement (the prediction has gone wrong:
+  a teleport, or a wrong first heading).
+
+Where filterpy fits: ``filterpy.kalman.KalmanFilter`` (2.0.0) with ``dim_x = dim_z = 1`` does
+the same predict and update (the tests check the two agree on a sequence that does not
+wrap), but it has no notion of a circle, so the innovation would have to be unwrapped by hand
+before every update, and no gate.  For one scalar the two formulas are clearer than that
+wrapping.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hierloc._util import HierlocError
+
+__all__ = ["HeadingFilter", "HeadingParams"]
+
+
+def _wrap(d: float, w: int) -> float:
+    """``d`` columns wrapped into ``[-w/2, w/2)``."""
+    return (d + 0.5 * w) % w - 0.5 * w
+
+
+@dataclass(frozen=True)
+class HeadingParams:
+    """Settings of :class:`HeadingFilter` (variances in columns squared).
+
+    process_var : ``q``, added per frame (default 0.03).  Measured on the seed-0 maps of office,
+        outdoor and campus: the map's heading minus the true heading changes between
+        consecutive training frames by 0.06 to 0.09 columns (std; 95% within 0.15); the
+        simulated odometry's turn error per frame is below 0.02 columns.
+    noise_var : ``r`` for a view the map does not explain like a training image (occluded;
+        default 4.0).  Measured, the filter's compass error on the test runs at 60% occlusion
+        (inliers within 5 columns): mean square 2.9 columns^2 on office, 1.3 on campus.
+    clean_var : ``r`` for a clean view (default 0.5; measured 0.34 to 0.47 at 0% occlusion).
+    gate : an innovation beyond ``gate`` standard deviations of ``P + r`` is an outlier
+        (default 3.0).
+    resets_after : this many outliers in a row restart the filter at the measurement
+        (default 2).
+    subcolumn : the tracker projects the view at the filtered, fractional shift (linear
+        interpolation between the two neighbouring columns) instead of the nearest whole
+        column (default True).
+    """
+
+    process_var: float = 0.03
+    noise_var: float = 4.0
+    clean_var: float = 0.5
+    gate: float = 3.0
+    resets_after: int = 2
+    subcolumn: bool = True
+
+    def __post_init__(self):
+        for name in ("process_var", "noise_var", "clean_var", "gate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and v > 0):
+                raise HierlocError(f"HeadingParams: {name} must be a finite number > 0, got "
+                                   f"{v!r}")
+        r = self.resets_after
+        if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+            raise HierlocError(f"HeadingParams: resets_after must be an integer >= 1, got {r!r}")
+        if not isinstance(self.subcolumn, bool):
+            raise HierlocError(f"HeadingParams: subcolumn must be True or False, got "
+                               f"{self.subcolumn!r}")
+
+
+class HeadingFilter:
+    """Scalar Kalman filter of the compass shift on a circle of ``width`` columns
+    (module docstring).  ``mean`` is None until the first :meth:`reset`."""
+
+    def __init__(self, width: int, params: HeadingParams | None = None):
+        if isinstance(width, bool) or not isinstance(width, int) or width < 2:
+            raise HierlocError(f"HeadingFilter: width must be an integer >= 2, got {width!r}")
+        self.width = width
+        self.params = HeadingParams() if params is None else params
+        self.mean: float | None = None
+        self.var = 0.0
+        self.outliers = 0
+
+    @property
+    def ready(self) -> bool:
+        return self.mean is not None
+
+    def clear(self) -> None:
+        """Forget the state (the next measurement starts it again)."""
+        self.mean, self.var, self.outliers = None, 0.0, 0
+
+    def reset(self, z: float, r: float) -> None:
+        """Start at the measurement ``z`` with its variance ``r``."""
+        self.mean = _wrap(float(z), self.width)
+        self.var = float(r)
+        self.outliers = 0
+
+    def predict(self, turn: float) -> float:
+        """Move by the odometry turn (radians); returns the predicted shift (columns)."""
+        if self.mean is None:
+            raise HierlocError("HeadingFilter.predict: the filter has not been started")
+        self.mean = _wrap(self.mean + float(turn) * self.width / (2.0 * math.pi), self.width)
+        self.var += self.params.process_var
+        return self.mean
+
+    def peek(self, z: float, r: float) -> float | None:
+        """The mean :meth:`update` would give for the measurement ``z`` if it takes it, None
+        if it would refuse it; the state is not changed."""
+        if self.mean is None:
+            return None
+        v = _wrap(float(z) - self.mean, self.width)
+        s = self.var + float(r)
+        if v * v > self.params.gate ** 2 * s:
+            return None
+        return _wrap(self.mean + self.var / s * v, self.width)
+
+    def update(self, z: float, r: float) -> bool:
+        """Fuse the measured shift ``z`` (variance ``r``).  True if it was taken (an inlier);
+        False if it was refused as an outlier, or it restarted the filter."""
+        if self.mean is None:
+            self.reset(z, r)
+            return False
+        v = _wrap(float(z) - self.mean, self.width)
+        s = self.var + float(r)
+        if v * v > self.params.gate ** 2 * s:
+            self.outliers += 1
+            if self.outliers >= self.params.resets_after:
+                self.reset(z, r)
+            return False
+        k = self.var / s
+        self.mean = _wrap(self.mean + k * v, self.width)
+        self.var = (1.0 - k) * self.var
+        self.outliers = 0
+        return True
