@@ -243,8 +243,9 @@ class LocalizeParams:
         compass's rotation and errors for the frame.  None: the prediction is the last
         measured shift plus the turn, as before.  Without odometry the filter restarts at
         every measurement (the turn is unknown).  Under heavy occlusion the compass's error
-        per frame is several columns; it lifted the filter on office at 60% occlusion by 2.5
-        points (means of 6 seeds, ``evaluation/README.md``, "The filter's heading").
+        per frame is several columns (mean square 2.9 columns^2 on office at 60%); the
+        heading filter lifted the filter's correct aspect there from 92.6 to 94.3% (means of
+        12 seeds; ``evaluation/README.md``, "The filter's heading").
     clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
         of the training frames', :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`)
         the aspect is the one of least full reconstruction error of the robust coefficients,
