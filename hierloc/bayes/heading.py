@@ -132,7 +132,8 @@ class HeadingFilter:
 
     def update(self, z: float, r: float) -> bool:
         """Fuse the measured shift ``z`` (variance ``r``).  True if it was taken (an inlier);
-        False if it was refused as an outlier, or it restarted the filter."""
+        False if it was refused as an outlier (the ``resets_after``-th refusal in a row
+        restarts the filter at ``z``), or if it started a filter that had no state."""
         if self.mean is None:
             self.reset(z, r)
             return False

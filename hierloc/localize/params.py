@@ -234,16 +234,19 @@ class LocalizeParams:
         the belief along the other passes through a place in the transition row changed
         nothing by more than 0.4 points and was not kept.
     heading_filter : ``filter``: a :class:`~hierloc.bayes.HeadingParams` (default
-        ``HeadingParams()``) or None.  While the heading gate is on, the compass shift is
-        Kalman-filtered with the odometry turns (:class:`~hierloc.bayes.HeadingFilter`): the
-        filter's prediction is the one the compass is gated and windowed around, and a
-        measurement the filter takes moves the view to the filtered (fractional) shift, where
-        the robust coefficients of every aspect are refitted from the compass rotation's
-        (:func:`~hierloc.subspace.robust_fast.robust_refit`); a measurement it refuses keeps the
-        compass's rotation and errors for the frame.  None: the prediction is the last
-        measured shift plus the turn, as before.  Without odometry the filter restarts at
-        every measurement (the turn is unknown).  Under heavy occlusion the compass's error
-        per frame is several columns (mean square 2.9 columns^2 on office at 60%); the
+        ``HeadingParams()``) or None.  While tracking (odometry, and no kidnap flagged for
+        ``gate_release`` frames) the compass shift is Kalman-filtered with the odometry turns
+        (:class:`~hierloc.bayes.HeadingFilter`): the filter's prediction is the one the
+        compass is gated and windowed around, and for a compass shift the filter takes, the
+        view is robustly projected into every aspect at the filtered, fractional shift
+        (``HeadingParams.subcolumn``) instead of at the compass's rotation; a shift it refuses
+        keeps the compass's rotation for the frame (two refusals in a row restart the filter
+        there).  The MatchCompass candidates then compete as before, and the winner is what
+        the filter is updated with.  None: the prediction is the last measured shift plus the
+        turn, as before.  Without odometry or after a flag the filter restarts at every
+        measurement (the turn is unknown, or the robot may face anywhere).  Under heavy
+        occlusion the compass's error per frame is several columns (mean square 2.9
+        columns^2 on office at 60%); the
         heading filter lifted the filter's correct aspect there from 92.6 to 94.3% (means of
         12 seeds; ``evaluation/README.md``, "The filter's heading").
     clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
