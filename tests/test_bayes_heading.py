@@ -41,10 +41,10 @@ def test_innovation_is_taken_on_the_circle():
     hf = HeadingFilter(W, HeadingParams())
     hf.reset(95.5, 1.0)
     # -95.5 is one column past 95.5 around the circle of 192 columns
-    # (innovation +1, gain 1/2: 96.0, which is -96.0 on the circle)
-    assert hf.peek(-95.5, 1.0) == pytest.approx(-96.0)
+    # (innovation +1, gain 1/2: 96.0, kept as 96.0 by hierloc.compass.wrap_shift's (-W/2, W/2])
+    assert hf.peek(-95.5, 1.0) == pytest.approx(96.0)
     assert hf.update(-95.5, 1.0)
-    assert hf.mean == pytest.approx(-96.0)
+    assert hf.mean == pytest.approx(96.0)
     hf.predict(np.pi)                          # half a turn: 96 columns on
     assert hf.mean == pytest.approx(0.0, abs=1e-9)
 

@@ -32,13 +32,9 @@ import math
 from dataclasses import dataclass
 
 from hierloc._util import HierlocError
+from hierloc.compass import wrap_shift
 
 __all__ = ["HeadingFilter", "HeadingParams"]
-
-
-def _wrap(d: float, w: int) -> float:
-    """``d`` columns wrapped into ``[-w/2, w/2)``."""
-    return (d + 0.5 * w) % w - 0.5 * w
 
 
 @dataclass(frozen=True)
@@ -107,7 +103,7 @@ class HeadingFilter:
 
     def reset(self, z: float, r: float) -> None:
         """Start at the measurement ``z`` with its variance ``r``."""
-        self.mean = _wrap(float(z), self.width)
+        self.mean = wrap_shift(float(z), self.width)
         self.var = float(r)
         self.outliers = 0
 
@@ -115,20 +111,27 @@ class HeadingFilter:
         """Move by the odometry turn (radians); returns the predicted shift (columns)."""
         if self.mean is None:
             raise HierlocError("HeadingFilter.predict: the filter has not been started")
-        self.mean = _wrap(self.mean + float(turn) * self.width / (2.0 * math.pi), self.width)
+        self.mean = wrap_shift(self.mean + float(turn) * self.width / (2.0 * math.pi), self.width)
         self.var += self.params.process_var
         return self.mean
+
+    def _gated(self, z: float, r: float) -> tuple[float, float] | None:
+        """The (mean, variance) after taking the measurement ``z`` (variance ``r``), or None
+        if the gate refuses it; the state is not changed."""
+        v = wrap_shift(float(z) - self.mean, self.width)
+        s = self.var + float(r)
+        if v * v > self.params.gate ** 2 * s:
+            return None
+        k = self.var / s
+        return wrap_shift(self.mean + k * v, self.width), (1.0 - k) * self.var
 
     def peek(self, z: float, r: float) -> float | None:
         """The mean :meth:`update` would give for the measurement ``z`` if it takes it, None
         if it would refuse it; the state is not changed."""
         if self.mean is None:
             return None
-        v = _wrap(float(z) - self.mean, self.width)
-        s = self.var + float(r)
-        if v * v > self.params.gate ** 2 * s:
-            return None
-        return _wrap(self.mean + self.var / s * v, self.width)
+        got = self._gated(z, r)
+        return None if got is None else got[0]
 
     def update(self, z: float, r: float) -> bool:
         """Fuse the measured shift ``z`` (variance ``r``).  True if it was taken (an inlier);
@@ -137,15 +140,12 @@ class HeadingFilter:
         if self.mean is None:
             self.reset(z, r)
             return False
-        v = _wrap(float(z) - self.mean, self.width)
-        s = self.var + float(r)
-        if v * v > self.params.gate ** 2 * s:
+        got = self._gated(z, r)
+        if got is None:
             self.outliers += 1
             if self.outliers >= self.params.resets_after:
                 self.reset(z, r)
             return False
-        k = self.var / s
-        self.mean = _wrap(self.mean + k * v, self.width)
-        self.var = (1.0 - k) * self.var
+        self.mean, self.var = got
         self.outliers = 0
         return True
