@@ -298,10 +298,12 @@ def test_labelled_sides_match_a_walk():
         assert np.array_equal(prev[lab], aof[lab]) and np.array_equal(nxt[lab], aof[lab])
 
 
-def _slow_row(tr, params, a, w, near, d, od):
-    """The particle-informed transition row before mixing, by loops over the particles."""
+def _slow_row(tr, params, a, w, near, d, od, x=None):
+    """The particle-informed transition row before mixing, by loops over the particles (at
+    layout positions ``x``, default the filter's)."""
     mem = tr.m.members_pos[a]
     s = tr.path_s
+    x = tr.pf.particles if x is None else x
     direction = tr.heading + np.arctan2(od[1], od[0])
     row = np.zeros(tr.m.A)
     for i in range(w.size):
@@ -309,7 +311,14 @@ def _slow_row(tr, params, a, w, near, d, od):
         fwd = 0.5 * (1 + np.cos(direction - tr.path_dir[f]))
         fl = params.direction_floor
         fwd = float(np.clip(fwd, fl, 1 - fl)) if np.isfinite(fwd) else 0.5
-        for target, share in ((s[f] + d, fwd), (s[f] - d, 1 - fwd)):
+        # the particle's own place on the path: past its nearest frame along the path's
+        # direction there, in metres, at most two median steps
+        t = tr.path_dir[f]
+        lay = tr.m.layout[a][near[i]]
+        off = ((x[i, 0] - lay[0]) * np.cos(t) + (x[i, 1] - lay[1]) * np.sin(t)) * tr.scales[a]
+        lim = 2 * tr.median_step
+        sp = s[f] + (min(max(off, -lim), lim) if np.isfinite(off) else 0.0)
+        for target, share in ((sp + d, fwd), (sp - d, 1 - fwd)):
             j = int(np.argmin(np.abs(s - target)))
             for side in _slow_sides(tr.m.aof, j):
                 row[side] += 0.5 * w[i] * share
@@ -479,6 +488,58 @@ def test_path_row_follows_the_direction_of_travel(planted):
     assert a == 1
     assert fwd[2] > 0.5 > back[2] and back[0] > 0.5 > fwd[0]
     assert abs(side[0] - side[2]) < 0.1 * side[0]
+
+
+def test_path_row_leaves_an_aspect_past_its_last_frame(planted):
+    """Particles that have driven past the last frame of their aspect stand beyond it on the
+    path: a short step then takes the belief into the next aspect, which particles at that
+    last frame (their nearest frame either way) would not do."""
+    from hierloc.localize.tracker import path_offsets
+
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=30)
+    inc = odometry_increments(poses)
+    loc = Localizer(hmap, "filter", rng=0)
+    tr = loc._tracker
+    for k in range(12):
+        loc.step(imgs[k], None if k == 0 else inc[k])
+    a = tr.aspect
+    assert a == 1
+    lay = tr.m.layout[a]
+    last = int(np.argmax(tr.path_s[tr.m.members_pos[a]]))      # the aspect's last frame
+    tr.heading = 0.0
+    step = tr.median_step
+    d = 0.5 * step
+    od = np.array([d, 0.0, 0.0])
+    rows = {}
+    for name, past in (("at", 0.0), ("past", 0.9 * step)):
+        # every particle at the last frame, or nearly a step further along the path (x)
+        x = np.repeat(lay[last][None] + [past / tr.scales[a], 0.0], tr.pf.particles.shape[0],
+                      axis=0)
+        tr.pf._x = x
+        tr.pf._assign()
+        assert np.all(tr.pf.nearest_frames == last)
+        off = path_offsets(x, lay[tr.pf.nearest_frames],
+                           tr.path_dir[tr.m.members_pos[a][tr.pf.nearest_frames]],
+                           tr.scales[a], 2 * step)
+        assert np.allclose(off, past)
+        got_a, got = tr._path_row(d, od)
+        want = _slow_row(tr, loc.params, a, tr.pf.weights, tr.pf.nearest_frames, d, od)
+        want = (1 - tr.mix) * want / want.sum() + tr.mix * tr.walk.matrix(d)[a]
+        assert got_a == a and np.allclose(got, want)
+        rows[name] = got
+    assert rows["at"][a] > 0.5 > rows["past"][a]
+    assert rows["past"][2] > 0.5 > rows["at"][2]
+
+
+def test_path_offsets_by_hand():
+    from hierloc.localize.tracker import path_offsets
+
+    x = np.array([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0], [50.0, 0.0]])
+    lay = np.zeros((4, 2))
+    t = np.array([0.0, np.pi / 2, np.nan, np.pi])
+    # along the path: 1 unit; 2 units (the path goes up); unknown direction: 0; clipped
+    assert np.allclose(path_offsets(x, lay, t, 0.5, 10.0), [0.5, 1.0, 0.0, -10.0])
 
 
 def test_global_robust_rotation_by_least_robust_error(planted):

@@ -24,18 +24,25 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
    with the odometry distance d since the last frame.  The row of the aspect the particles are
-   in is made position-aware (:class:`PathTransition`): from every training frame f the
-   particles hold (weight q_f), the robot moving d metres along the training path forwards or
+   in is made position-aware (:class:`PathTransition`): every particle k (weight q_k) stands
+   at path length ``s_k = s_f + o_k`` of the training path, s_f that of its nearest training
+   frame f and o_k its offset from f along the path's direction of motion at f, in metres
+   (:func:`path_offsets`; a particle that has driven past the last frame of its aspect lies
+   beyond it, not at it); the robot moving d metres along the training path forwards or
    backwards (shares from the robot's direction of travel against the path's,
    :func:`forward_share`) lands in the aspect of the training frame at path length
-   ``s_f +- d`` (a
+   ``s_k +- d`` (a
    transitional frame: half in the aspect before it on the path, half in the one after, so
    the row leaves an aspect across its transitional field instead of one frame late); that
    row is
-   ``(1 - mix) sum_f q_f p_f + mix W_row(d)`` (``mix`` = 0.2 of the floor-free graph walk W
+   ``(1 - mix) sum_k q_k p_k + mix W_row(d)`` (``mix`` = 0.2 of the floor-free graph walk W
    kept for leaving the path), plus the floor like every other row.  The plain graph model
    leaves the aspect at a constant rate wherever the robot is, so it lags one or two frames at
-   every aspect boundary; this removes the lag.  The update uses
+   every aspect boundary; this removes the lag.  With the nearest frame's path length alone
+   (``s_f``) the particles at the end of an aspect could never leave it by the row: their
+   nearest frame stays the aspect's last one, however far they have driven (office at 60%
+   occlusion, mean of 12 seeds, correct aspect 94.3% with ``s_f``, 95.0% with ``s_k``;
+   ``evaluation/README.md``, "The filter at aspect boundaries").  The update uses
    :class:`~hierloc.bayes.ErrorLikelihood` calibrated on the map's ``aspect_errors`` of the
    training frames and their aspect labels.  The per-query errors are the truncated quadratic
    with a common threshold (:mod:`hierloc.localize.localizer`); for a frame that fits its
@@ -99,7 +106,7 @@ from hierloc.bayes import (
 from hierloc.bayes.resample import log_sum_exp
 from hierloc.localize.params import LocalizeParams
 
-__all__ = ["Tracker", "aspect_extents", "layout_scales", "NO_ODOMETRY_WARNING"]
+__all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "NO_ODOMETRY_WARNING"]
 
 NO_ODOMETRY_WARNING = ("no odometry: the filter runs on appearance alone (aspect transitions "
                        "by a default step, particles diffuse)")
@@ -204,6 +211,21 @@ def path_directions(odometry: np.ndarray | None, headings: np.ndarray) -> np.nda
     moving = np.hypot(step[:, 0], step[:, 1]) > 0
     out[moving] = h[moving] + body[moving]
     return out
+
+
+def path_offsets(particles: np.ndarray, frame_xy: np.ndarray, path_dir: np.ndarray,
+                 scale: float, limit: float) -> np.ndarray:
+    """(N,) offset in metres of every particle from its nearest training frame along the
+    direction of the training robot's motion there: ``(x_k - l_f) . (cos t_f, sin t_f)``
+    times the layout's scale (metres per layout unit), clipped to ``[-limit, limit]``.
+    ``particles`` and ``frame_xy`` (N, 2) are layout positions of the particles and of their
+    nearest frames (the layout is in the map frame of the compass headings, like ``path_dir``,
+    (N,) radians); 0 where the direction is unknown (NaN: no odometry, or no motion)."""
+    t = np.asarray(path_dir, dtype=np.float64)
+    dx = np.asarray(particles, dtype=np.float64) - np.asarray(frame_xy, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        off = (dx[:, 0] * np.cos(t) + dx[:, 1] * np.sin(t)) * float(scale)
+    return np.clip(np.where(np.isfinite(off), off, 0.0), -limit, limit)
 
 
 def forward_share(direction: float | None, path_dir: np.ndarray, floor: float) -> np.ndarray:
@@ -328,10 +350,12 @@ class Tracker:
         if a is None:
             return None, None
         d = self.transition.step_without_odometry if dist is None else dist
-        q = np.bincount(self.pf.nearest_frames, weights=self.pf.weights,
-                        minlength=self.m.members_pos[a].size)
-        pos = self.m.members_pos[a]
-        s0 = self.path_s[pos]
+        near = self.pf.nearest_frames
+        q = self.pf.weights
+        pos = self.m.members_pos[a][near]        # every particle's nearest training frame
+        s0 = self.path_s[pos] + path_offsets(self.pf.particles, self.m.layout[a][near],
+                                             self.path_dir[pos], self.scales[a],
+                                             2.0 * self.median_step)
         s = self.path_s
         direction = None
         if od is not None and self.heading is not None and np.hypot(od[0], od[1]) > 0:
