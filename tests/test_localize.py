@@ -461,31 +461,40 @@ def test_bad_input(planted):
     Localizer(no_cal, "hierarchy").step(imgs[0])   # the per-frame methods do not need it
 
 
-def test_path_row_follows_the_direction_of_travel(planted):
-    """The row against the slow loop when the robot drives with and against the training
-    direction, and what it predicts in either case."""
+def _tracker_in_middle_aspect(planted):
+    """A filter run 12 frames into the planted test run (in aspect 1), and its tracker."""
     pl, hmap = planted
     imgs, _, _, poses = _queries(pl, n=30)
     inc = odometry_increments(poses)
     loc = Localizer(hmap, "filter", rng=0)
-    tr = loc._tracker
     for k in range(12):
         loc.step(imgs[k], None if k == 0 else inc[k])
+    assert loc._tracker.aspect == 1
+    return loc, loc._tracker
+
+
+def _checked_row(loc, tr, d, od):
+    """The tracker's row for a step d (odometry od), checked against the slow loop."""
     a = tr.aspect
+    got_a, got = tr._path_row(d, od)
+    want = _slow_row(tr, loc.params, a, tr.pf.weights, tr.pf.nearest_frames, d, od)
+    want = (1 - tr.mix) * want / want.sum() + tr.mix * tr.walk.matrix(d)[a]
+    assert got_a == a and np.allclose(got, want)
+    return got
+
+
+def test_path_row_follows_the_direction_of_travel(planted):
+    """The row against the slow loop when the robot drives with and against the training
+    direction, and what it predicts in either case."""
+    loc, tr = _tracker_in_middle_aspect(planted)
     # facing along the training path (heading 0, the planted map's), driving forwards moves
     # the belief on to the next aspect, backwards to the one before; across the path, half each
     tr.heading = 0.0
     d = 3.0
     rows = {}
     for name, od in (("fwd", [d, 0.0, 0.0]), ("back", [-d, 0.0, 0.0]), ("side", [0.0, d, 0.0])):
-        od = np.array(od)
-        got_a, got = tr._path_row(d, od)
-        want = _slow_row(tr, loc.params, a, tr.pf.weights, tr.pf.nearest_frames, d, od)
-        want = (1 - tr.mix) * want / want.sum() + tr.mix * tr.walk.matrix(d)[a]
-        assert got_a == a and np.allclose(got, want)
-        rows[name] = got
+        rows[name] = _checked_row(loc, tr, d, np.array(od))
     fwd, back, side = rows["fwd"], rows["back"], rows["side"]
-    assert a == 1
     assert fwd[2] > 0.5 > back[2] and back[0] > 0.5 > fwd[0]
     assert abs(side[0] - side[2]) < 0.1 * side[0]
 
@@ -496,15 +505,8 @@ def test_path_row_leaves_an_aspect_past_its_last_frame(planted):
     last frame (their nearest frame either way) would not do."""
     from hierloc.localize.tracker import path_offsets
 
-    pl, hmap = planted
-    imgs, _, _, poses = _queries(pl, n=30)
-    inc = odometry_increments(poses)
-    loc = Localizer(hmap, "filter", rng=0)
-    tr = loc._tracker
-    for k in range(12):
-        loc.step(imgs[k], None if k == 0 else inc[k])
+    loc, tr = _tracker_in_middle_aspect(planted)
     a = tr.aspect
-    assert a == 1
     lay = tr.m.layout[a]
     last = int(np.argmax(tr.path_s[tr.m.members_pos[a]]))      # the aspect's last frame
     tr.heading = 0.0
@@ -523,11 +525,7 @@ def test_path_row_leaves_an_aspect_past_its_last_frame(planted):
                            tr.path_dir[tr.m.members_pos[a][tr.pf.nearest_frames]],
                            tr.scales[a], 2 * step)
         assert np.allclose(off, past)
-        got_a, got = tr._path_row(d, od)
-        want = _slow_row(tr, loc.params, a, tr.pf.weights, tr.pf.nearest_frames, d, od)
-        want = (1 - tr.mix) * want / want.sum() + tr.mix * tr.walk.matrix(d)[a]
-        assert got_a == a and np.allclose(got, want)
-        rows[name] = got
+        rows[name] = _checked_row(loc, tr, d, od)
     assert rows["at"][a] > 0.5 > rows["past"][a]
     assert rows["past"][2] > 0.5 > rows["at"][2]
 
