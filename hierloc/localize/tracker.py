@@ -41,8 +41,9 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    every aspect boundary; this removes the lag.  With the nearest frame's path length alone
    (``s_f``) the particles at the end of an aspect could never leave it by the row: their
    nearest frame stays the aspect's last one, however far they have driven (office at 60%
-   occlusion, mean of 12 seeds, correct aspect 94.3% with ``s_f``, 95.0% with ``s_k``;
-   ``evaluation/README.md``, "The filter at aspect boundaries").  The update uses
+   occlusion, correct aspect, means of 24 seeds: 94.3% with ``s_f``, 94.9% with ``s_k``;
+   ``evaluation/README.md``, "The filter at aspect boundaries").  Offsets are clipped to two
+   median training steps.  The update uses
    :class:`~hierloc.bayes.ErrorLikelihood` calibrated on the map's ``aspect_errors`` of the
    training frames and their aspect labels.  The per-query errors are the truncated quadratic
    with a common threshold (:mod:`hierloc.localize.localizer`); for a frame that fits its
