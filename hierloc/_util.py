@@ -27,6 +27,7 @@ __all__ = [
     "atomic_file",
     "write_json_atomic",
     "parse_size",
+    "is_positive_number",
 ]
 
 
@@ -36,6 +37,13 @@ class HierlocError(ValueError):
     The message names the problem and, where there is one, the file and row.
     The command line prints it as one line and exits with status 2.
     """
+
+
+def is_positive_number(v) -> bool:
+    """True for a Python int or float (not a bool) that is finite and > 0: the check of the
+    settings that must be "a finite number > 0"."""
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and bool(np.isfinite(v)) \
+        and v > 0
 
 
 def as_generator(seed: int | np.random.Generator | None = None) -> np.random.Generator:

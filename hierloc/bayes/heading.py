@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hierloc._util import HierlocError
+from hierloc._util import HierlocError, is_positive_number
 from hierloc.compass import wrap_shift
 
 __all__ = ["HeadingFilter", "HeadingParams"]
@@ -68,8 +68,7 @@ class HeadingParams:
     def __post_init__(self):
         for name in ("process_var", "noise_var", "clean_var", "gate"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and v > 0):
+            if not is_positive_number(v):
                 raise HierlocError(f"HeadingParams: {name} must be a finite number > 0, got "
                                    f"{v!r}")
         r = self.resets_after

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hierloc._util import HierlocError, params_dict
+from hierloc._util import HierlocError, is_positive_number, params_dict
 from hierloc.aspects import AspectParams
 from hierloc.compass import CompassParams
 from hierloc.subspace.robust_fast import ProjectionParams
@@ -138,13 +138,10 @@ class OnlineParams:
         if self.stored_global_dim > self.global_dim:
             bad("stored_global_dim", f"<= global_dim ({self.global_dim})")
         for name in ("revisit_factor", "revisit_theta_scale"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    np.isfinite(v) and v > 0):
+            if not is_positive_number(getattr(self, name)):
                 bad(name, "a finite number > 0")
         v = self.revisit_heading_sigma_deg
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                              or not (np.isfinite(v) and v > 0)):
+        if v is not None and not is_positive_number(v):
             bad("revisit_heading_sigma_deg", "None or a finite number > 0")
         for name in ("robust", "revisit_priority"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
