@@ -15,6 +15,12 @@ report, as JSON on stdout:
   its best multiple eigenspace, against one global eigenspace of the same total dimension
   (sum of the aspects' dimensions) and of the same storage (as many stored vectors, means
   included);
+* within_aspect: why the comparison goes one way or the other.  Over the non-transitional
+  frames, each minus its aspect's mean: the share of that within-aspect energy the aspects'
+  own eigenspaces leave unexplained, against the share one subspace of the same total
+  dimension, fitted to all the within-aspect deviations together, leaves.  The more the
+  pooled subspace gains over the aspects' own, the more the places vary along shared
+  directions, which one eigenspace holds once and the aspects hold once each;
 * timing: build_aspects on 300 and 1,200 campus frames, and the cost exponent
   log(t1200 / t300) / log(4);
 * Gram-space and coefficient-space growth vs pixel space on the start of the rooms run:
@@ -94,7 +100,23 @@ def representation(X, asp):
         es = fit_eigenspace(X, dim=p)
         out[f"global_{name}_dim"] = p
         out[f"global_{name}_error"] = float(np.mean(es.errors(X)) / X.shape[1])
+    out["within_aspect"] = within_aspect(X, asp.aspect_of_frame, asp.dims, total_dim)
     return out
+
+
+def within_aspect(X, aspect_of_frame, dims, total_dim):
+    a = np.asarray(aspect_of_frame)
+    dev, own_left = [], 0.0
+    for k in range(len(dims)):
+        Y = X[a == k] - X[a == k].mean(axis=0)
+        s2 = np.linalg.svd(Y, compute_uv=False) ** 2
+        own_left += float(s2[int(dims[k]):].sum())
+        dev.append(Y)
+    Y = np.concatenate(dev)
+    s2 = np.linalg.svd(Y, compute_uv=False) ** 2
+    total = float(s2.sum())
+    return {"own_dims_left": own_left / total,
+            "pooled_same_dim_left": float(s2[total_dim:].sum()) / total}
 
 
 def evaluate_world(world: str, seed: int, params: AspectParams) -> dict:
