@@ -57,9 +57,13 @@ def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const",
                       f"  heading {s.get('median_heading_error_deg', float('nan')):.2f} deg"
                       f"  flags {s['n_kidnap_flags']}  {s['fps']:.0f} fps", flush=True)
             if repeats > 1:
+                # the standard error of the mean over the seeds: how far from a goal a
+                # mean has to lie before the difference is more than the draw of the seeds
+                sem = np.std(rates, ddof=1) / np.sqrt(repeats)
                 print(f"{method:14s} occ {occ:4.2f}  mean of {repeats} seeds: aspect"
-                      f" {100 * np.mean(rates):5.1f}% (min {100 * np.min(rates):5.1f}%,"
-                      f" max {100 * np.max(rates):5.1f}%)", flush=True)
+                      f" {100 * np.mean(rates):5.2f}% +- {100 * sem:4.2f} (standard error;"
+                      f" min {100 * np.min(rates):5.1f}%, max {100 * np.max(rates):5.1f}%)",
+                      flush=True)
     return out
 
 
