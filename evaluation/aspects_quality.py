@@ -108,7 +108,8 @@ def within_aspect(X, aspect_of_frame, dims, total_dim):
     a = np.asarray(aspect_of_frame)
     dev, own_left = [], 0.0
     for k in range(len(dims)):
-        Y = X[a == k] - X[a == k].mean(axis=0)
+        Xk = X[a == k]
+        Y = Xk - Xk.mean(axis=0)
         s2 = np.linalg.svd(Y, compute_uv=False) ** 2
         own_left += float(s2[int(dims[k]):].sum())
         dev.append(Y)
