@@ -13,8 +13,9 @@ report, as JSON on stdout:
   room is their own), per-aspect purity (minimum, and fraction of aspects >= 90% one room);
 * representation: mean per-pixel squared reconstruction error of the training images, each in
   its best multiple eigenspace, against one global eigenspace of the same total dimension
-  (sum of the aspects' dimensions) and of the same storage (as many stored vectors, means
-  included);
+  (sum of the aspects' dimensions), of the same storage (as many stored vectors, means
+  included), and of the same storage with every image's coefficients counted too (the
+  aspects store ``dim`` per image, one eigenspace its whole dimension);
 * within_aspect: why the comparison goes one way or the other.  Over the non-transitional
   frames, each minus its aspect's mean: the share of that within-aspect energy the aspects'
   own eigenspaces leave unexplained, against the share one subspace of the same total
@@ -88,14 +89,26 @@ def room_purity(aspect, regions):
             "aspects_at_least_90pct": float(np.mean(pur >= 0.9))}
 
 
+def equal_storage_dim(dims, best, n_pixels: int) -> int:
+    """Largest dimension P of one eigenspace whose storage, its mean and P eigenimages of
+    ``n_pixels`` values plus P coefficients for each of the ``len(best)`` images, is at most that
+    of the multiple eigenspaces: every aspect's mean and ``dims[k]`` eigenimages, plus
+    ``dims[best[i]]`` coefficients for image i (each image coded in its best aspect)."""
+    dims = np.asarray(dims, dtype=np.int64)
+    mes = int((dims + 1).sum()) * n_pixels + int(dims[np.asarray(best)].sum())
+    return max(int((mes - n_pixels) // (n_pixels + len(best))), 0)
+
+
 def representation(X, asp):
     # every image in its best final aspect eigenspace (the eigenspaces the map stores)
     errs = np.stack([es.errors(X) for es in asp.eigenspaces], axis=1)
     mes = float(np.mean(errs.min(axis=1)) / X.shape[1])
-    total_dim = int(asp.mes.dims.sum())
-    storage_dim = int(asp.mes.dims.sum() + len(asp.mes.dims) - 1)
+    total_dim = int(asp.dims.sum())
+    storage_dim = int(asp.dims.sum() + len(asp.dims) - 1)
+    full_dim = equal_storage_dim(asp.dims, errs.argmin(axis=1), X.shape[1])
     out = {"mes_mean_sq_error_per_pixel": mes, "total_dim": total_dim}
-    for name, p in (("same_total_dim", total_dim), ("same_storage", storage_dim)):
+    for name, p in (("same_total_dim", total_dim), ("same_storage", storage_dim),
+                    ("same_storage_with_coefficients", full_dim)):
         p = min(p, X.shape[0] - 1)
         es = fit_eigenspace(X, dim=p)
         out[f"global_{name}_dim"] = p

@@ -89,3 +89,22 @@ def test_own_share_matches_the_fitted_aspect_eigenspaces():
         total += float(((Y - Y.mean(axis=0)) ** 2).sum())
     assert np.isclose(r["own_dims_left"], left / total, rtol=1e-6)
     assert r["pooled_same_dim_left"] <= r["own_dims_left"] + 1e-9
+
+
+def test_equal_storage_dim_is_the_largest_that_fits():
+    """Brute force: one eigenspace of P dimensions stores its mean, P eigenimages and P
+    coefficients per image; the answer is the largest P whose storage does not exceed the
+    aspects' (means, eigenimages, and each image's coefficients in its best aspect)."""
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        A = int(rng.integers(1, 6))
+        dims = rng.integers(0, 4, size=A)
+        n = int(rng.integers(1, 40))
+        best = rng.integers(0, A, size=n)
+        N = int(rng.integers(1, 50))
+        mes = int((dims + 1).sum()) * N + int(dims[best].sum())
+        fits = [P for P in range(0, 10 * (int(dims.sum()) + A) + 10)
+                if N + P * N + P * n <= mes]
+        assert aq.equal_storage_dim(dims, best, N) == max(fits)
+    # one aspect of dimension d is exactly one eigenspace of dimension d
+    assert aq.equal_storage_dim(np.array([3]), np.zeros(7, int), 100) == 3
