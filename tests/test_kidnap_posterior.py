@@ -130,7 +130,8 @@ def test_kidnap_posterior_edge_cases():
         kp.step(t[:3], m.kidnap_prior, np.zeros(4))
     with pytest.raises(HierlocError):
         kp.step(t, 1.0, np.zeros(4))
-    for kw in (dict(window=0), dict(level=1.0), dict(level=0.0), dict(prior=[1, 0, 0])):
+    for kw in (dict(window=0), dict(level=1.0), dict(level=0.0), dict(prior=[1, 0, 0]),
+               dict(confirm=0), dict(confirm=1), dict(confirm="yes")):
         with pytest.raises(HierlocError):
             KidnapPosterior(4, **kw)
 
@@ -138,22 +139,25 @@ def test_kidnap_posterior_edge_cases():
 # ----------------------------------------------------------------------- planted traverses
 
 
-def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, noise=1.0):
+def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, noise=1.0,
+                      spike_at=None, confirm=True, outlier=0.01):
     """A robot walks a chain of ``a`` aspects (``ext`` m each, ``step`` m per frame), the
     errors of every frame are ``|aspect - truth| + 1 + N(0, noise^2)``, the likelihood is
     calibrated on training errors of the same kind.  With ``kidnap_at`` the robot is carried
-    from where it is to 45 m further on (no odometry of the carry).  Returns the flags, the
-    posteriors and the frames at which the walk crossed an aspect boundary."""
+    from where it is to 45 m further on (no odometry of the carry); with ``spike_at`` that one
+    frame alone shows the view from 45 m further on.  Returns the flags, the posteriors and the
+    frames at which the walk crossed an aspect boundary; ``planted_chain_run.confirmed`` holds
+    the frames :attr:`KidnapPosterior.confirmed` was set."""
     rng = np.random.default_rng(seed)
     tr_lab = np.repeat(np.arange(a), 30)
     tr_err = np.abs(np.arange(a)[None, :] - tr_lab[:, None]) + 1.0 \
         + rng.normal(0, noise, (len(tr_lab), a))
-    lik = ErrorLikelihood.calibrate(tr_err, tr_lab)
+    lik = ErrorLikelihood.calibrate(tr_err, tr_lab, outlier=outlier)
     model = TransitionModel(chain(a), np.full(a, ext), floor=1e-3)
     f = AspectFilter(model)
-    kp = KidnapPosterior(a)
+    kp = KidnapPosterior(a, confirm=confirm)
     x = 3.0
-    flags, post, crossings = [], [], []
+    flags, post, crossings, confirmed = [], [], [], []
     for t in range(n):
         if t == kidnap_at:
             x += 45.0
@@ -161,7 +165,8 @@ def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, nois
         x += step
         if int(x // ext) != before and t != kidnap_at:
             crossings.append(t)
-        err = np.abs(np.arange(a) - int(x // ext)) + 1.0 + rng.normal(0, noise, a)
+        seen = int((x + 45.0) // ext) if t == spike_at else int(x // ext)
+        err = np.abs(np.arange(a) - seen) + 1.0 + rng.normal(0, noise, a)
         ll = lik.log_likelihood(err)
         t_mat = model.matrix(step)
         f.predict(step)
@@ -169,6 +174,9 @@ def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, nois
         flag, p = kp.step(t_mat, model.kidnap_prior, ll)
         flags.append(flag)
         post.append(p)
+        if kp.confirmed:
+            confirmed.append(t)
+    planted_chain_run.confirmed = confirmed
     return np.array(flags), np.array(post), crossings
 
 
@@ -187,6 +195,51 @@ def test_teleport_is_flagged_within_two_frames_once():
         assert f.size == 1 and 40 <= f[0] <= 41, (seed, f)
         assert not flags[:40].any()
         assert post[f[0]] > 0.5
+        # reported once, on the next frame, which is still above the level
+        assert planted_chain_run.confirmed == [f[0] + 1], (seed, planted_chain_run.confirmed)
+        assert post[f[0] + 1] > 0.5
+    for seed in range(3):
+        flags, _, _ = planted_chain_run(seed, kidnap_at=40, confirm=False)
+        assert planted_chain_run.confirmed == np.flatnonzero(flags).tolist()
+
+
+def test_one_odd_frame_acts_but_is_not_reported():
+    """One frame that looks like a place 45 m away lifts the posterior above the level for
+    that frame only: the flag to act on is raised, the report is not, since the next frame
+    puts the posterior back below the level and the belief back where it was.  With
+    confirm=False it would be reported."""
+    sharp = dict(spike_at=40, noise=0.5, outlier=1e-3)   # one frame can carry ~0.9
+    for seed in range(6):
+        flags, post, _ = planted_chain_run(seed, **sharp)
+        assert flags[40] and post[40] > 0.5   # the spike does cross the level
+        assert not flags[:40].any() and not flags[41:].any()
+        assert post[41] < 0.5
+        assert planted_chain_run.confirmed == [], (seed, planted_chain_run.confirmed)
+        planted_chain_run(seed, confirm=False, **sharp)
+        assert planted_chain_run.confirmed == [40]
+
+
+def test_report_waits_for_the_next_frame():
+    """A frame of aspect 3 after ten of aspect 0 (two hops away) raises the flag to act on but
+    no report; the next frame decides: back at aspect 0, nothing is reported, still at 3, the
+    kidnapping is, once.  (The belief's own test, a next frame whose arrival posterior has
+    fallen but whose belief stays away, is the teleport of test_localize's planted map.)"""
+    m = TransitionModel(chain(4), np.ones(4), floor=1e-3)
+    t = m.matrix(0.5)
+    near0 = np.log(np.array([0.97, 0.01, 0.01, 0.01]))
+    at3 = np.log(np.array([1e-3, 1e-3, 1e-3, 0.997]))
+    for second, reported in ((near0, False), (at3, True)):
+        kp = KidnapPosterior(4)
+        for _ in range(10):
+            kp.step(t, m.kidnap_prior, near0)
+        assert not kp.confirmed and int(np.argmax(kp.belief)) == 0
+        flag, p = kp.step(t, m.kidnap_prior, at3)   # aspect 3: two hops away
+        assert flag and p > 0.5 and not kp.confirmed
+        kp.step(t, m.kidnap_prior, second)
+        assert kp.confirmed == reported
+        assert (int(np.argmax(kp.belief)) != 0) == reported
+        kp.step(t, m.kidnap_prior, second)
+        assert not kp.confirmed                      # once per excursion
 
 
 # ----------------------------------------------------------------------- particles

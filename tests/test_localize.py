@@ -382,9 +382,14 @@ def test_filter_kidnapping_flag_and_recovery(planted):
     assert rep["all_recovered"], rep
     assert rep["correct_aspect_rate_away"] >= 0.95
     assert not any(e.kidnapped for e in est[:20])
-    # the teleport (aspect 2 to aspect 0, not neighbours) is flagged once, at once
+    # the teleport (aspect 2 to aspect 0, not neighbours) is reported once, within three
+    # frames: the posterior of an arrival crosses the level for one frame (the walk reaches
+    # aspect 0 in two), the report comes at the next, whose belief stays on aspect 0
     flags = [k for k, e in enumerate(est) if e.kidnapped]
-    assert len(flags) == 1 and 20 <= flags[0] <= 22, flags
+    assert len(flags) == 1 and 21 <= flags[0] <= 23, flags
+    tr = Localizer(hmap, "filter", rng=0, params=LocalizeParams(kidnap_confirm=False))
+    flags0 = [k for k, e in enumerate(tr.run(ds)) if e.kidnapped]
+    assert flags0 == [flags[0] - 1]
     # a run without teleports raises no flag
     imgs2, _, _, poses2 = _queries(pl, n=60, seed=2)
     est2 = Localizer(hmap, "filter", rng=0).run(_dataset(imgs2, poses2))

@@ -217,9 +217,27 @@ class KidnapPosterior:
     A teleport inside the aspect the belief is already in cannot show on this level; the
     particle filter's own relocalization mixture (:meth:`hierloc.bayes.ParticleFilter.update`
     with ``arrival``) handles that case.
+
+    What :meth:`step` returns as ``flag`` is the frame to act on (open the compass gate, inject
+    particles): the first of an excursion above ``level``.  What to *report* is
+    :attr:`confirmed`, which with ``confirm=True`` (the default) waits for the next frame: it
+    is set there if that frame keeps the posterior above ``level``, or keeps the belief's most
+    probable aspect off the one it was before the excursion.  A teleport does one or the
+    other: on the simulated worlds the posterior stays high for the ``window`` frames an
+    arrival counts as recent; on a small map whose walk can reach the new aspect in a few
+    frames it may fall at once, but the belief stays at the new place.  One odd frame does
+    neither: a 60%-occluded view that the robust fit happened to explain well in a wrong
+    aspect (campus, seed 10, the only excursion in the runs without teleports at 45 and 60%
+    occlusion, 24 seeds on each world) lifted the posterior to 0.73 for one frame, and the
+    next frame put it back at 0.03 and the belief back on the aspect it had left.
+    ``confirm=False`` reports at the first frame.
     """
 
-    def __init__(self, n_aspects: int, window: int = 3, level: float = 0.5, prior=None):
+    def __init__(self, n_aspects: int, window: int = 3, level: float = 0.5, prior=None,
+                 confirm: bool = True):
+        if not isinstance(confirm, (bool, np.bool_)):
+            raise HierlocError(f"KidnapPosterior.confirm: expected True or False, got "
+                               f"{confirm!r}")
         for name, v, lo in (("n_aspects", n_aspects, 1), ("window", window, 1)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise HierlocError(f"KidnapPosterior.{name}: expected an integer >= {lo}, got "
@@ -228,6 +246,7 @@ class KidnapPosterior:
         self.n_aspects = int(n_aspects)
         self.window = int(window)
         self.level = lv
+        self.confirm = bool(confirm)
         self.reset(prior)
 
     def reset(self, prior=None) -> None:
@@ -246,6 +265,9 @@ class KidnapPosterior:
                 self._lm[0] = np.log(p / p.sum())
         self.posterior = 0.0
         self._above = False
+        self._last_map = None     # the belief's most probable aspect at the previous frame
+        self._before = None       # ... at the frame before an excursion awaiting confirmation
+        self.confirmed = False
 
     @property
     def belief(self) -> np.ndarray:
@@ -264,7 +286,8 @@ class KidnapPosterior:
         """Predict with the (A, A) row-stochastic ``matrix`` whose floor share is
         ``kidnap_prior`` (``k``; every entry holds at least ``k / A``), update with the (A,)
         log-likelihoods; returns ``(flag, posterior)`` (the flag at the first frame of an
-        excursion above ``level``)."""
+        excursion above ``level``) and sets :attr:`confirmed` (the frame a kidnapping is
+        reported, see the class docstring)."""
         a = self.n_aspects
         t = np.asarray(matrix, dtype=float)
         if t.shape != (a, a) or not np.all(np.isfinite(t)):
@@ -302,4 +325,15 @@ class KidnapPosterior:
         above = self.posterior > self.level
         flag = above and not self._above
         self._above = above
+        m = int(np.argmax(log_sum_exp(self._lm, axis=0)))
+        if not self.confirm:
+            self.confirmed = flag
+        elif self._before is not None:        # the frame after an excursion began
+            self.confirmed = above or m != self._before
+            self._before = None
+        else:
+            self.confirmed = False
+        if flag and self.confirm:
+            self._before = -1 if self._last_map is None else self._last_map
+        self._last_map = m
         return bool(flag), self.posterior

@@ -157,13 +157,22 @@ class LocalizeParams:
         none of the plain frames (its largest value on them: 0.19) and 11 of the 12 teleports,
         at the teleport or the frame after it (the 12th is a teleport inside the aspect the
         belief is in, invisible on the top level; the particles' ``relocalize`` mixture
-        recovers it at once).
+        recovers it at once); the estimates report each one frame later (``kidnap_confirm``).
     kidnap_window : frames an arrival through the floor counts as recent (default 3).  The
         posterior after a teleport is about 0.4-0.7 at its first frame (one frame's evidence is
         bounded by the likelihood's outlier probability) and above 0.99 at the second; 1 would
         miss teleports, more only delays the end of an excursion.
     kidnap_level : the posterior above which a kidnapping is flagged, once per excursion
         (default 0.5: more probable than not).
+    kidnap_confirm : ``kidnap_test="posterior"``: the estimate reports ``kidnapped`` one frame
+        after the posterior first exceeds ``kidnap_level``, if that next frame keeps it above
+        the level or keeps the belief off the aspect it held before (default True; False
+        reports at once; :class:`~hierloc.bayes.KidnapPosterior`).  The recovery (gate,
+        particles) still starts at the first frame; only the report waits.  Over 24 seeds on
+        each world at 45 and 60% occlusion without teleports, the posterior crossed the level
+        once (campus, 60%, seed 10), for one odd frame, which is no longer reported; on the
+        ``--kidnaps 4`` runs every report comes one frame after the first frame above the
+        level.
     relocalize : probability per frame that the robot is somewhere inside its aspect the
         particles did not predict (default 1e-3, the transition floor's share of one aspect):
         the particles' prediction is the mixture of themselves and a uniform arrival over the
@@ -291,6 +300,7 @@ class LocalizeParams:
     kidnap_test: str = "posterior"
     kidnap_window: int = 3
     kidnap_level: float = 0.5
+    kidnap_confirm: bool = True
     relocalize: float = 1e-3
     relocalize_level: float = 0.5
     relocalize_surprise: float = 0.99
@@ -320,8 +330,9 @@ class LocalizeParams:
                          ("match_bins", 2)):
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
-        if not isinstance(self.align_robust, (bool, np.bool_)):
-            bad(f"align_robust must be True or False, got {self.align_robust!r}")
+        for name in ("align_robust", "kidnap_confirm"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                bad(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.heading_gate is not None and not (np.isfinite(self.heading_gate)
                                                   and self.heading_gate >= 0):
             bad(f"heading_gate must be a number of columns >= 0 or None, got "

@@ -332,7 +332,8 @@ class Tracker:
                                                 hop_rate=params.particle_hop,
                                                 off_path=params.off_path))
         self.detector = KidnapDetector(params.kidnap)
-        self.kidnap = KidnapPosterior(A, window=params.kidnap_window, level=params.kidnap_level)
+        self.kidnap = KidnapPosterior(A, window=params.kidnap_window, level=params.kidnap_level,
+                                      confirm=params.kidnap_confirm)
         self.kidnap_posterior = 0.0
         self.diffuse = replace(params.motion, position_sigma=max(params.motion.position_sigma,
                                                                  self.median_step))
@@ -503,12 +504,14 @@ class Tracker:
             # the belief already is the posterior of that model, so nothing is flattened
             flag, frac = self.kidnap.step(t_mat, self.transition.kidnap_prior, ll)
             self.kidnap_posterior = frac
+            reported = self.kidnap.confirmed
             if flag and not reseeded:
                 self.pf.inject(frac, self.rng, frame_weights=fw)
         else:
             evidence = ev + ev_p if np.isfinite(ev + ev_p) else -1e3
             implausible = bool(p.implausible is not None and m.lik.surprise(err) > p.implausible)
             flag, frac = self.detector.step(evidence, implausible)
+            reported = flag
             if flag:
                 self.af.flatten(frac)
         self.since_flag = 0 if flag else self.since_flag + 1
@@ -529,5 +532,5 @@ class Tracker:
             rep_a, j = pick
             frame_id = int(m.map.frames[j])
             position = m.layout[rep_a][m.local[j]].astype(float)
-        return Estimate(int(rep_a), post, frame_id, float(heading), position, bool(flag),
+        return Estimate(int(rep_a), post, frame_id, float(heading), position, bool(reported),
                         float(post[rep_a]))
