@@ -15,8 +15,10 @@ the simulated office / outdoor / campus test runs (seed-0 maps, no teleports, 0%
 stays below 0.19 on every frame, while at each cross-aspect teleport of the ``--kidnaps 4`` runs
 it is 0.4 to 0.7 at the first frame and above 0.99 at the second.  Under heavy occlusion the
 calibrated likelihood is overconfident (a single 60%-occluded frame can carry the largest
-evidence the outlier floor allows for a wrong aspect), and the posterior, correct under that
-model, crosses 0.5 a few times per run (see :class:`~hierloc.localize.LocalizeParams`).
+evidence the outlier floor allows for a wrong aspect); the filter's tempered likelihood and
+occluded outlier floor (:class:`~hierloc.localize.LocalizeParams`) keep the posterior below
+0.5 on all but one frame of 144 runs without teleports at 45 and 60% occlusion, and that
+frame's excursion is not reported (:attr:`KidnapPosterior.confirmed`).
 
 :class:`KidnapDetector`: the test of augmented MCL (Thrun, Burgard & Fox, Probabilistic
 Robotics, Sect. 8.3.5): two exponential averages of the measurement evidence (the normalizer
