@@ -68,7 +68,9 @@ class Estimate:
     matched_frame : the matched training frame (a row of the map's dataset, frames.csv).
     heading : the robot's heading in the map's reference frame (radians, compass).
     position : (2,) position in the aspect's bottom-level layout (layout units).
-    kidnapped : the tracker flagged a kidnapping at this frame (always False otherwise).
+    kidnapped : the tracker reports a kidnapping at this frame (``filter``; by default one
+        frame after it became probable, once the next frame confirmed it:
+        ``LocalizeParams.kidnap_confirm``); always False for the other methods.
     confidence : in [0, 1]; ``filter``: posterior of the reported aspect; ``hierarchy``: the
         calibrated aspect likelihood normalized over aspects (uniform prior); ``global*``:
         ``1 - d1 / d2``, d1 the distance to the matched training projection, d2 to the
