@@ -219,11 +219,38 @@ def test_one_odd_frame_acts_but_is_not_reported():
         assert planted_chain_run.confirmed == [40]
 
 
+def test_confirmation_is_the_one_frame_lag_posterior():
+    """The extra part changes neither the posterior nor the belief, and the report is decided
+    by the posterior of an arrival 2 .. window + 1 frames ago, the same as a filter with a
+    window one longer holds in its parts K_2 .. K_window+1."""
+    rng = np.random.default_rng(11)
+    for window in (1, 3):
+        model = random_model(rng, 5, floor=0.02)
+        a = KidnapPosterior(5, window=window)                       # confirm=True
+        b = KidnapPosterior(5, window=window, confirm=False)
+        c = KidnapPosterior(5, window=window + 1, confirm=False)
+        flagged = False
+        for _ in range(60):
+            d = rng.uniform(0, 2)
+            ll = rng.normal(0, 3.0, 5)
+            t = model.matrix(d)
+            fa, pa = a.step(t, model.kidnap_prior, ll)
+            fb, pb = b.step(t, model.kidnap_prior, ll)
+            c.step(t, model.kidnap_prior, ll)
+            assert fa == fb and pa == pytest.approx(pb, abs=1e-12)
+            assert np.allclose(a.belief, b.belief, atol=1e-12)
+            assert np.allclose(a.parts, b.parts, atol=1e-12)
+            lag = c.parts[2:].sum()
+            assert a.confirmed == (flagged and lag > a.level)
+            flagged = fa
+            assert b.confirmed == fb
+
+
 def test_report_waits_for_the_next_frame():
     """A frame of aspect 3 after ten of aspect 0 (two hops away) raises the flag to act on but
     no report; the next frame decides: back at aspect 0, nothing is reported, still at 3, the
-    kidnapping is, once.  (The belief's own test, a next frame whose arrival posterior has
-    fallen but whose belief stays away, is the teleport of test_localize's planted map.)"""
+    kidnapping is, once.  (A next frame whose posterior of an arrival in ITS window has fallen
+    while the lagged one has not is the teleport of test_localize's planted map.)"""
     m = TransitionModel(chain(4), np.ones(4), floor=1e-3)
     t = m.matrix(0.5)
     near0 = np.log(np.array([0.97, 0.01, 0.01, 0.01]))

@@ -384,7 +384,8 @@ def test_filter_kidnapping_flag_and_recovery(planted):
     assert not any(e.kidnapped for e in est[:20])
     # the teleport (aspect 2 to aspect 0, not neighbours) is reported once, within three
     # frames: the posterior of an arrival crosses the level for one frame (the walk reaches
-    # aspect 0 in two), the report comes at the next, whose belief stays on aspect 0
+    # aspect 0 in two, so the next window's posterior falls at once), the report comes at
+    # the next frame, by the flagged window's posterior given that frame
     flags = [k for k, e in enumerate(est) if e.kidnapped]
     assert len(flags) == 1 and 21 <= flags[0] <= 23, flags
     tr = Localizer(hmap, "filter", rng=0, params=LocalizeParams(kidnap_confirm=False))

@@ -222,16 +222,18 @@ class KidnapPosterior:
 
     What :meth:`step` returns as ``flag`` is the frame to act on (open the compass gate, inject
     particles): the first of an excursion above ``level``.  What to *report* is
-    :attr:`confirmed`, which with ``confirm=True`` (the default) waits for the next frame: it
-    is set there if that frame keeps the posterior above ``level``, or keeps the belief's most
-    probable aspect off the one it was before the excursion.  A teleport does one or the
-    other: on the simulated worlds the posterior stays high for the ``window`` frames an
-    arrival counts as recent; on a small map whose walk can reach the new aspect in a few
-    frames it may fall at once, but the belief stays at the new place.  One odd frame does
-    neither: a 60%-occluded view that the robust fit happened to explain well in a wrong
+    :attr:`confirmed`, which with ``confirm=True`` (the default) waits for the next frame and
+    asks the same question with it: the posterior that the robot arrived through the floor in
+    the ``window`` frames counted at the flagged frame, given the frames up to the next one
+    (a fixed-lag smoother of one frame; one more part ``K_window+1`` keeps that mass, and the
+    parts ``K_1 .. K_window`` and the belief are unchanged by it).  It is reported when that
+    exceeds ``level`` too.  A teleport keeps it high: the next frame is explained from the new
+    place as well as the flagged one was, even where the walk can reach that place within the
+    window and the posterior of an arrival in the *next* window falls at once.  One odd frame
+    does not: a 60%-occluded view that the robust fit happened to explain well in a wrong
     aspect (campus, seed 10, the only excursion in the runs without teleports at 45 and 60%
     occlusion, 24 seeds on each world) lifted the posterior to 0.73 for one frame, and the
-    next frame put it back at 0.03 and the belief back on the aspect it had left.
+    next frame, explained by the aspect the belief had left, refuted it.
     ``confirm=False`` reports at the first frame.
     """
 
@@ -254,7 +256,8 @@ class KidnapPosterior:
     def reset(self, prior=None) -> None:
         """Restart from ``prior`` (None: uniform), with no recent arrival."""
         a = self.n_aspects
-        self._lm = np.full((self.window + 1, a), -np.inf)
+        # rows: N, K_1 .. K_window, and K_window+1 when confirming (merged into N otherwise)
+        self._lm = np.full((self.window + 1 + int(self.confirm), a), -np.inf)
         if prior is None:
             self._lm[0] = -np.log(a)
         else:
@@ -267,8 +270,7 @@ class KidnapPosterior:
                 self._lm[0] = np.log(p / p.sum())
         self.posterior = 0.0
         self._above = False
-        self._last_map = None     # the belief's most probable aspect at the previous frame
-        self._before = None       # ... at the frame before an excursion awaiting confirmation
+        self._pending = False     # the last frame raised a flag that awaits confirmation
         self.confirmed = False
 
     @property
@@ -281,7 +283,10 @@ class KidnapPosterior:
     @property
     def parts(self) -> np.ndarray:
         """(window + 1, A) the joint masses ``N, K_1, .., K_window`` (sum to one)."""
-        m = np.exp(self._lm - log_sum_exp(self._lm.ravel()))
+        lm = self._lm[: self.window + 1].copy()
+        if self.confirm:    # an arrival more than ``window`` frames ago counts as N
+            lm[0] = np.logaddexp(lm[0], self._lm[-1])
+        m = np.exp(lm - log_sum_exp(lm.ravel()))
         return m / m.sum()
 
     def step(self, matrix, kidnap_prior: float, log_likelihood) -> tuple[bool, float]:
@@ -305,7 +310,7 @@ class KidnapPosterior:
             lw = np.log(walk)
             l1k = np.log1p(-k)
             lm = self._lm
-            moved = log_sum_exp(lm[:, :, None] + lw[None], axis=1)      # (w + 1, A)
+            moved = log_sum_exp(lm[:, :, None] + lw[None], axis=1)      # (rows, A)
             new = np.empty_like(lm)
             new[0] = l1k + np.logaddexp(moved[0], moved[-1])
             new[2:] = l1k + moved[1:-1]
@@ -322,20 +327,17 @@ class KidnapPosterior:
                 new = np.full_like(new, -np.inf)
                 new[0] = ll - float(ll[fin].max())
         self._lm = new - log_sum_exp(new.ravel())
-        kp = float(np.exp(log_sum_exp(self._lm[1:].ravel())))
+        w = self.window
+        kp = float(np.exp(log_sum_exp(self._lm[1: w + 1].ravel())))
         self.posterior = min(max(kp, 0.0), 1.0)
         above = self.posterior > self.level
         flag = above and not self._above
         self._above = above
-        m = int(np.argmax(log_sum_exp(self._lm, axis=0)))
         if not self.confirm:
             self.confirmed = flag
-        elif self._before is not None:        # the frame after an excursion began
-            self.confirmed = above or m != self._before
-            self._before = None
         else:
-            self.confirmed = False
-        if flag and self.confirm:
-            self._before = -1 if self._last_map is None else self._last_map
-        self._last_map = m
+            # the flagged frame's window (arrivals 2 .. window + 1 frames ago), one frame later
+            lag = float(np.exp(log_sum_exp(self._lm[2: w + 2].ravel())))
+            self.confirmed = self._pending and lag > self.level
+            self._pending = flag
         return bool(flag), self.posterior

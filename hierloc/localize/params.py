@@ -165,9 +165,9 @@ class LocalizeParams:
     kidnap_level : the posterior above which a kidnapping is flagged, once per excursion
         (default 0.5: more probable than not).
     kidnap_confirm : ``kidnap_test="posterior"``: the estimate reports ``kidnapped`` one frame
-        after the posterior first exceeds ``kidnap_level``, if that next frame keeps it above
-        the level or keeps the belief off the aspect it held before (default True; False
-        reports at once; :class:`~hierloc.bayes.KidnapPosterior`).  The recovery (gate,
+        after the posterior first exceeds ``kidnap_level``, if the posterior of an arrival in
+        that frame's window, given the next frame too, still exceeds the level (default True;
+        False reports at once; :class:`~hierloc.bayes.KidnapPosterior`).  The recovery (gate,
         particles) still starts at the first frame; only the report waits.  Over 24 seeds on
         each world at 45 and 60% occlusion without teleports, the posterior crossed the level
         once (campus, 60%, seed 10), for one odd frame, which is no longer reported; on the
