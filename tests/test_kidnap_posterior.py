@@ -145,9 +145,9 @@ def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, nois
     errors of every frame are ``|aspect - truth| + 1 + N(0, noise^2)``, the likelihood is
     calibrated on training errors of the same kind.  With ``kidnap_at`` the robot is carried
     from where it is to 45 m further on (no odometry of the carry); with ``spike_at`` that one
-    frame alone shows the view from 45 m further on.  Returns the flags, the posteriors and the
-    frames at which the walk crossed an aspect boundary; ``planted_chain_run.confirmed`` holds
-    the frames :attr:`KidnapPosterior.confirmed` was set."""
+    frame alone shows the view from 45 m further on.  Returns the flags, the posteriors, the
+    frames at which the walk crossed an aspect boundary and the frames at which
+    :attr:`KidnapPosterior.confirmed` was set."""
     rng = np.random.default_rng(seed)
     tr_lab = np.repeat(np.arange(a), 30)
     tr_err = np.abs(np.arange(a)[None, :] - tr_lab[:, None]) + 1.0 \
@@ -176,13 +176,12 @@ def planted_chain_run(seed, kidnap_at=None, n=80, a=10, ext=10.0, step=0.5, nois
         post.append(p)
         if kp.confirmed:
             confirmed.append(t)
-    planted_chain_run.confirmed = confirmed
-    return np.array(flags), np.array(post), crossings
+    return np.array(flags), np.array(post), crossings, confirmed
 
 
 def test_clean_traverse_across_aspect_boundaries_never_flags():
     for seed in range(6):
-        flags, post, crossings = planted_chain_run(seed)
+        flags, post, crossings, _ = planted_chain_run(seed)
         assert len(crossings) >= 3            # the walk does cross aspect boundaries
         assert not flags.any(), (seed, np.flatnonzero(flags))
         assert post.max() < 0.5
@@ -190,17 +189,17 @@ def test_clean_traverse_across_aspect_boundaries_never_flags():
 
 def test_teleport_is_flagged_within_two_frames_once():
     for seed in range(6):
-        flags, post, _ = planted_chain_run(seed, kidnap_at=40)
+        flags, post, _, confirmed = planted_chain_run(seed, kidnap_at=40)
         f = np.flatnonzero(flags)
         assert f.size == 1 and 40 <= f[0] <= 41, (seed, f)
         assert not flags[:40].any()
         assert post[f[0]] > 0.5
         # reported once, on the next frame, which is still above the level
-        assert planted_chain_run.confirmed == [f[0] + 1], (seed, planted_chain_run.confirmed)
+        assert confirmed == [f[0] + 1], (seed, confirmed)
         assert post[f[0] + 1] > 0.5
     for seed in range(3):
-        flags, _, _ = planted_chain_run(seed, kidnap_at=40, confirm=False)
-        assert planted_chain_run.confirmed == np.flatnonzero(flags).tolist()
+        flags, _, _, confirmed = planted_chain_run(seed, kidnap_at=40, confirm=False)
+        assert confirmed == np.flatnonzero(flags).tolist()
 
 
 def test_one_odd_frame_acts_but_is_not_reported():
@@ -210,13 +209,13 @@ def test_one_odd_frame_acts_but_is_not_reported():
     confirm=False it would be reported."""
     sharp = dict(spike_at=40, noise=0.5, outlier=1e-3)   # one frame can carry ~0.9
     for seed in range(6):
-        flags, post, _ = planted_chain_run(seed, **sharp)
+        flags, post, _, confirmed = planted_chain_run(seed, **sharp)
         assert flags[40] and post[40] > 0.5   # the spike does cross the level
         assert not flags[:40].any() and not flags[41:].any()
         assert post[41] < 0.5
-        assert planted_chain_run.confirmed == [], (seed, planted_chain_run.confirmed)
-        planted_chain_run(seed, confirm=False, **sharp)
-        assert planted_chain_run.confirmed == [40]
+        assert confirmed == [], (seed, confirmed)
+        _, _, _, confirmed = planted_chain_run(seed, confirm=False, **sharp)
+        assert confirmed == [40]
 
 
 def test_confirmation_is_the_one_frame_lag_posterior():
