@@ -5,7 +5,7 @@ import pytest
 from filterpy.kalman import KalmanFilter
 
 from hierloc._util import HierlocError
-from hierloc.bayes import HeadingFilter, HeadingParams
+from hierloc.bayes import HeadingFilter, HeadingParams, HeadingVote
 from hierloc.localize.align import roll_columns
 
 W = 192
@@ -98,6 +98,47 @@ def test_bad_settings_and_use():
     assert hf.ready and hf.mean == 3.0
     hf.clear()
     assert not hf.ready
+
+
+def _peak(centre, width=W, sigma=2.0):
+    d = (np.arange(width) - centre + width / 2) % width - width / 2
+    return np.exp(-0.5 * (d / sigma) ** 2)
+
+
+def test_vote_finds_the_rotation_no_single_frame_agrees_on():
+    """Planted per-rotation scores: every frame has the true rotation (which moves with the
+    robot's turns) as a peak of height 1 and a stronger distractor of height 1.5 at a random
+    rotation of its own, plus noise.  Every frame's own best is the distractor; the vote
+    along the turns finds the truth from the second frame on, and reports it in the current
+    frame's columns."""
+    rng = np.random.default_rng(4)
+    vote = HeadingVote(W)
+    true0, turns = 37.0, rng.normal(0, 0.2, 8)
+    truth = true0
+    for k in range(8):
+        turn = 0.0 if k == 0 else float(turns[k])
+        truth = (truth + turn * W / (2 * np.pi)) % W
+        distractor = (truth + rng.uniform(30, W - 30)) % W
+        sc = _peak(truth) + 1.5 * _peak(distractor) + rng.normal(0, 0.05, W)
+        assert abs((int(np.argmax(sc)) - truth + W / 2) % W - W / 2) > 10
+        vote.add(10.0 * sc + 3.0, turn)          # the scale and offset of a score do not matter
+        assert vote.frames == k + 1
+        if k >= 1:
+            assert abs((vote.best() - truth + W / 2) % W - W / 2) <= 1.0
+
+
+def test_vote_bad_use():
+    with pytest.raises(HierlocError, match="width"):
+        HeadingVote(0)
+    v = HeadingVote(8)
+    with pytest.raises(HierlocError, match="no frame"):
+        v.best()
+    with pytest.raises(HierlocError, match="8 finite"):
+        v.add(np.ones(7))
+    with pytest.raises(HierlocError, match="8 finite"):
+        v.add(np.r_[np.ones(7), np.nan])
+    v.add(np.ones(8))                             # a flat frame votes for nothing
+    assert np.all(np.isfinite(v.total)) and v.frames == 1
 
 
 def test_roll_columns_whole_and_fractional():

@@ -27,6 +27,7 @@ from hierloc.localize.tracker import NO_ODOMETRY_WARNING
 from hierloc.sim import occlude
 from hierloc.subspace import fit_eigenspace
 from hierloc.subspace.robust import EigenspaceStack, RobustParams, pad_bases
+from hierloc.subspace.robust_fast import ProjectionParams
 
 SHAPE = (16, 64)
 STEP = 0.1          # metres between training frames
@@ -175,6 +176,36 @@ def test_aligner_gate_keeps_prediction(planted):
     assert 28 <= int(round(shift)) % SHAPE[1] <= 32
     _, shift, _ = al.align(q, predicted=30, window=2, gate=None)
     assert int(round(shift)) % SHAPE[1] == 10
+
+
+def test_projection_init_hypotheses(planted):
+    """``robust_project(init=...)``: extra hypotheses given as coefficients compete with the
+    random ones.  With a single random hypothesis, 60% of a view covered by grey rectangles
+    often defeats it; the true coefficients as the extra hypothesis always win then.  A
+    hypothesis that fits nothing loses the selection and changes nothing: the result is that
+    of no extra hypothesis, to the bit (the random draws do not depend on it)."""
+    pl, hmap = planted
+    B, d = pad_bases([a.basis for a in hmap.aspects])
+    st = EigenspaceStack(np.stack([a.mean for a in hmap.aspects]), B, d)
+    a = hmap.aspects[1]
+    prm = ProjectionParams(n_hypotheses=1)
+    failed = 0
+    for k in range(20):
+        truth = a.coeffs[k]
+        xo, _ = occlude((a.mean + a.basis @ truth).reshape(SHAPE), 0.6, rng=k, fill="const")
+        plain = robust_project(xo.ravel(), st, np.random.default_rng(k), prm)
+        failed += np.abs(plain.coeffs[1, :2] - truth).max() > 0.05
+        init = plain.coeffs.copy()
+        init[1, :2] = truth
+        told = robust_project(xo.ravel(), st, np.random.default_rng(k), prm, init=init)
+        assert np.abs(told.coeffs[1, :2] - truth).max() < 0.01
+        junk = np.zeros((A, 2, B.shape[-1]))
+        junk[:, :, :2] = 50.0
+        same = robust_project(xo.ravel(), st, np.random.default_rng(k), prm, init=junk)
+        assert np.array_equal(same.coeffs, plain.coeffs)
+    assert failed >= 5                      # the planted case is hard without the prior
+    with pytest.raises(HierlocError, match="init must be"):
+        robust_project(xo.ravel(), st, np.random.default_rng(0), prm, init=np.zeros((A, 1)))
 
 
 def test_fast_projection_matches_stack_robust(planted):
@@ -705,3 +736,71 @@ def test_filter_heading_filter_steadies_occluded_headings(planted):
     assert med["on", 0.5] < 0.5 * med["off", 0.5]
     assert big["on", 0.5] <= big["off", 0.5]
     assert med["on", 0.0] < 0.1
+
+
+def test_filter_heading_vote_repairs_a_first_heading_half_a_turn_off(planted):
+    """The startup heading vote (``LocalizeParams.heading_vote``): the first view is shown
+    half a turn rotated (the compass gives it a heading 180 degrees off) and the gate is made
+    hard (no rotation outside it may win), so the tracker alone stays locked half a turn off
+    for the whole run and reports the wrong aspect on most of it.  The vote over the first
+    frames outvotes that heading after the third frame: from the fourth on, the heading is
+    right within a column and so is every aspect; no kidnapping is reported."""
+    pl, hmap = planted
+    w = SHAPE[1]
+    imgs, asp, _, poses = _queries(pl, n=30, seed=41)
+    q = imgs.copy()
+    q[0] = np.roll(imgs[0], w // 2, axis=1)
+    ds = _dataset(q, poses)
+    out = {}
+    for vote in (0, 6):
+        prm = LocalizeParams(heading_vote=vote, gate_margin=0.0, match_outside_gate=0.0)
+        est = Localizer(hmap, "filter", rng=0, params=prm).run(ds)
+        h = np.array([e.heading for e in est])
+        err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)
+        wrong = np.array([e.aspect for e in est]) != asp
+        out[vote] = err, wrong, [e.kidnapped for e in est]
+    err, wrong, _ = out[0]
+    assert np.all(err > w / 4) and wrong.sum() >= 10
+    err, wrong, flags = out[6]
+    assert np.all(err[3:] < 1.0) and not wrong.any() and not any(flags)
+    with pytest.raises(HierlocError, match="heading_vote"):
+        LocalizeParams(heading_vote=-1)
+    with pytest.raises(HierlocError, match="track_coefficients"):
+        LocalizeParams(track_coefficients=1)
+
+
+def test_filter_tracks_the_coefficients_while_tracking(planted, monkeypatch):
+    """``LocalizeParams.track_coefficients``: while tracking, every robust projection of a
+    frame gets the previous frame's coefficients in every aspect as an extra hypothesis
+    (the exact array the previous frame ended with); the first frame, a run without
+    odometry, or the option off, gets none."""
+    pl, hmap = planted
+    imgs, _, _, poses = _queries(pl, n=8, seed=43)
+    seen = []
+    orig = Localizer.aspect_errors
+
+    def spy(self, x, init=None):
+        seen.append((self._tracker.n_steps, None if init is None else init.copy()))
+        return orig(self, x, init)
+
+    monkeypatch.setattr(Localizer, "aspect_errors", spy)
+    for on, odo in ((True, True), (False, True), (True, False)):
+        seen.clear()
+        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(track_coefficients=on))
+        ends = []
+        orig_step = loc._tracker.__class__.step
+
+        def step(tr, img, od, _orig=orig_step, ends=ends):
+            est = _orig(tr, img, od)
+            ends.append(tr.prev_coeffs.copy())
+            return est
+
+        monkeypatch.setattr(loc._tracker.__class__, "step", step)
+        loc.run(_dataset(imgs, poses, odometry=odo), occlusion=0.4, rng=1)
+        monkeypatch.setattr(loc._tracker.__class__, "step", orig_step)
+        assert seen
+        for k, init in seen:
+            if on and odo and k > 0:
+                assert init is not None and np.array_equal(init, ends[k - 1])
+            else:
+                assert init is None

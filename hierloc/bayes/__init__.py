@@ -8,14 +8,15 @@ reconstruction error, the position by the nearest training projection):
 * :mod:`.aspect_filter`: discrete Bayes filter over the aspects of the top-level graph
   (odometry transitions, calibrated likelihoods of the robust errors);
 * :mod:`.particles`: particle filter in the current aspect's bottom-level layout;
-* :mod:`.heading`: a Kalman filter of the compass shift with the odometry turns;
+* :mod:`.heading`: a Kalman filter of the compass shift with the odometry turns, and the
+  vote over all rotations that gives the first frames their heading;
 * :mod:`.kidnap`: the posterior of a recent teleport under the aspect filter's own model
   (:class:`KidnapPosterior`), and augmented-MCL kidnap detection and recovery fractions;
 * :mod:`.resample`: correct, seeded resamplers and log-weight arithmetic.
 """
 
 from hierloc.bayes.aspect_filter import AspectFilter, ErrorLikelihood, TransitionModel
-from hierloc.bayes.heading import HeadingFilter, HeadingParams
+from hierloc.bayes.heading import HeadingFilter, HeadingParams, HeadingVote
 from hierloc.bayes.kidnap import KidnapDetector, KidnapParams, KidnapPosterior
 from hierloc.bayes.particles import (
     NO_NOISE,
@@ -48,6 +49,7 @@ __all__ = [
     "ErrorLikelihood",
     "HeadingFilter",
     "HeadingParams",
+    "HeadingVote",
     "KidnapDetector",
     "KidnapParams",
     "KidnapPosterior",

@@ -3,7 +3,9 @@
 Seed 000, Appendix A gives every view its heading by the visual compass, one frame at a time;
 seed 001 (Sections 2 and 3.2) names "short range readings from the odometry" as the way to a
 "probabilistic function for the momentary positional estimate" and leaves it as future work.
-This module is this project's design of that function for the heading.
+This module is this project's design of that function for the heading: a Kalman filter while
+the robot is tracked (:class:`HeadingFilter`) and a vote over all rotations for the first
+frames, when it has no heading yet (:class:`HeadingVote`).
 
 The state is the compass shift ``h`` in columns on the circle of the panorama's width ``W``
 (the rotation ``np.roll(image, h)`` that aligns the view with the map).  Per frame:
@@ -31,10 +33,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from hierloc._util import HierlocError, is_positive_number
 from hierloc.compass import wrap_shift
 
-__all__ = ["HeadingFilter", "HeadingParams"]
+__all__ = ["HeadingFilter", "HeadingParams", "HeadingVote"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +152,63 @@ class HeadingFilter:
         self.mean, self.var = got
         self.outliers = 0
         return True
+
+
+class HeadingVote:
+    """A vote over all ``W`` rotations of the panorama, summed over the first frames along the
+    odometry turns: the heading of a robot that has none yet (the first frames of a run).
+
+    The tracker's first heading comes from one view.  Under heavy occlusion that view's best
+    rotation can be half a turn off (office at 60%: 4 of 48 runs started 17 to 171 degrees
+    off), and the Kalman filter then gates every later view around it.  Every frame adds its
+    per-rotation score (e.g. :meth:`hierloc.localize.align.MatchCompass.best_scores`, higher
+    is better), standardized over the rotations (zero mean, unit deviation: the vote has no
+    scale to set), at the columns the frame's rotations have in the first frame's reference
+    (``s - u W / (2 pi)`` for the odometry turn ``u`` since then).  Occluders differ from frame
+    to frame and the right rotation does not, so its sum grows fastest; measured on office at
+    60%, the vote's best rotation was within a column of the truth by the third frame in
+    three of those four runs, and within two by the sixth in the fourth.
+    """
+
+    def __init__(self, width: int):
+        if isinstance(width, bool) or not isinstance(width, int) or width < 1:
+            raise HierlocError(f"HeadingVote: width must be a positive integer, got {width!r}")
+        self.width = width
+        self.total: np.ndarray | None = None
+        self.turn = 0.0          # columns turned since the first frame
+        self.frames = 0
+        self.peak = 0.0          # the highest standardized score any one frame gave
+
+    def add(self, scores, turn: float = 0.0) -> None:
+        """Add one frame's (W,) scores; ``turn``: the odometry turn (radians) since the
+        previous frame (ignored on the first)."""
+        sc = np.asarray(scores, dtype=np.float64).reshape(-1)
+        if sc.size != self.width or not np.all(np.isfinite(sc)):
+            raise HierlocError(f"HeadingVote.add: expected {self.width} finite scores")
+        if self.total is not None:
+            self.turn += float(turn) * self.width / (2.0 * math.pi)
+        z = (sc - sc.mean()) / (sc.std() + 1e-12)
+        z = np.roll(z, -int(round(self.turn)))
+        self.total = z if self.total is None else self.total + z
+        self.frames += 1
+        self.peak = max(self.peak, float(z.max()))
+
+    def best(self) -> float:
+        """The winning rotation (columns, in the current frame's reference, ``[0, W)``)."""
+        if self.total is None:
+            raise HierlocError("HeadingVote.best: no frame has been added")
+        return float((int(np.argmax(self.total)) + int(round(self.turn))) % self.width)
+
+    def lead(self, shift: float) -> float:
+        """How far the vote's best rotation leads the rotation ``shift`` (columns, current
+        frame), in summed standardized scores."""
+        if self.total is None:
+            raise HierlocError("HeadingVote.lead: no frame has been added")
+        k = int(round(float(shift) - round(self.turn))) % self.width
+        return float(self.total.max() - self.total[k])
+
+    def decisive(self, shift: float) -> bool:
+        """True if the vote outvotes ``shift`` by more than any one frame could: its lead over
+        ``shift`` exceeds the highest standardized score of any frame so far (so that no
+        single view, however clear and however misleading, decides)."""
+        return self.lead(shift) > self.peak

@@ -496,10 +496,11 @@ class Localizer:
         return Estimate(a, None, int(m.map.frames[k]), heading, pos.copy(), False,
                         float(np.clip(conf, 0.0, 1.0)))
 
-    def aspect_errors(self, x: np.ndarray):
+    def aspect_errors(self, x: np.ndarray, init=None):
         """Robust projection of an aligned image vector into every aspect and its errors
-        (``LocalizeParams.aspect_error``): ``(ProjectionResult, errors (A,))``."""
-        res = robust_project(x, self.model.stack, self.rng, self.params.projection)
+        (``LocalizeParams.aspect_error``): ``(ProjectionResult, errors (A,))``.  ``init``:
+        extra hypotheses' coefficients (:func:`~hierloc.subspace.robust_fast.robust_project`)."""
+        res = robust_project(x, self.model.stack, self.rng, self.params.projection, init)
         how = self.params.aspect_error
         if how == "common":
             return res, common_inlier_errors(res.residual, res.thetas)
@@ -509,7 +510,7 @@ class Localizer:
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
                           gate_margin: float = 0.0, select=None, fuse=None,
-                          subcolumn: bool = False):
+                          subcolumn: bool = False, init=None):
         """Compass, then robust projection into every aspect, jointly over the rotations.
 
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
@@ -529,6 +530,8 @@ class Localizer:
         shift or None``; a shift it returns replaces the compass's as the first candidate, the
         view rotated there (by a fraction of a column too with ``subcolumn``, see
         :func:`~hierloc.localize.align.roll_columns`).
+        ``init`` (the filter, while tracking): the previous frame's robust coefficients in
+        every aspect, one more hypothesis of every rotation's robust projection.
         Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
         query, as a (D,) vector, is kept in ``last_aligned``.
         """
@@ -542,12 +545,12 @@ class Localizer:
             if h is not None:
                 x = roll_columns(img, h, subcolumn).reshape(-1)
                 shift, heading = float(h), float(heading_from_shift(h, w))
-        res, err = self.aspect_errors(x)
+        res, err = self.aspect_errors(x, init)
         cands = [(shift, heading, res, err, x)]
         if select is not None and gate is not None and predicted is not None and \
                 abs(wrap_shift(shift - float(predicted), w)) > gate:
             a2, s2, h2 = m.aligner.align(img, predicted, window, gate, 0.0)
-            r2, e2 = self.aspect_errors(a2.reshape(-1))
+            r2, e2 = self.aspect_errors(a2.reshape(-1), init)
             cands.append((s2, h2, r2, e2, a2.reshape(-1)))
         accepted = m.matcher is None or (
             m.match_level is not None and
@@ -575,7 +578,7 @@ class Localizer:
                         if need <= 0:
                             continue
                 x2 = np.roll(img, c, axis=1).reshape(-1)
-                r2, e2 = self.aspect_errors(x2)
+                r2, e2 = self.aspect_errors(x2, init)
                 if select is not None:
                     if need >= 1.0 or float(np.min(e2)) < best * need:
                         cands.append((float(c), float(heading_from_shift(c, w)), r2, e2, x2))

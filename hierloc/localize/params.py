@@ -267,6 +267,27 @@ class LocalizeParams:
         pixels that tell neighbouring aspects apart.  Default True.  Measured on the seed-0 maps
         at 0% occlusion, office / outdoor / campus: 96.2 / 97.8 / 97.5% without, 97.6 / 98.1 /
         97.7% with; at 30% no view is clean, so nothing changes.
+    track_coefficients : ``filter``: while tracking, the previous frame's robust coefficients
+        in every aspect are one more hypothesis of every robust projection of the frame
+        (``robust_project(init=...)``), next to the random ones (default True).  Consecutive
+        views lie 0.1 m apart and their coefficients nearly agree; under heavy occlusion
+        none of the 6 random point subsets may be clean, while the last fit still is.
+        Office at 60%, means of 96 seeds: 94.61% without, 94.94% with it, 94.97% with the
+        ``heading_vote`` too (paired difference +0.35 +- 0.13); outdoor at 60% (48 seeds)
+        96.50 -> 96.83%; at 0 / 30 / 45% and on campus the changes stay within 0.1 points
+        (``evaluation/README.md``, "Tracking the coefficients").
+    heading_vote : ``filter``: frames of the startup heading vote (default 6; 0: off).  The
+        first frames add their MatchCompass scores over all rotations along the odometry
+        turns (:class:`~hierloc.bayes.HeadingVote`).  From the second frame on, when the
+        vote's rotation lies outside the heading gate of the rotation the frame was given and
+        outvotes it by more than any one frame could (:meth:`HeadingVote.decisive`), the
+        heading the tracker started from is taken as wrong: at the next frame the aspect
+        belief, the particles and the teleport posterior start again, at the vote's rotation.
+        It repairs a run whose first view gave a heading half a turn off, which the gate then
+        holds (office at 60%, seed 39: 141 degrees off, the wrong aspect on seven frames,
+        then a recovery reported as a kidnapping on a run without one; with the vote five
+        wrong frames and no report).  A first heading that was right, or that the compass
+        left by itself, is not touched.  No effect without a heading gate.
     """
 
     compass_dim: int = 12
@@ -311,6 +332,8 @@ class LocalizeParams:
     rotation_evidence: bool = True
     heading_filter: HeadingParams | None = field(default_factory=HeadingParams)
     clean_full_error: bool = True
+    heading_vote: int = 6
+    track_coefficients: bool = True
 
     def __post_init__(self):
         def bad(msg):
@@ -327,10 +350,10 @@ class LocalizeParams:
                          ("global_candidates", 0), ("global_templates", 0),
                          ("kidnap_window", 1),
                          ("gate_release", 0), ("n_particles", 1), ("match_candidates", 0),
-                         ("match_bins", 2)):
+                         ("match_bins", 2), ("heading_vote", 0)):
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
-        for name in ("align_robust", "kidnap_confirm"):
+        for name in ("align_robust", "kidnap_confirm", "track_coefficients"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 bad(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.heading_gate is not None and not (np.isfinite(self.heading_gate)

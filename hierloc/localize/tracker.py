@@ -19,7 +19,11 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    replaced, as the first candidate, by the filtered shift, the view rotated there by a
    fraction of a column too.  Under heavy occlusion the compass's shift alone is off by one
    to two columns per frame (office, 60%: mean square 2.9 columns^2), and the aspect errors
-   at that rotation mislead the filter;
+   at that rotation mislead the filter.  The first frames also vote over all rotations
+   (:class:`~hierloc.bayes.HeadingVote`, ``LocalizeParams.heading_vote``); a first heading the
+   vote clearly outvotes restarts the filter at the vote's rotation.  While tracking, every
+   robust projection of the frame also starts one hypothesis per aspect from the previous
+   frame's coefficients (``LocalizeParams.track_coefficients``);
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
@@ -98,6 +102,7 @@ import numpy as np
 from hierloc.bayes import (
     AspectFilter,
     HeadingFilter,
+    HeadingVote,
     KidnapDetector,
     KidnapPosterior,
     ParticleFilter,
@@ -105,6 +110,7 @@ from hierloc.bayes import (
     TransitionModel,
 )
 from hierloc.bayes.resample import log_sum_exp
+from hierloc.compass import wrap_shift
 from hierloc.localize.params import LocalizeParams
 
 __all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "NO_ODOMETRY_WARNING"]
@@ -345,6 +351,25 @@ class Tracker:
         self.heading: float | None = None
         self.since_flag = 10 ** 9
         self.n_steps = 0
+        self.vote = HeadingVote(int(model.shape[1])) if params.heading_vote > 0 and \
+            model.matcher is not None else None
+        self.prev_coeffs = None
+        self._restart = None
+
+    def _heading_vote(self, img, od, shift) -> float | None:
+        """Add the frame to the startup heading vote (its first ``heading_vote`` frames;
+        :class:`~hierloc.bayes.HeadingVote`).  Returns the vote's rotation where, from the
+        second frame on, it lies outside the heading gate of the frame's committed ``shift``
+        and outvotes it by more than any one frame could; else None."""
+        v = self.vote
+        if v is None or v.frames >= self.p.heading_vote or self.p.heading_gate is None:
+            return None
+        v.add(self.m.matcher.best_scores(img), 0.0 if od is None else float(od[2]))
+        if v.frames < 2:
+            return None
+        best = v.best()
+        far = abs(wrap_shift(best - float(shift), self.m.shape[1])) > self.p.heading_gate
+        return best if far and v.decisive(shift) else None
 
     def _path_row(self, dist, od=None):
         """The particle-informed transition row of the particles' aspect (or (None, None))."""
@@ -452,6 +477,19 @@ class Tracker:
                 predicted = hf.predict(turn)
             if tracking:
                 gate = p.heading_gate
+        restart = self._restart
+        self._restart = None
+        if restart is not None:
+            # the last frame's heading was outvoted by the startup vote: what was built on it
+            # (the aspect belief, the particles, the teleport posterior) starts again, at the
+            # vote's rotation moved by this frame's turn
+            self.af.reset()
+            self.kidnap.reset()
+            self.aspect = None
+            turn = 0.0 if od is None else float(od[2])
+            predicted = float(wrap_shift(restart + turn * w / (2.0 * np.pi), w))
+            if hf is not None:
+                hf.reset(predicted, p.heading_filter.noise_var)
         # 2. top level: the prediction first, so that the rotations can compete by their
         # evidence under the predicted belief
         dist = None if od is None else float(np.hypot(od[0], od[1]))
@@ -463,9 +501,12 @@ class Tracker:
         select = self._rotation_evidence() if p.rotation_evidence and gate is not None \
             else None
         fuse = None if hf is None else self._fuse(tracking)
+        init = self.prev_coeffs if p.track_coefficients and tracking and restart is None \
+            else None
         shift, heading, res, tq = self.owner.align_and_project(
             img, predicted, p.heading_window, gate, p.gate_margin, select, fuse,
-            hf is not None and p.heading_filter.subcolumn)
+            hf is not None and p.heading_filter.subcolumn, init)
+        self.prev_coeffs = res.coeffs
         if hf is not None:
             self._commit_heading(tracking, shift)
         err = self._filter_errors(res, tq)
@@ -520,6 +561,7 @@ class Tracker:
         if frac > 0:
             self.pf.inject(frac, self.rng, frame_weights=fw)
         self.shift, self.heading = shift, heading
+        self._restart = self._heading_vote(img, od, shift)
         self.n_steps += 1
         est = self.pf.estimate()
         post = self.af.posterior

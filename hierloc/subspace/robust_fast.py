@@ -21,6 +21,8 @@ chosen for a query stream (documented deviations; :class:`ProjectionParams`):
   truncated quadratic ``sum_i [|r_i| < theta] (1 - r_i^2 / theta^2)`` (``K1 = K2 = 1`` of
   seed 000 Sect. 3.2 in units of ``theta^2``), the ``n_keep`` best hypotheses refitted on
   their compatible points;
+* optional extra hypotheses given as coefficients (``init``: the previous frame's fit, where
+  a tracker has one), which compete in the same selection;
 * the selected hypothesis refitted ``final_refits`` times on its compatible points over the
   whole image (batched normal equations), and its whole-image residual returned.
 
@@ -136,8 +138,16 @@ def _solve(G: np.ndarray, rhs: np.ndarray, pad: np.ndarray) -> np.ndarray:
 
 
 def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
-                   params: ProjectionParams | None = None) -> ProjectionResult:
-    """Robust coefficients of one image vector ``x`` (D,) in every eigenspace of ``stack``."""
+                   params: ProjectionParams | None = None,
+                   init: np.ndarray | None = None) -> ProjectionResult:
+    """Robust coefficients of one image vector ``x`` (D,) in every eigenspace of ``stack``.
+
+    ``init`` (A, P) or (A, k, P): coefficients of ``k`` more hypotheses per eigenspace (zero
+    beyond each dimension), e.g. the previous frame's fit while a robot is tracked.  They join
+    the random hypotheses after the trimming (the random point subsets are drawn as without
+    them, so the random stream does not change) and compete with them in the MDL selection on
+    the shared evaluation pixels; a prior that no longer fits simply loses there.
+    """
     p = ProjectionParams() if params is None else params
     A, D, P = stack.n_spaces, stack.n_pixels, stack.pmax
     dt = stack.dtype
@@ -172,6 +182,14 @@ def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
         Bs = np.take_along_axis(Bs, sel[..., None], axis=2)
         ys = np.take_along_axis(ys, sel, axis=2)
         m = keep
+    if init is not None:
+        extra = np.asarray(init, np.float64)
+        if extra.ndim not in (2, 3) or extra.shape[0] != A or extra.shape[-1] != P:
+            raise HierlocError(f"robust_project: init must be ({A}, {P}) or ({A}, k, {P}), "
+                               f"got {extra.shape}")
+        extra = extra.reshape(A, -1, P) * (1.0 - padh)
+        c = np.concatenate([c, extra], axis=1)
+        H += extra.shape[1]
 
     # ---- compatible points on shared evaluation pixels; MDL savings; refits of the best
     n_eval = int(min(D, p.eval_pixels))
