@@ -287,7 +287,8 @@ class LocalizeParams:
         holds (office at 60%, seed 39: 141 degrees off, the wrong aspect on seven frames,
         then a recovery reported as a kidnapping on a run without one; with the vote five
         wrong frames and no report).  A first heading that was right, or that the compass
-        left by itself, is not touched.  No effect without a heading gate.
+        left by itself, is not touched.  No effect without a heading gate, or without
+        MatchCompass (``match_candidates=0``).
     """
 
     compass_dim: int = 12
