@@ -193,19 +193,22 @@ class HeadingVote:
         self.frames += 1
         self.peak = max(self.peak, float(z.max()))
 
+    def _voted(self, what: str) -> np.ndarray:
+        if self.total is None:
+            raise HierlocError(f"HeadingVote.{what}: no frame has been added")
+        return self.total
+
     def best(self) -> float:
         """The winning rotation (columns, in the current frame's reference, ``[0, W)``)."""
-        if self.total is None:
-            raise HierlocError("HeadingVote.best: no frame has been added")
-        return float((int(np.argmax(self.total)) + int(round(self.turn))) % self.width)
+        total = self._voted("best")
+        return float((int(np.argmax(total)) + int(round(self.turn))) % self.width)
 
     def lead(self, shift: float) -> float:
         """How far the vote's best rotation leads the rotation ``shift`` (columns, current
         frame), in summed standardized scores."""
-        if self.total is None:
-            raise HierlocError("HeadingVote.lead: no frame has been added")
+        total = self._voted("lead")
         k = int(round(float(shift) - round(self.turn))) % self.width
-        return float(self.total.max() - self.total[k])
+        return float(total.max() - total[k])
 
     def decisive(self, shift: float) -> bool:
         """True if the vote outvotes ``shift`` by more than any one frame could: its lead over

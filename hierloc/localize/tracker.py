@@ -356,7 +356,7 @@ class Tracker:
         self.prev_coeffs = None
         self._restart = None
 
-    def _heading_vote(self, img, od, shift) -> float | None:
+    def _heading_vote(self, img, turn: float, shift) -> float | None:
         """Add the frame to the startup heading vote (its first ``heading_vote`` frames;
         :class:`~hierloc.bayes.HeadingVote`).  Returns the vote's rotation where, from the
         second frame on, it lies outside the heading gate of the frame's committed ``shift``
@@ -364,7 +364,7 @@ class Tracker:
         v = self.vote
         if v is None or v.frames >= self.p.heading_vote or self.p.heading_gate is None:
             return None
-        v.add(self.m.matcher.best_scores(img), 0.0 if od is None else float(od[2]))
+        v.add(self.m.matcher.best_scores(img), turn)
         if v.frames < 2:
             return None
         best = v.best()
@@ -470,8 +470,8 @@ class Tracker:
         tracking = self.shift is not None and od is not None and \
             self.since_flag > p.gate_release
         hf = self.heading_filter
+        turn = 0.0 if od is None else float(od[2])
         if self.shift is not None:
-            turn = 0.0 if od is None else float(od[2])
             predicted = self.shift + turn * w / (2.0 * np.pi)
             if hf is not None and tracking and hf.ready:
                 predicted = hf.predict(turn)
@@ -486,7 +486,6 @@ class Tracker:
             self.af.reset()
             self.kidnap.reset()
             self.aspect = None
-            turn = 0.0 if od is None else float(od[2])
             predicted = float(wrap_shift(restart + turn * w / (2.0 * np.pi), w))
             if hf is not None:
                 hf.reset(predicted, p.heading_filter.noise_var)
@@ -561,7 +560,7 @@ class Tracker:
         if frac > 0:
             self.pf.inject(frac, self.rng, frame_weights=fw)
         self.shift, self.heading = shift, heading
-        self._restart = self._heading_vote(img, od, shift)
+        self._restart = self._heading_vote(img, turn, shift)
         self.n_steps += 1
         est = self.pf.estimate()
         post = self.af.posterior
