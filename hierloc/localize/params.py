@@ -354,7 +354,8 @@ class LocalizeParams:
                          ("match_bins", 2), ("heading_vote", 0)):
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
-        for name in ("align_robust", "kidnap_confirm", "track_coefficients"):
+        for name in ("align_robust", "kidnap_confirm", "track_coefficients",
+                     "clean_full_error", "temper", "rotation_evidence"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 bad(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.heading_gate is not None and not (np.isfinite(self.heading_gate)
@@ -381,10 +382,6 @@ class LocalizeParams:
                 f"{self.aspect_error!r}")
         if self.filter_error not in ("inlier", "truncated"):
             bad(f"filter_error must be 'inlier' or 'truncated', got {self.filter_error!r}")
-        if not isinstance(self.clean_full_error, (bool, np.bool_)):
-            bad(f"clean_full_error must be True or False, got {self.clean_full_error!r}")
-        if not isinstance(self.temper, (bool, np.bool_)):
-            bad(f"temper must be True or False, got {self.temper!r}")
         if self.kidnap_test not in KIDNAP_TESTS:
             bad(f"kidnap_test must be one of {', '.join(KIDNAP_TESTS)}, got "
                 f"{self.kidnap_test!r}")
@@ -397,8 +394,6 @@ class LocalizeParams:
                                                   and self.off_path > 0)):
             bad(f"off_path must be a positive number of frame spacings or None, got "
                 f"{self.off_path!r}")
-        if not isinstance(self.rotation_evidence, (bool, np.bool_)):
-            bad(f"rotation_evidence must be True or False, got {self.rotation_evidence!r}")
         v = self.occluded_outlier
         if v is not None and (not is_num(v) or not 0 <= v < 1):
             bad(f"occluded_outlier must be a probability in [0, 1) or None, got {v!r}")
