@@ -100,6 +100,7 @@ __all__ = [
     "rotation_residuals",
     "rotation_residuals_batch",
     "shift_from_heading",
+    "turn_columns",
     "wrap_angle",
     "wrap_shift",
     "write_headings_csv",
@@ -127,6 +128,12 @@ def heading_from_shift(shift, width: int):
 def shift_from_heading(heading, width: int):
     """Inverse of :func:`heading_from_shift`: columns in ``(-W/2, W/2]``."""
     return wrap_angle(heading) * int(width) / (2.0 * np.pi)
+
+
+def turn_columns(turn: float, width: int) -> float:
+    """Columns by which a turn of ``turn`` radians moves the compass shift, not wrapped (a
+    shift plus this is where the view of a turned robot aligns)."""
+    return float(turn) * int(width) / (2.0 * np.pi)
 
 
 def wrap_shift(shift, width: int):

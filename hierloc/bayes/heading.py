@@ -30,13 +30,12 @@ wrapping.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from hierloc._util import HierlocError, is_positive_number
-from hierloc.compass import wrap_shift
+from hierloc.compass import turn_columns, wrap_shift
 
 __all__ = ["HeadingFilter", "HeadingParams", "HeadingVote"]
 
@@ -114,7 +113,7 @@ class HeadingFilter:
         """Move by the odometry turn (radians); returns the predicted shift (columns)."""
         if self.mean is None:
             raise HierlocError("HeadingFilter.predict: the filter has not been started")
-        self.mean = wrap_shift(self.mean + float(turn) * self.width / (2.0 * math.pi), self.width)
+        self.mean = wrap_shift(self.mean + turn_columns(turn, self.width), self.width)
         self.var += self.params.process_var
         return self.mean
 
@@ -186,7 +185,7 @@ class HeadingVote:
         if sc.size != self.width or not np.all(np.isfinite(sc)):
             raise HierlocError(f"HeadingVote.add: expected {self.width} finite scores")
         if self.total is not None:
-            self.turn += float(turn) * self.width / (2.0 * math.pi)
+            self.turn += turn_columns(turn, self.width)
         z = (sc - sc.mean()) / (sc.std() + 1e-12)
         z = np.roll(z, -int(round(self.turn)))
         self.total = z if self.total is None else self.total + z

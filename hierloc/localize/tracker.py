@@ -110,7 +110,7 @@ from hierloc.bayes import (
     TransitionModel,
 )
 from hierloc.bayes.resample import log_sum_exp
-from hierloc.compass import wrap_shift
+from hierloc.compass import turn_columns, wrap_shift
 from hierloc.localize.params import LocalizeParams
 
 __all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "NO_ODOMETRY_WARNING"]
@@ -471,8 +471,9 @@ class Tracker:
             self.since_flag > p.gate_release
         hf = self.heading_filter
         turn = 0.0 if od is None else float(od[2])
+        turned = turn_columns(turn, w)
         if self.shift is not None:
-            predicted = self.shift + turn * w / (2.0 * np.pi)
+            predicted = self.shift + turned
             if hf is not None and tracking and hf.ready:
                 predicted = hf.predict(turn)
             if tracking:
@@ -486,7 +487,7 @@ class Tracker:
             self.af.reset()
             self.kidnap.reset()
             self.aspect = None
-            predicted = float(wrap_shift(restart + turn * w / (2.0 * np.pi), w))
+            predicted = float(wrap_shift(restart + turned, w))
             if hf is not None:
                 hf.reset(predicted, p.heading_filter.noise_var)
         # 2. top level: the prediction first, so that the rotations can compete by their
