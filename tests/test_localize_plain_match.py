@@ -45,13 +45,32 @@ def test_occluded_view_keeps_the_robust_coefficients(rooms):
     _, _, res, err = loc.align_and_project(img)
     a = int(np.argmin(err))
     clean = m.match_coeffs(a, res, loc.last_aligned)
-    plain = m.a_basis64[a].T @ (loc.last_aligned - m.a_mean64[a])
+    U = np.asarray(hm.aspects[a].basis, dtype=np.float64)
+    plain = U.T @ (loc.last_aligned - np.asarray(hm.aspects[a].mean, dtype=np.float64))
     np.testing.assert_allclose(clean, plain)
     img[:, : img.shape[1] // 2] = 0.9                    # half the panorama one grey level
     _, _, res, err = loc.align_and_project(img)
     a = int(np.argmin(err))
     got = m.match_coeffs(a, res, loc.last_aligned)
     np.testing.assert_array_equal(got, res.coeffs[a, : m.dims[a]])
+
+
+def test_plain_errors_of_all_aspects_at_once(rooms):
+    """_MapModel.plain_errors (all aspects in one batch) against each aspect's residual after
+    a least-squares fit in its own basis, and against the per-aspect plain()."""
+    hm, ds = rooms
+    m = Localizer(hm, "hierarchy", rng=0).model
+    x = ds.images[3].reshape(-1).astype(np.float64)
+    got = m.plain_errors(x)
+    assert got.shape == (hm.n_aspects,)
+    for a, asp in enumerate(hm.aspects):
+        d = x - np.asarray(asp.mean, dtype=np.float64)
+        U = np.asarray(asp.basis, dtype=np.float64)
+        c, *_ = np.linalg.lstsq(U, d, rcond=None)
+        ref = float(np.sum((d - U @ c) ** 2)) / d.size
+        assert got[a] == pytest.approx(ref, rel=1e-9, abs=1e-12)
+        assert got[a] == pytest.approx(m.plain(a, x)[1], rel=1e-12, abs=1e-15)
+    assert m.is_clean_anywhere(x) == (got.min() <= m.clean_level)
 
 
 def test_plain_match_option_is_checked():

@@ -215,9 +215,18 @@ class _MapModel:
             # (transitional frames; NaN in older maps) in the aspect that explains it best
             v = e[np.isfinite(e)]
             self.clean_level = float(np.quantile(v, params.plain_match)) if v.size else -np.inf
-            self.a_mean64 = [np.asarray(a.mean, dtype=np.float64) for a in hmap.aspects]
-            self.a_basis64 = [np.asarray(a.basis, dtype=np.float64)[:, :int(d)]
-                              for a, d in zip(hmap.aspects, dims, strict=True)]
+            # float64 copies for the plain projections, all aspects at once: (A, D) and
+            # (A, pmax, D), zero beyond each aspect's dimension
+            self.a_mean64 = np.stack([np.asarray(a.mean, dtype=np.float64)
+                                      for a in hmap.aspects])
+            self.a_basis64 = np.ascontiguousarray(
+                pad_bases([a.basis for a in hmap.aspects], np.float64)[0].transpose(0, 2, 1))
+            # plain_errors in one matrix-vector product: ||x - m||^2 - ||U^T (x - m)||^2
+            # expanded, with the means and bases stacked (A + A pmax, D)
+            self._plain_rows = np.concatenate(
+                [self.a_mean64, self.a_basis64.reshape(-1, self.D)])
+            self._plain_um = np.einsum("apd,ad->ap", self.a_basis64, self.a_mean64)
+            self._plain_mm = np.einsum("ad,ad->a", self.a_mean64, self.a_mean64)
         self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
         # calibrated likelihood of the robust errors (seed 000 Sect. 3.2 errors of the
         # training images in every aspect, computed at build time)
@@ -251,8 +260,16 @@ class _MapModel:
         """Plain projection of the aligned query ``x`` (D,) into aspect ``a`` and its mean
         squared residual per pixel (needs ``plain_level``)."""
         d = x - self.a_mean64[a]
-        cp = self.a_basis64[a].T @ d
+        cp = self.a_basis64[a, : self.dims[a]] @ d
         return cp, (float(d @ d) - float(cp @ cp)) / self.D
+
+    def plain_errors(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`plain`'s mean squared residual per pixel in every aspect at once, (A,)."""
+        x = np.asarray(x, dtype=np.float64)
+        v = self._plain_rows @ x
+        cp = v[self.A:].reshape(self.A, -1) - self._plain_um                # (A, pmax)
+        dd = float(x @ x) - 2.0 * v[: self.A] + self._plain_mm             # ||x - m_a||^2
+        return (dd - np.einsum("ap,ap->a", cp, cp)) / self.D
 
     def is_clean_anywhere(self, x: np.ndarray) -> bool:
         """The best plain error of ``x`` over the aspects is within :attr:`clean_level`, the
@@ -261,7 +278,7 @@ class _MapModel:
         their members)."""
         if self.plain_level is None:
             return False
-        return min(self.plain(a, x)[1] for a in range(self.A)) <= self.clean_level
+        return float(self.plain_errors(x).min()) <= self.clean_level
 
     def is_clean(self, a: int, x: np.ndarray) -> bool:
         """The plain projection explains ``x`` in aspect ``a`` as well as the aspect explains
