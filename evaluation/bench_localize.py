@@ -61,14 +61,23 @@ def run(quick: bool = False, map_path=None, data_path=None) -> dict:
     hmap, ds = _map_and_data(map_path, data_path, quick)
     n = 60 if quick else min(len(ds), 250)
     sub = ds.select(np.arange(n))
+    # this machine is a shared virtual one: the same code reads up to ~30% apart from run to
+    # run, so each method is timed `repeats` times; "fps" is the best run (as timeit
+    # advises: slower runs are other processes' doing), "fps_median" the median
+    repeats = 1 if quick else 3
     out = {"image_shape": list(hmap.image_shape), "n_aspects": hmap.n_aspects,
-           "aspect_dims": [a.dim for a in hmap.aspects], "frames": n, "fps": {}}
+           "aspect_dims": [a.dim for a in hmap.aspects], "frames": n, "repeats": repeats,
+           "fps": {}, "fps_median": {}}
     for method in ("global", "global-robust", "hierarchy", "filter"):
         loc = Localizer(hmap, method, rng=0)
         loc.run(sub, limit=5)
-        t = time.perf_counter()
-        loc.run(sub)
-        out["fps"][method] = n / (time.perf_counter() - t)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            loc.run(sub)
+            times.append(time.perf_counter() - t)
+        out["fps"][method] = n / min(times)
+        out["fps_median"][method] = n / float(np.median(times))
     # the optimized parts, against the reference implementations
     loc = Localizer(hmap, "hierarchy", rng=0)
     m = loc.model
