@@ -133,7 +133,7 @@ def _solve(G: np.ndarray, rhs: np.ndarray, pad: np.ndarray) -> np.ndarray:
     """Batched ``(G + ridge) c = rhs`` in float64; padded dimensions pinned to zero."""
     G = G.astype(np.float64)
     diag = np.einsum("...ii->...i", G)
-    diag += 1e-10 * float(diag.mean()) + 1e-30 + pad
+    diag += 1e-10 * (float(diag.sum()) / diag.size) + 1e-30 + pad      # sum: mean's overhead
     return np.linalg.solve(G, rhs.astype(np.float64)[..., None])[..., 0]
 
 
@@ -170,6 +170,7 @@ def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
     Bs = np.ascontiguousarray(stack.bases_pix[idx].transpose(2, 0, 1, 3))   # (A, H, k, P)
     ys = np.ascontiguousarray((v[idx][..., None] - stack.means_pix[idx]).transpose(2, 0, 1))
     padh = pad[:, None, :]
+    ia, ih = np.arange(A)[:, None, None], np.arange(H)[None, :, None]   # gather grids
     m = k0
     while True:
         BsT = np.swapaxes(Bs, -1, -2)                                   # (A, H, P, k)
@@ -179,8 +180,8 @@ def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
         keep = max(int(math.ceil(p.alpha * m)), stop)
         res = np.abs(ys - np.matmul(Bs, c.astype(dt)[..., None])[..., 0])   # (A, H, m)
         sel = np.argpartition(res, keep - 1, axis=-1)[..., :keep]
-        Bs = np.take_along_axis(Bs, sel[..., None], axis=2)
-        ys = np.take_along_axis(ys, sel, axis=2)
+        Bs = Bs[ia, ih, sel]                                            # (A, H, keep, P)
+        ys = ys[ia, ih, sel]
         m = keep
     if init is not None:
         extra = np.asarray(init, np.float64)
