@@ -46,6 +46,23 @@ def test_match_compass_scores_equal_brute_force_counts():
         assert np.allclose(S, ref, atol=1e-9)
 
 
+def test_match_compass_single_precision_counts_are_exact_at_full_size():
+    """single=True: the counts of a 48 x 192 panorama (16 bins, every other row) against many
+    templates are still the exact integers of a brute-force count, and the double-precision
+    scores round to them."""
+    rng = np.random.default_rng(3)
+    T = rng.random((40, 48, 192))
+    mc = MatchCompass(T, n_bins=16, single=True)
+    assert mc._G.dtype == np.complex64
+    y = rng.random((48, 192))
+    S = mc.scores(y)
+    b, rows = mc._bins, mc._rows
+    ref = np.array([[(b(np.roll(y, s, axis=1)[rows]) == b(T[a][rows])).sum() for s in range(192)]
+                    for a in range(40)])
+    np.testing.assert_array_equal(S, ref)
+    np.testing.assert_array_equal(np.rint(MatchCompass(T, n_bins=16).scores(y)), ref)
+
+
 def test_match_compass_finds_rotation_under_heavy_occlusion():
     rng = np.random.default_rng(1)
     T = np.stack([rng.random((12, 48)) for _ in range(4)])

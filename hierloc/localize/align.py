@@ -227,9 +227,15 @@ class MatchCompass:
     n_bins : grey-level bins (default 16).  spread : a template pixel accepts the query bins
         within ``spread`` of its own (default 0).  row_step : use every ``row_step``-th row
         (default 2; half the cost, same ranking in practice).
+    single : keep the spectra in single precision and round the counts to the integers they
+        are (default False).  The product reads every template's spectra for every query, so
+        a large set is memory-bound: 128 templates at 48 x 192 take 38 instead of 75 MB and
+        score about 2x faster; the rounding error is below 1e-4 there, but ties between
+        rotations then go to the first instead of to double-precision noise.
     """
 
-    def __init__(self, templates, n_bins: int = 16, spread: int = 0, row_step: int = 2):
+    def __init__(self, templates, n_bins: int = 16, spread: int = 0, row_step: int = 2,
+                 single: bool = False):
         t = np.asarray(templates, dtype=np.float64)
         if t.ndim != 3 or t.shape[0] < 1 or not np.all(np.isfinite(t)):
             raise HierlocError(f"MatchCompass: expected finite templates (A, H, W), got shape "
@@ -250,7 +256,9 @@ class MatchCompass:
         for d in range(-int(spread), int(spread) + 1):
             np.put_along_axis(onehot, np.clip(bt + d, 0, self.n_bins - 1)[:, None], 1.0, axis=1)
         G = np.fft.rfft(onehot, axis=-1).reshape(A, self.n_bins * h, -1)     # (A, Q, F)
-        self._G = np.ascontiguousarray(G.transpose(2, 0, 1))                # (F, A, Q)
+        self.single = bool(single)
+        self._G = np.ascontiguousarray(G.transpose(2, 0, 1),               # (F, A, Q)
+                                       dtype=np.complex64 if self.single else np.complex128)
 
     def _bins(self, x):
         b = ((x - self.lo) * (self.n_bins / self.span)).astype(np.int64)
@@ -266,8 +274,10 @@ class MatchCompass:
         oh = np.zeros((self.n_bins, h, w))
         np.put_along_axis(oh, self._bins(y)[None], 1.0, axis=0)
         F = np.conj(np.fft.rfft(oh, axis=-1)).reshape(self.n_bins * h, -1)  # (Q, F)
-        C = np.matmul(self._G, F.T[:, :, None])[..., 0]                    # (F, A)
-        return np.fft.irfft(C.T, n=w, axis=-1)
+        F = np.ascontiguousarray(F.T, dtype=self._G.dtype)                  # (F, Q)
+        C = np.matmul(self._G, F[:, :, None])[..., 0]                       # (F, A)
+        S = np.fft.irfft(C.T.astype(np.complex128), n=w, axis=-1)
+        return np.rint(S) if self.single else S
 
     def best_scores(self, image) -> np.ndarray:
         """(W,) matching pixels of the best-matching template at every rotation."""

@@ -377,12 +377,12 @@ class Localizer:
     @functools.cached_property
     def _global_matcher(self) -> MatchCompass | None:
         """The MatchCompass over the global templates (``LocalizeParams.global_templates``)
-        of ``global-robust`` and ``hierarchy``, built on first use (about 0.2 s and 75 MB for
-        128 templates); None for the other methods or without templates."""
+        of ``global-robust`` and ``hierarchy``, built on first use (about 0.2 s and 38 MB for
+        128 templates, single precision); None for the other methods or without templates."""
         if self.method not in ("global-robust", "hierarchy") or self.params.global_templates < 1:
             return None
         return MatchCompass(global_templates(self.model, self.params.global_templates),
-                            n_bins=self.params.match_bins)
+                            n_bins=self.params.match_bins, single=True)
 
     @property
     def shape(self) -> tuple[int, int]:

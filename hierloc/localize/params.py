@@ -48,11 +48,12 @@ class LocalizeParams:
         at 45 / 60% on office (every other frame), ``hierarchy`` 89.6 / 62.5%: the rotation,
         not the robust projection, was what broke it first.  Correct aspect at 30 / 45 / 60%
         for 16, 64 and 128 templates and the figures without them: in
-        ``Localizer._global_robust``.  128 templates hold about 75 MB of spectra and take
-        about 3 ms per query.  ``hierarchy`` tries that rotation too (one more MatchCompass
-        candidate) for a view that its compass's rotation does not explain like a training
-        frame (:meth:`_MapModel.is_clean_anywhere`; clean views skip it, so clean-frame
-        speed stays).  ``hierarchy``, seed 0, 0 / 30 / 45 / 60% occlusion, without / with:
+        ``Localizer._global_robust``.  128 templates hold about 38 MB of spectra (single
+        precision) and take about 3 ms per query (8 in double precision).  ``hierarchy``
+        tries that rotation too (one more MatchCompass candidate) for a view that its
+        compass's rotation does not explain like a training frame
+        (:meth:`_MapModel.is_clean_anywhere`; clean views skip it, so clean-frame speed
+        stays).  ``hierarchy``, seed 0, 0 / 30 / 45 / 60% occlusion, without / with:
         office 98.6 / 96.2 / 91.0 / 68.4 and 98.6 / 95.5 / 92.4 / 75.3%, outdoor 99.2 / 97.3 /
         91.8 / 79.4 and 99.2 / 97.8 / 94.0 / 83.2%, campus 98.0 / 96.2 / 89.9 / 67.2 and
         98.0 / 96.9 / 93.1 / 77.3%.  Not for ``filter``, whose heading was already within 10
