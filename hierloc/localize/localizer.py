@@ -264,7 +264,8 @@ class _MapModel:
         return cp, (float(d @ d) - float(cp @ cp)) / self.D
 
     def plain_errors(self, x: np.ndarray) -> np.ndarray:
-        """:meth:`plain`'s mean squared residual per pixel in every aspect at once, (A,)."""
+        """:meth:`plain`'s mean squared residual per pixel in every aspect at once, (A,)
+        (needs ``plain_level``)."""
         x = np.asarray(x, dtype=np.float64)
         v = self._plain_rows @ x
         cp = v[self.A:].reshape(self.A, -1) - self._plain_um                # (A, pmax)
