@@ -276,7 +276,7 @@ class MatchCompass:
         F = np.conj(np.fft.rfft(oh, axis=-1)).reshape(self.n_bins * h, -1)  # (Q, F)
         F = np.ascontiguousarray(F.T, dtype=self._G.dtype)                  # (F, Q)
         C = np.matmul(self._G, F[:, :, None])[..., 0]                       # (F, A)
-        S = np.fft.irfft(C.T.astype(np.complex128), n=w, axis=-1)
+        S = np.fft.irfft(C.T.astype(np.complex128, copy=False), n=w, axis=-1)
         return np.rint(S) if self.single else S
 
     def best_scores(self, image) -> np.ndarray:

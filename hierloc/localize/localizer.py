@@ -215,16 +215,16 @@ class _MapModel:
             # (transitional frames; NaN in older maps) in the aspect that explains it best
             v = e[np.isfinite(e)]
             self.clean_level = float(np.quantile(v, params.plain_match)) if v.size else -np.inf
-            # float64 copies for the plain projections, all aspects at once: (A, D) and
-            # (A, pmax, D), zero beyond each aspect's dimension
-            self.a_mean64 = np.stack([np.asarray(a.mean, dtype=np.float64)
-                                      for a in hmap.aspects])
-            self.a_basis64 = np.ascontiguousarray(
-                pad_bases([a.basis for a in hmap.aspects], np.float64)[0].transpose(0, 2, 1))
-            # plain_errors in one matrix-vector product: ||x - m||^2 - ||U^T (x - m)||^2
-            # expanded, with the means and bases stacked (A + A pmax, D)
+            # float64 copies for the plain projections, all aspects at once, stacked
+            # (A + A pmax, D) so that plain_errors is one matrix-vector product
+            # (||x - m||^2 - ||U^T (x - m)||^2 expanded); a_mean64 (A, D) and a_basis64
+            # (A, pmax, D, zero beyond each aspect's dimension) are views of it
+            basis = pad_bases([a.basis for a in hmap.aspects], np.float64)[0]
             self._plain_rows = np.concatenate(
-                [self.a_mean64, self.a_basis64.reshape(-1, self.D)])
+                [np.stack([np.asarray(a.mean, dtype=np.float64) for a in hmap.aspects]),
+                 basis.transpose(0, 2, 1).reshape(-1, self.D)])
+            self.a_mean64 = self._plain_rows[: self.A]
+            self.a_basis64 = self._plain_rows[self.A:].reshape(self.A, -1, self.D)
             self._plain_um = np.einsum("apd,ad->ap", self.a_basis64, self.a_mean64)
             self._plain_mm = np.einsum("ad,ad->a", self.a_mean64, self.a_mean64)
         self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
