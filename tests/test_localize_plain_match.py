@@ -129,10 +129,12 @@ def test_a_clean_view_between_aspects_is_clean_anywhere(rooms):
 
 def test_hierarchy_judges_clean_views_by_the_full_error(rooms):
     """clean_full_error: a clean view's aspect is the argmin of the full residual of the robust
-    coefficients (seed 000 Sect. 3.2), an occluded view's that of the truncated error."""
+    coefficients (seed 000 Sect. 3.2), an occluded view's that of the truncated error (with
+    the robust projection of every view, clean_plain=False)."""
     hm, ds = rooms
-    loc = Localizer(hm, "hierarchy", rng=0)
-    ref = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_full_error=False))
+    loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
+    ref = Localizer(hm, "hierarchy", rng=0,
+                    params=LocalizeParams(clean_full_error=False, clean_plain=False))
     m = loc.model
     n_clean = 0
     for k in range(0, len(ds.images), 7):
@@ -152,3 +154,64 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms):
     assert n_clean >= 5
     with pytest.raises(HierlocError, match="clean_full_error"):
         LocalizeParams(clean_full_error=1)
+
+
+def test_plain_project_is_the_least_squares_fit(rooms):
+    """plain_project: every aspect's least-squares coefficients and residual, and thresholds
+    by robust_project's rule on the residual's fixed pixel sample."""
+    from hierloc.subspace.robust_fast import ProjectionParams, _zq, plain_project
+
+    hm, ds = rooms
+    m = Localizer(hm, "hierarchy", rng=0).model
+    x = ds.images[5].reshape(-1).astype(np.float32)
+    pp = ProjectionParams(eval_pixels=100)
+    res = plain_project(x, m.stack, pp)
+    for a, asp in enumerate(hm.aspects):
+        d = x.astype(np.float64) - np.asarray(asp.mean, dtype=np.float64)
+        U = np.asarray(asp.basis, dtype=np.float64)
+        c, *_ = np.linalg.lstsq(U, d, rcond=None)
+        np.testing.assert_allclose(res.coeffs[a, : U.shape[1]], c, atol=1e-4)
+        assert np.all(res.coeffs[a, U.shape[1]:] == 0)
+        np.testing.assert_allclose(res.residual[a], d - U @ c, atol=1e-4)
+        r = np.abs(res.residual[a][:: x.size // 100])
+        want = max(pp.theta_scale * float(np.quantile(r, pp.scale_quantile)) /
+                   _zq(pp.scale_quantile), pp.theta_min)
+        assert res.thetas[a] == pytest.approx(want, rel=1e-5)
+    with pytest.raises(HierlocError, match="pixels"):
+        plain_project(x[:-1], m.stack)
+
+
+def test_hierarchy_localizes_clean_views_by_plain_projection(rooms):
+    """clean_plain: a view clean at the compass's rotation gets the aspect of least plain error
+    and the training frame nearest to its plain coefficients, without a robust projection (no
+    random number drawn); an occluded view is localized exactly as without the option."""
+    hm, ds = rooms
+    loc = Localizer(hm, "hierarchy", rng=0)
+    ref = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
+    m = loc.model
+    n_clean = n_occ = 0
+    for k in range(0, len(ds.images), 5):
+        img = ds.images[k]
+        occ = np.where(np.arange(img.shape[1]) < 80, 0.9, img).astype(np.float32)
+        for view in (img, occ):
+            x = m.aligner.align(view)[0].reshape(-1)
+            state = loc.rng.bit_generator.state
+            ref.rng.bit_generator.state = state
+            e, e_ref = loc.step(view), ref.step(view)
+            if m.is_clean_anywhere(x):
+                n_clean += 1
+                assert loc.rng.bit_generator.state == state
+                a = int(np.argmin(m.plain_errors(x)))
+                assert e.aspect == a
+                c = m.plain(a, x)[0]
+                frames = np.asarray(hm.aspects[a].members)
+                near = frames[np.argmin(np.sum((m.a_coeffs[a] - c) ** 2, axis=1))]
+                assert e.matched_frame == int(near)
+                assert 0.0 <= e.confidence <= 1.0
+            else:
+                n_occ += 1
+                assert (e.aspect, e.matched_frame, e.heading, e.confidence) == \
+                    (e_ref.aspect, e_ref.matched_frame, e_ref.heading, e_ref.confidence)
+    assert n_clean >= 0.5 * len(range(0, len(ds.images), 5)) and n_occ >= n_clean
+    with pytest.raises(HierlocError, match="clean_plain"):
+        LocalizeParams(clean_plain="yes")

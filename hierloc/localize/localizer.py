@@ -26,7 +26,9 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
     K1 = K2 = 1, up to sign and constants).  A clean view (explained like a training frame,
     ``LocalizeParams.clean_full_error``) is judged by the full error over all pixels instead,
     the formula above: there the truncation only drops the pixels that tell neighbouring
-    aspects apart.
+    aspects apart.  A view clean already at the compass's rotation skips the robust
+    projection: with no outlying pixels to reject, the least-squares fit over every pixel is the
+    estimate (``LocalizeParams.clean_plain``).
 ``filter``
     the Bayesian tracker (:mod:`hierloc.localize.tracker`): seed 001's "probabilistic function
     for the momentary positional estimate" from short-range odometry.
@@ -51,6 +53,7 @@ from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
     common_inlier_errors,
+    plain_project,
     robust_project,
     truncated_errors,
 )
@@ -519,16 +522,21 @@ class Localizer:
         (``LocalizeParams.aspect_error``): ``(ProjectionResult, errors (A,))``.  ``init``:
         extra hypotheses' coefficients (:func:`~hierloc.subspace.robust_fast.robust_project`)."""
         res = robust_project(x, self.model.stack, self.rng, self.params.projection, init)
+        return res, self.result_errors(res)
+
+    def result_errors(self, res) -> np.ndarray:
+        """The errors (A,) of a projection result that the aspects are compared by
+        (``LocalizeParams.aspect_error``)."""
         how = self.params.aspect_error
         if how == "common":
-            return res, common_inlier_errors(res.residual, res.thetas)
+            return common_inlier_errors(res.residual, res.thetas)
         if how == "inlier":
-            return res, res.inlier_errors
-        return res, truncated_errors(res.residual, float(res.thetas.min()))
+            return res.inlier_errors
+        return truncated_errors(res.residual, float(res.thetas.min()))
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
                           gate_margin: float = 0.0, select=None, fuse=None,
-                          subcolumn: bool = False, init=None):
+                          subcolumn: bool = False, init=None, compass=None):
         """Compass, then robust projection into every aspect, jointly over the rotations.
 
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
@@ -550,12 +558,15 @@ class Localizer:
         :func:`~hierloc.localize.align.roll_columns`).
         ``init`` (the filter, while tracking): the previous frame's robust coefficients in
         every aspect, one more hypothesis of every rotation's robust projection.
+        ``compass``: the compass's ``(aligned, shift, heading)`` for this image and these
+        arguments if the caller already has it.
         Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
         query, as a (D,) vector, is kept in ``last_aligned``.
         """
         m = self.model
         w = self.shape[1]
-        aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin)
+        aligned, shift, heading = m.aligner.align(img, predicted, window, gate, gate_margin) \
+            if compass is None else compass
         base = int(round(shift)) % w
         x = aligned.reshape(-1)
         if fuse is not None:
@@ -613,13 +624,33 @@ class Localizer:
 
     def _hierarchy(self, img: np.ndarray) -> Estimate:
         m = self.model
-        _, heading, res, err = self.align_and_project(img)
+        compass = None
+        if self.params.clean_plain and m.plain_level is not None:
+            compass = m.aligner.align(img)
+            x = compass[0].reshape(-1)
+            if m.is_clean_anywhere(x):
+                # a clean view at the compass's rotation: the plain projection, the aspect of
+                # least full reconstruction error (seed 000 Sect. 3.2), no robust projection
+                # (LocalizeParams.clean_plain)
+                self.last_aligned = x
+                res = plain_project(x, m.stack, self.params.projection)
+                a = int(np.argmin(m.plain_errors(x)))
+                return self._hierarchy_estimate(a, m.plain(a, x)[0], self.result_errors(res),
+                                                compass[2])
+        _, heading, res, err = self.align_and_project(img, compass=compass)
         a = int(np.argmin(err))
         if self.params.clean_full_error and m.is_clean_anywhere(self.last_aligned):
             # a clean view: the full reconstruction error of seed 000 Sect. 3.2
             r = res.residual
             a = int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
-        c = m.match_coeffs(a, res, self.last_aligned)
+        return self._hierarchy_estimate(a, m.match_coeffs(a, res, self.last_aligned), err,
+                                        heading)
+
+    def _hierarchy_estimate(self, a: int, c: np.ndarray, err: np.ndarray,
+                            heading: float) -> Estimate:
+        """``hierarchy``'s estimate: aspect ``a``, the nearest training projection to the
+        coefficients ``c`` inside it, the confidence from the errors ``err`` (A,)."""
+        m = self.model
         loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
         if m.lik is not None:
             ll = m.lik.log_likelihood(err)

@@ -268,6 +268,19 @@ class LocalizeParams:
         pixels that tell neighbouring aspects apart.  Default True.  Measured on the seed-0 maps
         at 0% occlusion, office / outdoor / campus: 96.2 / 97.8 / 97.5% without, 97.6 / 98.1 /
         97.7% with; at 30% no view is clean, so nothing changes.
+    clean_plain : ``hierarchy``: a view clean at the compass's rotation
+        (:meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`) is localized by
+        the plain projection alone: the aspect of least plain (full) reconstruction error,
+        the training frame nearest to its plain coefficients there, the confidence from the
+        errors of :func:`~hierloc.subspace.robust_fast.plain_project`.  The robust
+        projection, which exists for outlying pixels, and the MatchCompass rotations are
+        skipped (default True).  Measured at 0% occlusion on the full test runs, 3 seeds
+        (``python evaluation/localize_accuracy.py --methods hierarchy --occlusions 0
+        --repeats 3``), office / outdoor / campus: correct aspect 98.15 / 99.08 / 97.92% ->
+        98.73 / 99.08 / 98.10%, median position error 0.122-0.127 / 0.169 / 0.184 m -> 0.122
+        / 0.156 / 0.173 m, 2 to 2.3 times the frames per second; office at 30% (12 seeds)
+        95.49 -> 95.57% (a view that passes the test under occlusion changes the random
+        stream of the later frames, nothing more).
     track_coefficients : ``filter``: while tracking, the previous frame's robust coefficients
         in every aspect are one more hypothesis of every robust projection of the frame
         (``robust_project(init=...)``), next to the random ones (default True).  Consecutive
@@ -336,6 +349,7 @@ class LocalizeParams:
     clean_full_error: bool = True
     heading_vote: int = 6
     track_coefficients: bool = True
+    clean_plain: bool = True
 
     def __post_init__(self):
         def bad(msg):
@@ -356,7 +370,7 @@ class LocalizeParams:
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
         for name in ("align_robust", "kidnap_confirm", "track_coefficients",
-                     "clean_full_error", "temper", "rotation_evidence"):
+                     "clean_full_error", "temper", "rotation_evidence", "clean_plain"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 bad(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.heading_gate is not None and not (np.isfinite(self.heading_gate)

@@ -43,8 +43,8 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.subspace.robust import EigenspaceStack
 
-__all__ = ["ProjectionParams", "ProjectionResult", "robust_project", "truncated_errors",
-           "inlier_errors", "common_inlier_errors"]
+__all__ = ["ProjectionParams", "ProjectionResult", "robust_project", "plain_project",
+           "truncated_errors", "inlier_errors", "common_inlier_errors"]
 
 
 @dataclass(frozen=True)
@@ -236,6 +236,33 @@ def robust_project(x, stack: EigenspaceStack, rng: np.random.Generator,
         c = _solve(G, rhs, pad)
         Rf = Y - np.matmul(c.astype(dt)[:, None, :], Bt)[:, 0, :]
     return ProjectionResult(np.asarray(c, dtype=np.float64), Rf, theta)
+
+
+def plain_project(x, stack: EigenspaceStack, params: ProjectionParams | None = None
+                  ) -> ProjectionResult:
+    """Plain projection (least squares over every pixel) of ``x`` (D,) into every eigenspace of
+    ``stack``, as a :class:`ProjectionResult` like :func:`robust_project`'s: the estimate for
+    a view with no outlying pixels to reject (seed 000 Sect. 3.2's standard projection).
+
+    The coefficients are ``U_a^T (x - mean_a)`` (orthonormal bases); each threshold follows
+    :func:`robust_project`'s rule, ``max(theta_scale * quantile(|r_a|, scale_quantile) / z,
+    theta_min)``, on the fit's residual at every ``D // eval_pixels``-th pixel (a fixed
+    sample: no random numbers are drawn).
+    """
+    p = ProjectionParams() if params is None else params
+    D, P = stack.n_pixels, stack.pmax
+    dt = stack.dtype
+    v = np.asarray(x, dtype=dt).reshape(-1)
+    if v.size != D:
+        raise HierlocError(f"plain_project: expected an image of {D} pixels, got {v.size}")
+    Y = v[None, :] - stack.means                                            # (A, D)
+    c = np.matmul(stack.bases_t, Y[:, :, None])[..., 0]                     # (A, P)
+    R = Y - np.matmul(c[:, None, :], stack.bases_t)[:, 0, :] if P else Y
+    step = max(1, D // int(p.eval_pixels))
+    q = np.quantile(np.abs(R[:, ::step]), p.scale_quantile, axis=1)
+    theta = np.maximum(p.theta_scale * q.astype(np.float64) / _zq(p.scale_quantile),
+                       p.theta_min)
+    return ProjectionResult(np.asarray(c, dtype=np.float64), R, theta)
 
 
 def truncated_errors(residual: np.ndarray, theta: float) -> np.ndarray:
