@@ -203,7 +203,7 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms):
                 assert loc.rng.bit_generator.state == state
                 a = int(np.argmin(m.plain_errors(x)))
                 assert e.aspect == a
-                c = m.plain(a, x)[0]
+                c = m.plain(a, x)[0]                     # float64 reference coefficients
                 frames = np.asarray(hm.aspects[a].members)
                 near = frames[np.argmin(np.sum((m.a_coeffs[a] - c) ** 2, axis=1))]
                 assert e.matched_frame == int(near)

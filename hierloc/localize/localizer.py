@@ -625,26 +625,30 @@ class Localizer:
     def _hierarchy(self, img: np.ndarray) -> Estimate:
         m = self.model
         compass = None
-        if self.params.clean_plain and m.plain_level is not None:
+        if self.params.clean_plain:
             compass = m.aligner.align(img)
             x = compass[0].reshape(-1)
             if m.is_clean_anywhere(x):
-                # a clean view at the compass's rotation: the plain projection, the aspect of
-                # least full reconstruction error (seed 000 Sect. 3.2), no robust projection
-                # (LocalizeParams.clean_plain)
+                # a clean view at the compass's rotation: the plain projection and its full
+                # reconstruction error, no robust projection (LocalizeParams.clean_plain)
                 self.last_aligned = x
                 res = plain_project(x, m.stack, self.params.projection)
-                a = int(np.argmin(m.plain_errors(x)))
-                return self._hierarchy_estimate(a, m.plain(a, x)[0], self.result_errors(res),
-                                                compass[2])
+                a = self._least_full_error(res)
+                return self._hierarchy_estimate(a, res.coeffs[a, : m.dims[a]],
+                                                self.result_errors(res), compass[2])
         _, heading, res, err = self.align_and_project(img, compass=compass)
         a = int(np.argmin(err))
         if self.params.clean_full_error and m.is_clean_anywhere(self.last_aligned):
-            # a clean view: the full reconstruction error of seed 000 Sect. 3.2
-            r = res.residual
-            a = int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
+            a = self._least_full_error(res)
         return self._hierarchy_estimate(a, m.match_coeffs(a, res, self.last_aligned), err,
                                         heading)
+
+    @staticmethod
+    def _least_full_error(res) -> int:
+        """The aspect of least full reconstruction error ``sum_i r_i^2`` over all pixels
+        (seed 000 Sect. 3.2's ``argmin_i ||y - E_{U_i} w^{U_i}(y)||``), for a clean view."""
+        r = res.residual
+        return int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
 
     def _hierarchy_estimate(self, a: int, c: np.ndarray, err: np.ndarray,
                             heading: float) -> Estimate:
