@@ -52,6 +52,7 @@ from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima, r
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
+    AveragedProjection,
     common_inlier_errors,
     plain_project,
     robust_project,
@@ -520,9 +521,20 @@ class Localizer:
     def aspect_errors(self, x: np.ndarray, init=None):
         """Robust projection of an aligned image vector into every aspect and its errors
         (``LocalizeParams.aspect_error``): ``(ProjectionResult, errors (A,))``.  ``init``:
-        extra hypotheses' coefficients (:func:`~hierloc.subspace.robust_fast.robust_project`)."""
-        res = robust_project(x, self.model.stack, self.rng, self.params.projection, init)
-        return res, self.result_errors(res)
+        extra hypotheses' coefficients (:func:`~hierloc.subspace.robust_fast.robust_project`).
+        The filter projects a view that is not clean ``LocalizeParams.error_repeats`` times
+        and returns an :class:`~hierloc.subspace.robust_fast.AveragedProjection`."""
+        m = self.model
+        res = robust_project(x, m.stack, self.rng, self.params.projection, init)
+        k = self.params.error_repeats if self.method == "filter" else 1
+        if k <= 1 or m.is_clean_anywhere(x):
+            return res, self.result_errors(res)
+        # the filter, an occluded view: k independent projections, their errors averaged
+        # (LocalizeParams.error_repeats)
+        more = [res] + [robust_project(x, m.stack, self.rng, self.params.projection, init)
+                        for _ in range(k - 1)]
+        err = np.mean([self.result_errors(r) for r in more], axis=0)
+        return AveragedProjection.of(more), err
 
     def result_errors(self, res) -> np.ndarray:
         """The errors (A,) of a projection result that the aspects are compared by

@@ -281,6 +281,19 @@ class LocalizeParams:
         / 0.156 / 0.173 m, 2 to 2.3 times the frames per second; office at 30% (12 seeds)
         95.49 -> 95.57% (a view that passes the test under occlusion changes the random
         stream of the later frames, nothing more).
+    error_repeats : ``filter``: a view that is not clean
+        (:meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`) is robustly
+        projected this many times at every rotation it tries, each projection with its own
+        random hypotheses; the likelihood, the rotations' evidence and their comparisons use
+        the mean of their errors, the coefficients are the first one's
+        (:class:`~hierloc.subspace.robust_fast.AveragedProjection`; default 3, 1: one
+        projection).  Under heavy occlusion one projection's errors vary with the random
+        subsets it drew, and the mean of independent draws is steadier.  Office at 60%
+        (``python evaluation/localize_accuracy.py --methods filter --occlusions 0.6 --seed S
+        --repeats K``), paired with 1: seeds 0 to 23 +0.54 ± 0.19, 24 to 95 +0.44 ± 0.16
+        (2 repeats: +0.09, 4: +0.52 on seeds 0 to 23); 24 seeds elsewhere: office 30 / 45%
+        +0.14 / +0.32, office 0% -0.03, outdoor 30 / 60% +0.21 / -0.05, campus 30 / 60% -0.02 /
+        +0.60 ± 0.12; no kidnapping reported on any of these runs.
     track_coefficients : ``filter``: while tracking, the previous frame's robust coefficients
         in every aspect are one more hypothesis of every robust projection of the frame
         (``robust_project(init=...)``), next to the random ones (default True).  Consecutive
@@ -350,6 +363,7 @@ class LocalizeParams:
     heading_vote: int = 6
     track_coefficients: bool = True
     clean_plain: bool = True
+    error_repeats: int = 3
 
     def __post_init__(self):
         def bad(msg):
@@ -366,6 +380,7 @@ class LocalizeParams:
                          ("global_candidates", 0), ("global_templates", 0),
                          ("kidnap_window", 1),
                          ("gate_release", 0), ("n_particles", 1), ("match_candidates", 0),
+                         ("error_repeats", 1),
                          ("match_bins", 2), ("heading_vote", 0)):
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")

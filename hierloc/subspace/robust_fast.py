@@ -43,7 +43,8 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.subspace.robust import EigenspaceStack
 
-__all__ = ["ProjectionParams", "ProjectionResult", "robust_project", "plain_project",
+__all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust_project",
+           "plain_project",
            "truncated_errors", "inlier_errors", "common_inlier_errors"]
 
 
@@ -118,6 +119,27 @@ class ProjectionResult:
         e = inlier_errors(self.residual, self.thetas)
         e.setflags(write=False)
         return e
+
+
+@dataclass(frozen=True, eq=False)
+class AveragedProjection(ProjectionResult):
+    """The first of several independent robust projections of one view (its coefficients,
+    residual and thresholds) with the mean of all their :func:`inlier_errors` (``mean_errors``
+    (A,)): each projection draws its own random hypotheses, and the mean is a steadier error
+    of the view than any one of them."""
+
+    mean_errors: np.ndarray | None = None
+
+    @property
+    def inlier_errors(self) -> np.ndarray:
+        return self.mean_errors
+
+    @classmethod
+    def of(cls, results) -> AveragedProjection:
+        first = results[0]
+        e = np.mean([r.inlier_errors for r in results], axis=0)
+        e.setflags(write=False)
+        return cls(first.coeffs, first.residual, first.thetas, e)
 
 
 _ZQ: dict[float, float] = {}
