@@ -73,3 +73,14 @@ def rooms_map(rooms_run, tmp_path_factory):
     path = tmp_path_factory.mktemp("model") / "rooms.hmap"
     assert main(["build", str(rooms_run[0]), "-o", str(path), "--seed", "0"]) == 0
     return path
+
+
+@pytest.fixture(scope="module")
+def rooms_train(rooms_run, rooms_map):
+    """``(map, training split)`` of ``rooms_map``: the map loaded and the run's training
+    frames read at the map's image size (a fresh map object per test module)."""
+    from hierloc.data import read_dataset
+    from hierloc.hmap import HierarchicalMap
+
+    hm = HierarchicalMap.load(rooms_map)
+    return hm, read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))

@@ -7,24 +7,15 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.data import read_dataset
-from hierloc.hmap import HierarchicalMap
 from hierloc.localize import LocalizeParams, Localizer
 
 
-@pytest.fixture(scope="module")
-def rooms(rooms_run, rooms_map):
-    hm = HierarchicalMap.load(rooms_map)
-    ds = read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))
-    return hm, ds
-
-
-def test_clean_training_views_match_themselves(rooms):
+def test_clean_training_views_match_themselves(rooms_train):
     """A training image's plain coefficients are its stored ones: with plain_match every member
     whose own error is within the level matches itself (unless the query's compass rotation
     differs from the build's by a column); the robust coefficients, fitted without the pixels
     that change most with position, find the frame itself far less often."""
-    hm, ds = rooms
+    hm, ds = rooms_train
     rows = [int(r) for r, a in zip(hm.frames, hm.aspect_of_frame, strict=True) if a >= 0]
     pick = rows[::2]
     hits = {}
@@ -36,8 +27,8 @@ def test_clean_training_views_match_themselves(rooms):
     assert hits[0.95] >= hits[None] + 0.3     # robust alone: 0.08
 
 
-def test_occluded_view_keeps_the_robust_coefficients(rooms):
-    hm, ds = rooms
+def test_occluded_view_keeps_the_robust_coefficients(rooms_train):
+    hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0)
     m = loc.model
     assert m.plain_level is not None and np.all(np.isfinite(m.plain_level))
@@ -55,10 +46,10 @@ def test_occluded_view_keeps_the_robust_coefficients(rooms):
     np.testing.assert_array_equal(got, res.coeffs[a, : m.dims[a]])
 
 
-def test_plain_errors_of_all_aspects_at_once(rooms):
+def test_plain_errors_of_all_aspects_at_once(rooms_train):
     """_MapModel.plain_errors (all aspects in one batch) against each aspect's residual after
     a least-squares fit in its own basis, and against the per-aspect plain()."""
-    hm, ds = rooms
+    hm, ds = rooms_train
     m = Localizer(hm, "hierarchy", rng=0).model
     x = ds.images[3].reshape(-1).astype(np.float64)
     got = m.plain_errors(x)
@@ -102,10 +93,10 @@ def test_own_errors_of_transitional_frames_are_their_best_aspect():
         assert got[i] == pytest.approx(want, rel=1e-9)
 
 
-def test_a_clean_view_between_aspects_is_clean_anywhere(rooms):
+def test_a_clean_view_between_aspects_is_clean_anywhere(rooms_train):
     """A training frame is explained by the map as well as its own error says, so its own view
     passes the between-aspects test at the 100% level; covered by a grey rectangle it fails."""
-    hm, ds = rooms
+    hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(plain_match=1.0))
     m = loc.model
     assert np.isfinite(m.clean_level)
@@ -127,11 +118,11 @@ def test_a_clean_view_between_aspects_is_clean_anywhere(rooms):
     assert m.clean_level == pytest.approx(float(np.nanmax(own)), rel=1e-6)
 
 
-def test_hierarchy_judges_clean_views_by_the_full_error(rooms):
+def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
     """clean_full_error: a clean view's aspect is the argmin of the full residual of the robust
     coefficients (seed 000 Sect. 3.2), an occluded view's that of the truncated error (with
     the robust projection of every view, clean_plain=False)."""
-    hm, ds = rooms
+    hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
     ref = Localizer(hm, "hierarchy", rng=0,
                     params=LocalizeParams(clean_full_error=False, clean_plain=False))
@@ -156,12 +147,12 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms):
         LocalizeParams(clean_full_error=1)
 
 
-def test_plain_project_is_the_least_squares_fit(rooms):
+def test_plain_project_is_the_least_squares_fit(rooms_train):
     """plain_project: every aspect's least-squares coefficients and residual, and thresholds
     by robust_project's rule on the residual's fixed pixel sample."""
     from hierloc.subspace.robust_fast import ProjectionParams, _zq, plain_project
 
-    hm, ds = rooms
+    hm, ds = rooms_train
     m = Localizer(hm, "hierarchy", rng=0).model
     x = ds.images[5].reshape(-1).astype(np.float32)
     pp = ProjectionParams(eval_pixels=100)
@@ -181,11 +172,11 @@ def test_plain_project_is_the_least_squares_fit(rooms):
         plain_project(x[:-1], m.stack)
 
 
-def test_hierarchy_localizes_clean_views_by_plain_projection(rooms):
+def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
     """clean_plain: a view clean at the compass's rotation gets the aspect of least plain error
     and the training frame nearest to its plain coefficients, without a robust projection (no
     random number drawn); an occluded view is localized exactly as without the option."""
-    hm, ds = rooms
+    hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0)
     ref = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
     m = loc.model

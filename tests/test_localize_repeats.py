@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.data import read_dataset
-from hierloc.hmap import HierarchicalMap
 from hierloc.localize import LocalizeParams, Localizer
 from hierloc.subspace.robust_fast import (
     AveragedProjection,
@@ -18,19 +16,12 @@ from hierloc.subspace.robust_fast import (
 )
 
 
-@pytest.fixture(scope="module")
-def rooms(rooms_run, rooms_map):
-    hm = HierarchicalMap.load(rooms_map)
-    ds = read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))
-    return hm, ds
-
-
 def _occluded(img):
     return np.where(np.arange(img.shape[1]) < 80, 0.9, img).astype(np.float32)
 
 
-def test_an_occluded_view_averages_independent_projections(rooms):
-    hm, ds = rooms
+def test_an_occluded_view_averages_independent_projections(rooms_train):
+    hm, ds = rooms_train
     loc = Localizer(hm, "filter", rng=0, params=LocalizeParams(error_repeats=3))
     m = loc.model
     x = m.aligner.align(_occluded(ds.images[4]))[0].reshape(-1)
@@ -51,8 +42,8 @@ def test_an_occluded_view_averages_independent_projections(rooms):
     assert not np.allclose(ref[0].inlier_errors, ref[1].inlier_errors)
 
 
-def test_clean_views_and_hierarchy_project_once(rooms):
-    hm, ds = rooms
+def test_clean_views_and_hierarchy_project_once(rooms_train):
+    hm, ds = rooms_train
     for method, img in (("filter", ds.images[4]), ("hierarchy", _occluded(ds.images[4]))):
         loc = Localizer(hm, method, rng=0, params=LocalizeParams(error_repeats=3))
         m = loc.model
@@ -70,8 +61,8 @@ def test_clean_views_and_hierarchy_project_once(rooms):
         assert loc.rng.bit_generator.state == after         # exactly one projection's draws
 
 
-def test_the_filter_runs_with_repeats_and_the_option_is_checked(rooms):
-    hm, ds = rooms
+def test_the_filter_runs_with_repeats_and_the_option_is_checked(rooms_train):
+    hm, ds = rooms_train
     loc = Localizer(hm, "filter", rng=0, params=LocalizeParams(error_repeats=2))
     for k in range(6):
         e = loc.step(_occluded(ds.images[k]), None if k == 0 else np.array([0.1, 0.0, 0.0]))
