@@ -23,7 +23,9 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    (:class:`~hierloc.bayes.HeadingVote`, ``LocalizeParams.heading_vote``); a first heading the
    vote clearly outvotes restarts the filter at the vote's rotation.  While tracking, every
    robust projection of the frame also starts one hypothesis per aspect from the previous
-   frame's coefficients (``LocalizeParams.track_coefficients``);
+   frame's coefficients (``LocalizeParams.track_coefficients``), and a view that is not clean
+   is projected three times at every rotation, its errors the mean of the three
+   (``LocalizeParams.error_repeats``);
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
