@@ -44,8 +44,7 @@ from hierloc._util import HierlocError
 from hierloc.subspace.robust import EigenspaceStack
 
 __all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust_project",
-           "plain_project",
-           "truncated_errors", "inlier_errors", "common_inlier_errors"]
+           "plain_project", "truncated_errors", "inlier_errors", "common_inlier_errors"]
 
 
 @dataclass(frozen=True)
@@ -128,7 +127,7 @@ class AveragedProjection(ProjectionResult):
     (A,)): each projection draws its own random hypotheses, and the mean is a steadier error
     of the view than any one of them."""
 
-    mean_errors: np.ndarray | None = None
+    mean_errors: np.ndarray
 
     @property
     def inlier_errors(self) -> np.ndarray:
