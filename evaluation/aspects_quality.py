@@ -1,4 +1,5 @@
-"""Quality and speed of the visual aspects (seed 000, Sections 2.1 and 2.2) on simulated worlds.
+"""Quality and speed of the visual aspects (Štivec et al., Sections 2.1 and 2.2) on simulated
+worlds.
 
 For every world: simulate (``hierloc.sim.simulate``), keep the training split, align every
 panorama to heading 0 by its TRUE heading (a stand-in for the visual compass; ground truth is

@@ -1,17 +1,18 @@
-"""hierloc benchmarks, measured side by side in one run (seed 000 / seed 001 figures of merit).
+"""hierloc benchmarks, measured side by side in one run (Štivec et al. / Jogan et al. figures of
+merit).
 
 Sections (each also runnable alone from its own script in this folder):
 
 - ``compass``: all-rotation scoring by FFT vs rotate-and-project on identical inputs
-  (speed ratio, and proof that both choose the same rotation) — seed 000 Appendix A;
+  (speed ratio, and proof that both choose the same rotation) — Štivec et al. Appendix A;
 - ``subspace``: incremental eigenspace update per image vs scikit-learn's IncrementalPCA
-  on the same stream, robust coefficients per query — seed 001 Sec. 3.2, 3.3;
-- ``layout``: hierarchical vs flat force layout to a stable solution — seed 000 Fig. 9;
+  on the same stream, robust coefficients per query — Jogan et al. Sec. 3.2, 3.3;
+- ``layout``: hierarchical vs flat force layout to a stable solution — Štivec et al. Fig. 9;
 - ``build``: map build time per frame at 300 and 1,200 frames and the cost exponent;
 - ``localize``: frames per second of each localization method (when built);
 - ``sim``: simulator panoramas per second;
 - ``online``: per-frame cost of online mapping (median ms at 48x192) and its slope in the
-  number of frames seen — seed 001 Sec. 3.3.
+  number of frames seen — Jogan et al. Sec. 3.3.
 
     .venv/bin/python evaluation/bench.py [--quick] [--json] [--only compass,subspace,...]
 

@@ -1,6 +1,6 @@
 """Map build cost: seconds per frame at about 300 and 1,200 frames and the cost exponent.
 
-Seed 000 Sec. 2.3 argues the hierarchy makes map building tractable for long paths; this
+Štivec et al. Sec. 2.3 argues the hierarchy makes map building tractable for long paths; this
 measures the whole build (compass, multiple eigenspaces, layouts, global eigenspace,
 calibration) of ``hierloc.build.build_map`` on simulated campus runs of two lengths.
 The exponent is log(t_1200 / t_300) / log(1200 / 300) (1 = linear).

@@ -1,6 +1,6 @@
-"""Benchmark: all-rotation scoring by FFT vs rotate-and-project (seed 000, Appendix A.1).
+"""Benchmark: all-rotation scoring by FFT vs rotate-and-project (Štivec et al., Appendix A.1).
 
-Eq. A.1 of seed 000 scores every rotation of an image against an eigenspace.  The
+Eq. A.1 of Štivec et al. scores every rotation of an image against an eigenspace.  The
 compass (:mod:`hierloc.compass`) does it for all ``W`` column shifts at once by
 FFT; the obvious alternative rolls the image ``W`` times (``np.roll``) and
 projects each rotation.  This script runs both on identical inputs (planted

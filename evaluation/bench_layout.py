@@ -1,4 +1,4 @@
-"""Hierarchical vs flat force layout: time to a stable layout (seed 000, Section 2.3, Fig. 9).
+"""Hierarchical vs flat force layout: time to a stable layout (Štivec et al., Section 2.3, Fig. 9).
 
 Synthetic looping path: a rounded rectangle of ``perimeter`` unit steps driven ``laps``
 times (headings with compass noise), so every place is visited ``laps`` times.  Places are

@@ -1,6 +1,6 @@
 """Speed of localization (frames per second, one core) for every method at 48x192.
 
-Seed 000 Sect. 3.2 localizes every momentary view; the budget here is >= 200 frames/s for
+Štivec et al. Sect. 3.2 localizes every momentary view; the budget here is >= 200 frames/s for
 ``hierarchy`` and >= 100 frames/s for ``filter``.  ``run(quick)`` returns a dict (printed as
 JSON): frames/s per method on a simulated office map, plus the measured speed-ups of the
 optimized parts (fast robust projection vs ``EigenspaceStack.robust``; the pixel-subsampled

@@ -1,4 +1,4 @@
-"""Per-frame cost of online mapping (seed 001 Sect. 3.3; hierloc issue 8), section ``online``.
+"""Per-frame cost of online mapping (Jogan et al. Sect. 3.3; hierloc issue 8), section ``online``.
 
 The mapper (:class:`hierloc.online.OnlineMapper`, default parameters, 48x192 panoramas) takes
 the frames of a simulated run one at a time; per frame it aligns (compass), screens and

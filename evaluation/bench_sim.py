@@ -1,6 +1,6 @@
 """Speed of the panoramic simulator (hierloc.sim): panoramas per second at 48x192.
 
-The simulator stands in for the image sequences of seed 000 Sec. 3 and seed 001
+The simulator stands in for the image sequences of Štivec et al. Sec. 3 and Jogan et al.
 Sec. 4.  Rates are measured both by wall clock and by this process's CPU time
 (``time.process_time``), which is the fairer number on a shared machine; rendering
 uses one core (numpy element-wise operations).

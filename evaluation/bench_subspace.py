@@ -1,11 +1,11 @@
 """Benchmark of hierloc.subspace: incremental update cost and robust multi-space coefficients.
 
-* Incremental eigenspace (Artac, Jogan & Leonardis 2002; seed 001 Sect. 3.3): cost per image
+* Incremental eigenspace (Artac, Jogan & Leonardis 2002; Jogan et al. Sect. 3.3): cost per image
   of ``IncrementalEigenspace.add`` with a cap of k eigenimages, against scikit-learn's
   ``IncrementalPCA.partial_fit`` on the same stream of 48x192 panoramas.  partial_fit needs
   at least k images per batch, so it is fed batches of k and its per-image cost is the batch
   time / k.  Reconstruction errors of both are reported next to the batch eigenspace's.
-* Robust coefficients (Leonardis & Bischof 2000; seed 000 Sect. 3.2): microseconds per query
+* Robust coefficients (Leonardis & Bischof 2000; Štivec et al. Sect. 3.2): microseconds per query
   of ``robust_coefficients_multi`` for A = 30 eigenspaces of p = 3, D = 9216, with a prepared
   ``EigenspaceStack`` and with raw arrays (re-laid out on every call), and of the
   single-space ``robust_coefficients``.

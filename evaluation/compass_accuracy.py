@@ -1,6 +1,6 @@
-"""Heading accuracy of the visual compass on the simulated worlds (seed 000, Appendix A).
+"""Heading accuracy of the visual compass on the simulated worlds (Štivec et al., Appendix A).
 
-Seed 000 (Section 2.3, Appendix A) obtains the orientation of every image with the
+Štivec et al. (Section 2.3, Appendix A) obtains the orientation of every image with the
 improved visual compass; this script measures how well :func:`hierloc.compass.align_sequence`
 recovers the true headings of the simulated training runs of the worlds ``office``,
 ``outdoor`` and ``campus`` (:func:`hierloc.sim.simulate`, unaligned as simulated: the

@@ -1,4 +1,4 @@
-"""Localization accuracy under occlusion and kidnapping (seed 000 Sect. 3.2, Fig. 15-16).
+"""Localization accuracy under occlusion and kidnapping (Štivec et al. Sect. 3.2, Fig. 15-16).
 
 For every world: the map built from the training split, every method run on the test split at
 several occlusion levels (hierloc.sim.occlude, seeded), scored against ground truth

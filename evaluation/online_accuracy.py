@@ -1,4 +1,5 @@
-"""Online mapping against the batch map (hierloc issue 8; seed 001 Sect. 3.3, seed 000 Sect. 4).
+"""Online mapping against the batch map (hierloc issue 8; Jogan et al. Sect. 3.3, Štivec et al.
+Sect. 4).
 
 For each simulated world (``hierloc simulate WORLD DIR --seed S``), on its training run:
 

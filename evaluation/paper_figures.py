@@ -1,8 +1,8 @@
 """Regenerate every evaluation figure of the seeds on the simulated worlds, into one folder.
 
-Seed 000 (Stivec, Jogan & Leonardis): Fig. 9 (hierarchical vs flat layout on a time axis),
+Štivec et al. (Stivec, Jogan & Leonardis): Fig. 9 (hierarchical vs flat layout on a time axis),
 Fig. 15 (probability of the correct aspect vs occlusion), Fig. 16 (localization error vs
-occlusion), Fig. 17 (distance profiles at each occlusion level); seed 001 (Jogan et al.):
+occlusion), Fig. 17 (distance profiles at each occlusion level); Jogan et al. (Jogan et al.):
 Fig. 5 (point-to-point navigation, clean / occluded and re-lit with the robust features off
 and on).  Plus the kidnapped-robot belief figure of the Bayesian layer.
 
@@ -41,15 +41,15 @@ from hierloc.evaluate.report import (
 from hierloc.evaluate.sweep import SweepParams, run_sweep, write_sweep_figures
 
 FIGURES = [
-    ("occlusion/fig15_correct_aspect.png", "seed 000 Fig. 15",
+    ("occlusion/fig15_correct_aspect.png", "Štivec et al. Fig. 15",
      "probability of the correct visual aspect against occlusion, four methods"),
-    ("occlusion/fig16_position_error.png", "seed 000 Fig. 16",
+    ("occlusion/fig16_position_error.png", "Štivec et al. Fig. 16",
      "localization error (m) against occlusion, four methods (filter added)"),
-    ("occlusion/fig17_distance_profiles.png", "seed 000 Fig. 17",
+    ("occlusion/fig17_distance_profiles.png", "Štivec et al. Fig. 17",
      "distances from a test projection to all training projections at each level"),
-    ("layout/fig9_layout_timing.png", "seed 000 Fig. 9",
+    ("layout/fig9_layout_timing.png", "Štivec et al. Fig. 9",
      "stages of map building on a time axis, hierarchical against flat (capped)"),
-    ("homing/fig5_homing_pair0.png", "seed 001 Fig. 5",
+    ("homing/fig5_homing_pair0.png", "Jogan et al. Fig. 5",
      "closed-loop homing: clean / occluded + re-lit, robust features off and on"),
     ("kidnapped/kidnapped_belief_filter.png", "(beyond the seeds)",
      "belief in the true aspect around each teleport, kidnap flags"),

@@ -1,6 +1,6 @@
 """Benchmark of the pose-graph loop-closure check (hierloc.posegraph).
 
-Seed 000, Section 2.3 ("Loop closing") merges nodes by appearance; Section 3.1
+Štivec et al., Section 2.3 ("Loop closing") merges nodes by appearance; Section 3.1
 shows multi-loop paths.  Here a synthetic multi-loop path (a 10 m x 6 m loop and
 a 4 m x 4 m loop sharing a corner, driven alternately, each pass shifted
 sideways by 0.15 m) gets noisy odometry and compass headings; the true closures

@@ -1,7 +1,7 @@
 """Soak test of the Bayesian tracker: a long synthetic stream with teleports (hierloc issue 9).
 
-Seed 000, Section 3.2 localizes test images of a run along the training path and treats every
-frame as a kidnapped-robot problem; seed 001, Sections 2 and 3.2 asks for a "probabilistic
+Štivec et al., Section 3.2 localizes test images of a run along the training path and treats every
+frame as a kidnapped-robot problem; Jogan et al., Sections 2 and 3.2 asks for a "probabilistic
 function for the momentary positional estimate" from short-range odometry, which the ``filter``
 method of :class:`hierloc.localize.Localizer` implements (:mod:`hierloc.localize.tracker`,
 :mod:`hierloc.bayes`).  A tool like that runs for hours, so this script checks that it stays

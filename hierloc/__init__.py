@@ -1,9 +1,9 @@
 """hierloc: appearance-based robot localization with a hierarchy of topological maps.
 
 Implements Stivec, Jogan & Leonardis, "Unsupervised Learning of a Hierarchy of
-Topological Maps Using Omnidirectional Images" (seed 000) and the robust,
+Topological Maps Using Omnidirectional Images" and the robust,
 incremental eigenspace framework of Jogan et al., "A Framework for Robust and
-Incremental Self-localization of a Mobile Robot" (seed 001), with a Bayesian
+Incremental Self-localization of a Mobile Robot", with a Bayesian
 layer on top.  One stage of the data flow per sub-package; see README.md.
 """
 

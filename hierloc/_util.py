@@ -1,7 +1,7 @@
 """Small shared helpers: the one place a seed becomes a Generator, the
 user-facing error type, and atomic writing of files and folders.
 
-Serves every stage of seed 000 (Sec. 2-3) and seed 001 (Sec. 3) rather than one
+Serves every stage of Štivec et al. (Sec. 2-3) and Jogan et al. (Sec. 3) rather than one
 section; it carries the project's conventions (DESIGN.md):
 randomness only through ``numpy.random.Generator``, outputs written atomically
 (temporary file or folder beside the target, then a rename) so that a failed

@@ -1,4 +1,4 @@
-"""Building the hierarchical map from a training run (seed 000, Sec. 2 and Appendix A).
+"""Building the hierarchical map from a training run (Štivec et al., Sec. 2 and Appendix A).
 
 The stages in order, each in its own module:
 
@@ -97,7 +97,7 @@ def own_errors(X: np.ndarray, spaces, members) -> np.ndarray:
     its own aspect's eigenspace, (n,); a transitional frame (no aspect) gets its error in the
     eigenspace that explains it best.  How well the map explains clean views of its places:
     the localizer's test of whether a query's plain projection can be trusted for the nearest
-    training projection (seed 000 Sect. 3.2), inside an aspect (members) and between aspects
+    training projection (Štivec et al. Sect. 3.2), inside an aspect (members) and between aspects
     (all frames: a clean view between two aspects is explained like a transitional frame)."""
     out = np.full(X.shape[0], np.nan)
     for es, idx in zip(spaces, members, strict=True):

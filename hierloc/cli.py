@@ -1,7 +1,7 @@
 """The ``hierloc`` command line.
 
-One sub-command per stage of the data flow of seed 000 (Sec. 2: compass, aspects, layouts;
-Sec. 3.2: localization) and seed 001 (Sec. 3: robust, incremental eigenspaces); README,
+One sub-command per stage of the data flow of Štivec et al. (Sec. 2: compass, aspects, layouts;
+Sec. 3.2: localization) and Jogan et al. (Sec. 3: robust, incremental eigenspaces); README,
 "Command line".  Every
 sub-command turns a user error (``HierlocError``/``ValueError``, a missing file,
 a bad option) into one line on stderr and exit status 2, with no traceback and
@@ -343,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes for the bottom-level layouts")
     c.add_argument("--size", type=_size, default=(48, 192), help="working size HxW (48x192)")
     c.add_argument("--online", action="store_true",
-                   help="map the frames one at a time (incremental eigenspaces, seed 001 3.3)")
+                   help="map the frames one at a time (incremental eigenspaces, Jogan et al. 3.3)")
     c.add_argument("--trace", type=Path, default=None,
                    help="with --online: TRACE.csv of frame,aspect,revisit_of,seconds")
     c.set_defaults(func=cmd_build)

@@ -1,11 +1,11 @@
 """Visual compass: align panoramas to one reference heading.
 
-Implements the improved visual compass of Stivec, Jogan & Leonardis (seed 000),
+Implements the improved visual compass of Stivec, Jogan & Leonardis,
 Appendix A: A.1 (every image scored at all its rotations against an incremental
 eigenspace of the images aligned so far, eq. A.1, the best rotation kept and the
 rotated image added incrementally) and A.2 / Procedure 1 (the first M images
 aligned by iterating until their set of rotations converges).  The incremental
-eigenspace and the robust coefficients are those of Jogan et al. (seed 001,
+eigenspace and the robust coefficients are those of Jogan et al. (Jogan et al.,
 Sections 3.2 and 3.3), taken from :mod:`hierloc.subspace`.
 
 Shift and heading convention (binding for every function here)
@@ -491,7 +491,7 @@ def _robust_choice(
     compared on equal terms).  The candidates are then compared by the truncated
     quadratic ``sum(min(r^2, theta^2))`` over all pixels with one common
     threshold ``theta`` (the smallest of the candidates' thresholds): this is the
-    MDL savings ``K1 |C| - K2 xi / theta^2`` of seed 000 Sect. 3.2 with K1 = K2 = 1,
+    MDL savings ``K1 |C| - K2 xi / theta^2`` of Štivec et al. Sect. 3.2 with K1 = K2 = 1,
     up to sign and constants, so an occluded pixel costs the same at every shift.
     """
     from hierloc.subspace.robust import RobustParams, robust_coefficients
@@ -539,7 +539,7 @@ def _robust_choice(
 
 @dataclass(frozen=True)
 class CompassParams:
-    """Parameters of the visual compass (seed 000, Appendix A).
+    """Parameters of the visual compass (Štivec et al., Appendix A).
 
     Attributes
     ----------

@@ -1,6 +1,6 @@
 """The hierarchical map: the model a build produces, its file format, and the planner API.
 
-Seed 000 Sec. 2 (the two-level hierarchy: visual aspects with their eigenspaces at
+Štivec et al. Sec. 2 (the two-level hierarchy: visual aspects with their eigenspaces at
 the top, capture locations inside each aspect at the bottom, both laid out by the
 force model of Sec. 2.3 with headings on the edges) and Sec. 4 (planning on it:
 *global route selection* over the top level, *local path planning* inside an
@@ -65,7 +65,7 @@ class BottomLevel:
 
 @dataclass
 class HierarchicalMap:
-    """A two-level topological map of one training run (seed 000 Sec. 2)."""
+    """A two-level topological map of one training run (Štivec et al. Sec. 2)."""
 
     image_shape: tuple[int, int]
     frames: np.ndarray                 # (n,) frame rows of the training frames, capture order

@@ -1,4 +1,4 @@
-"""Checking the map's loop closures with a pose graph (seed 000 Sec. 2.3, "Loop closing").
+"""Checking the map's loop closures with a pose graph (Štivec et al. Sec. 2.3, "Loop closing").
 
 The force model merges bottom-level nodes it believes are the same place, and the multiple
 eigenspaces put revisits of a place into one aspect (the top-level loop closing).  Both

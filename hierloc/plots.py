@@ -1,6 +1,6 @@
 """Figures (matplotlib, Agg, PNG written atomically).
 
-Reproduces the figure types of seed 000: aspect membership along the image sequence
+Reproduces the figure types of Štivec et al.: aspect membership along the image sequence
 (Fig. 3a), the visual aspects coloured on the true path (Fig. 3b, 14a) and the
 hierarchy of topological maps, the top-level layout of aspects with each aspect's
 bottom-level layout (Fig. 7, 10c, 14b).  Later stages add their own figures here.

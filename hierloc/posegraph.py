@@ -1,6 +1,6 @@
 """Pose-graph check of loop closures (optional; needs gtsam).
 
-The force model of Stivec, Jogan & Leonardis (seed 000, Section 2.3, "Loop
+The force model of Stivec, Jogan & Leonardis (Štivec et al., Section 2.3, "Loop
 closing", eqs. 6-7) merges bottom-level nodes whose images are much more similar
 than any two consecutive images; Section 3.1 shows such merges closing the loops
 of the office and outdoor paths.  Appearance alone can merge two places that

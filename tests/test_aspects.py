@@ -1,4 +1,4 @@
-"""Tests of hierloc.aspects: multiple eigenspaces (seed 000 Sect. 2.1), transitional fields
+"""Tests of hierloc.aspects: multiple eigenspaces (Štivec et al. Sect. 2.1), transitional fields
 (Sect. 2.2) and the aspects stage, on planted structure with known answers."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Final clusters of the multiple eigenspaces (hierloc.aspects.grow.consistent_clusters).
 
-Seed 000 Sect. 2.1: images at the same place on different passes fall into the same cluster.
+Štivec et al. Sect. 2.1: images at the same place on different passes fall into the same cluster.
 Planted: a place X passed twice.  Pass 1 comes from region A, pass 2 from region C; the
 eigenspace grown along pass 1 (the plane of A and X) and the one grown along pass 2 (the plane
 of C and X) both hold X exactly, so giving every image to its own least-error eigenspace

@@ -1,4 +1,4 @@
-"""The within-aspect measure of evaluation/aspects_quality.py (seed 000 Sect. 2.1's storage
+"""The within-aspect measure of evaluation/aspects_quality.py (Štivec et al. Sect. 2.1's storage
 argument: when do multiple eigenspaces beat one of the same total dimension?) on planted
 clusters whose variation is shared, or not, between the clusters."""
 

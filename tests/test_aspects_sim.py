@@ -1,4 +1,4 @@
-"""hierloc.aspects on a simulated world (seed 000 Sect. 2.1-2.2): the Gram-space and
+"""hierloc.aspects on a simulated world (Štivec et al. Sect. 2.1-2.2): the Gram-space and
 coefficient-space growth against pixel space, and aspects that respect rooms."""
 
 from __future__ import annotations

@@ -367,7 +367,7 @@ def _walk(seed, tau_factor=1.0):
 
 
 def test_filter_beats_single_frame_argmin_on_a_planted_walk():
-    """The filter's MAP is right far more often than the per-frame least error (seed 000's
+    """The filter's MAP is right far more often than the per-frame least error (Štivec et al.'s
     single-frame rule), and the calibrated temperature beats a 4x colder or hotter one."""
     res = np.array([_walk(s) for s in range(4)])
     single, filt = res.mean(axis=0)

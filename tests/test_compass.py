@@ -1,4 +1,4 @@
-"""Tests of the visual compass (hierloc.compass; seed 000, Appendix A)."""
+"""Tests of the visual compass (hierloc.compass; Štivec et al., Appendix A)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of hierloc.evaluate.homing (seed 001 Sec. 4, Fig. 5): the plan over the map, the
+"""Tests of hierloc.evaluate.homing (Jogan et al. Sec. 4, Fig. 5): the plan over the map, the
 direct comparison with the goal panorama, the goal fit of the final approach, one closed-loop
 run, and the command's bad input."""
 

@@ -1,4 +1,4 @@
-"""Sharpness of the top-level ground truth (hierloc.localize.evaluate, seed 000 Sect. 3.2).
+"""Sharpness of the top-level ground truth (hierloc.localize.evaluate, Štivec et al. Sect. 3.2).
 
 The true aspect of a test pose is that of the nearest non-transitional training frame; the
 aspect margin says by how many metres that decision is made.  Checked against a brute-force

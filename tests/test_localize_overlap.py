@@ -1,6 +1,6 @@
 """The filter's report where two aspects overlap in space (LocalizeParams.overlap_reach).
 
-Seed 000, Sect. 3.2: the ground truth of the top level is the aspect of the nearest training
+Štivec et al., Sect. 3.2: the ground truth of the top level is the aspect of the nearest training
 frame.  Planted here: one corridor passed twice, the passes learned as two aspects whose
 frames interleave (pass 2 lies 5 cm ahead of pass 1 all along).  The particles live in the
 MAP aspect only; the filter must still report the aspect (and frame) of the nearer pass.

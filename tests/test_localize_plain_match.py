@@ -1,5 +1,5 @@
 """The nearest training projection of clean views by plain projection (LocalizeParams.plain_match,
-seed 000 Sect. 3.2) and of occluded views by the robust coefficients."""
+Štivec et al. Sect. 3.2) and of occluded views by the robust coefficients."""
 
 from __future__ import annotations
 
@@ -120,7 +120,7 @@ def test_a_clean_view_between_aspects_is_clean_anywhere(rooms_train):
 
 def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
     """clean_full_error: a clean view's aspect is the argmin of the full residual of the robust
-    coefficients (seed 000 Sect. 3.2), an occluded view's that of the truncated error (with
+    coefficients (Štivec et al. Sect. 3.2), an occluded view's that of the truncated error (with
     the robust projection of every view, clean_plain=False)."""
     hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))

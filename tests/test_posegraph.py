@@ -1,4 +1,5 @@
-"""Tests of hierloc.posegraph: the gtsam loop-closure check (seed 000, Sec. 2.3 "Loop closing")."""
+"""Tests of hierloc.posegraph: the gtsam loop-closure check (Štivec et al., Sec. 2.3 "Loop
+closing")."""
 
 from __future__ import annotations
 

@@ -1,17 +1,17 @@
 """Property-based tests (hypothesis) of the numerical core and the dataset reader (issue 9,
 item 4).
 
-* The Bayes filter of hierloc.bayes.aspect_filter (this project's design of seed 001 Sec. 3.2's
-  "probabilistic function" on seed 000 Sec. 3.2's aspects): whatever the likelihoods --
+* The Bayes filter of hierloc.bayes.aspect_filter (this project's design of Jogan et al. Sec. 3.2's
+  "probabilistic function" on Štivec et al. Sec. 3.2's aspects): whatever the likelihoods --
   zeros, denormals, 1e-300..1e300, all-zero rows, +inf -- the posterior stays a finite
   distribution summing to one, and where plain float64 arithmetic is exact enough it equals
   prior x likelihood, normalized.
-* The visual compass (seed 000 Appendix A, hierloc.compass): a circular shift of the input by
+* The visual compass (Štivec et al. Appendix A, hierloc.compass): a circular shift of the input by
   k columns rolls the residuals of all rotations by k and moves the heading by exactly
   -2 pi k / W (the project's convention: turning by +a shifts content by -a W / 2 pi).
-* Robust coefficients (seed 001 Sec. 3, hierloc.subspace.robust_fast.robust_project) equal
+* Robust coefficients (Jogan et al. Sec. 3, hierloc.subspace.robust_fast.robust_project) equal
   the plain projection U^T (x - m) on clean images.
-* The dataset reader (shared/DATASET.md, hierloc.data) round-trips arbitrary valid datasets and
+* The dataset reader (docs/DATASET.md, hierloc.data) round-trips arbitrary valid datasets and
   meets arbitrary corruptions with HierlocError only.
 """
 

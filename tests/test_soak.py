@@ -1,6 +1,6 @@
 """The soak script (evaluation/soak.py, hierloc issue 9 item 5) on a short stream.
 
-The filter (seed 001 Sect. 2 and 3.2's probabilistic positional estimate over seed 000
+The filter (Jogan et al. Sect. 2 and 3.2's probabilistic positional estimate over Štivec et al.
 Sect. 3.2's hierarchy) on 600 frames of the office test run with noise and teleports: no NaN,
 flat memory, every teleport recovered, deterministic, plus oracles for the stream and the
 recovery criterion.

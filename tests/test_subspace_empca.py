@@ -1,4 +1,4 @@
-"""EM-PCA with missing pixels and robust PCA (Roweis 1998; seed 001 Sect. 3.1)."""
+"""EM-PCA with missing pixels and robust PCA (Roweis 1998; Jogan et al. Sect. 3.1)."""
 
 import numpy as np
 import pytest

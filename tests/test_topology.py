@@ -1,4 +1,5 @@
-"""Tests of hierloc.topology: the force model, annealing, merging, hierarchy (seed 000, 2.3)."""
+"""Tests of hierloc.topology: the force model, annealing, merging, hierarchy (Štivec et al.,
+2.3)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """hierloc.aspects: visual aspects by multiple eigenspaces and transitional fields.
 
-Implements Stivec, Jogan & Leonardis (seed 000), Section 2.1 (recover-and-select multiple
+Implements Stivec, Jogan & Leonardis, Section 2.1 (recover-and-select multiple
 eigenspaces of Leonardis, Bischof & Maver 2002: growing, MDL selection) and Section 2.2
 (transitional fields).
 """

@@ -1,6 +1,6 @@
 """The aspects stage: multiple eigenspaces, then transitional fields, then visual aspects.
 
-Implements Stivec, Jogan & Leonardis (seed 000, Sections 2.1 and 2.2): the aligned panoramas
+Implements Stivec, Jogan & Leonardis (Štivec et al., Sections 2.1 and 2.2): the aligned panoramas
 are clustered by recover-and-select multiple eigenspaces (:mod:`hierloc.aspects.grow`), the
 ambiguous images between clusters are put into transitional fields
 (:mod:`hierloc.aspects.transitional`), and every visual aspect gets the eigenspace of its

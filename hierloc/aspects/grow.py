@@ -2,14 +2,14 @@
 
 Implements the multiple eigenspace analysis of Leonardis, Bischof & Maver, "Multiple
 eigenspaces", Pattern Recognition 35 (2002), as summarized in Stivec, Jogan & Leonardis
-(seed 000, Section 2.1, Fig. 2): seed hypotheses grow by adding images and raising their
+(Štivec et al., Section 2.1, Fig. 2): seed hypotheses grow by adding images and raising their
 eigenspace dimension, regulated by two error measures; the MDL selection of
 :mod:`hierloc.aspects.select` then keeps the subset that encodes the images most compactly.
 
 Errors
 ------
 The error of image x in the eigenspace (m, U) is the per-pixel mean squared residual
-``rho = ||x - m - U U^T (x - m)||^2 / D``.  Growth is regulated by (seed 000 Sect. 2.1):
+``rho = ||x - m - U U^T (x - m)||^2 / D``.  Growth is regulated by (Štivec et al. Sect. 2.1):
 
 * the distance of a newly added image: after the refit its rho must be <= theta1 sigma^2;
 * the reconstruction error of the eigenspace: the members' mean rho must be <= theta2 sigma^2.
@@ -40,7 +40,7 @@ deterministic), so it is looked up instead of grown again.
 
 Final clusters (the loop closing at the top level)
 --------------------------------------------------
-Seed 000 Sect. 2.1: "images at the same place on different passes fall into the same
+Štivec et al. Sect. 2.1: "images at the same place on different passes fall into the same
 cluster".  The selected eigenspaces overlap (an image may be encoded by several), and where
 a place was passed twice, two eigenspaces grown along the two passes both encode it nearly
 equally well; giving every image to its own least-error eigenspace then splits the place

@@ -1,7 +1,7 @@
-"""Parameters of the multiple-eigenspace clustering (seed 000, Sections 2.1 and 2.2).
+"""Parameters of the multiple-eigenspace clustering (Štivec et al., Sections 2.1 and 2.2).
 
 Implements the parameter set of the recover-and-select multiple eigenspaces of Leonardis,
-Bischof & Maver (2002) as summarized in Stivec, Jogan & Leonardis (seed 000, Section 2.1),
+Bischof & Maver (2002) as summarized in Stivec, Jogan & Leonardis (Štivec et al., Section 2.1),
 and of the transitional fields of Section 2.2.  Every threshold is a multiple of a noise
 variance ``sigma^2`` estimated from the data (never set per world); see
 :func:`hierloc.aspects.grow.estimate_noise`.
@@ -78,7 +78,7 @@ class AspectParams:
     assign_rounds : at most this many rounds (default 30; the seed-0 runs settle in 8 or
         fewer).
 
-    MDL selection (seed 000 Sect. 2.1; maximize m^T Q m)
+    MDL selection (Štivec et al. Sect. 2.1; maximize m^T Q m)
     ----------------------------------------------------
     Savings of a hypothesis of n_i images, summed squared error xi_i, dimension p_i, with D
     pixels: ``q_ii = K1 n_i - K2 xi_i - K3 N_i``, ``N_i = (p_i + 1) D + p_i n_i`` stored values,

@@ -1,7 +1,7 @@
 """MDL selection of eigenspace hypotheses (recover-and-select).
 
 Implements the selection step of Leonardis, Bischof & Maver, "Multiple eigenspaces" (2002),
-as summarized in Stivec, Jogan & Leonardis (seed 000, Section 2.1): among all grown
+as summarized in Stivec, Jogan & Leonardis (Štivec et al., Section 2.1): among all grown
 hypotheses choose the subset m in {0,1}^R that maximizes m^T Q m, where
 
     q_ii = K1 n_i - K2 xi_i - K3 N_i,      N_i = (p_i + 1) D + p_i n_i

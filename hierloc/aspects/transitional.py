@@ -1,6 +1,6 @@
 """Transitional fields between eigenspace clusters, and per-aspect eigenspaces.
 
-Implements Stivec, Jogan & Leonardis (seed 000, Section 2.2, Fig. 3): with the reconstruction
+Implements Stivec, Jogan & Leonardis (Štivec et al., Section 2.2, Fig. 3): with the reconstruction
 error e_ij = ||x_i - xhat_ij|| of image i in each eigenspace j from the multiple eigenspace
 analysis (Section 2.1), r_i = e_ik / e_il is the ratio of the smallest to the second-smallest
 error; with eta = mean(r) + 1.5 iqr(r), an image with r_i > eta falls into a transitional
@@ -25,7 +25,7 @@ __all__ = ["aspect_eigenspaces", "relabel_by_first_appearance", "transitional_fi
 
 
 def transitional_fields(errors) -> tuple[np.ndarray, np.ndarray, float]:
-    """Split images into aspects and transitional fields (seed 000 Sect. 2.2).
+    """Split images into aspects and transitional fields (Štivec et al. Sect. 2.2).
 
     errors : (n, A) reconstruction errors e_ij >= 0 (norms, not squared), A >= 1.
     Returns (aspect_of_frame (n,) int with -1 for transitional, r (n,), eta).

@@ -1,8 +1,8 @@
 """hierloc.bayes: the Bayesian layer on top of the hierarchical map.
 
 This project's design of the "probabilistic function for the momentary positional estimate"
-computed with short-range odometry that seed 001 (Sections 2 and 3.2) names as future work,
-applied to the two-level localization of seed 000 (Section 3.2: the aspect by the least robust
+computed with short-range odometry that Jogan et al. (Sections 2 and 3.2) names as future work,
+applied to the two-level localization of Štivec et al. (Section 3.2: the aspect by the least robust
 reconstruction error, the position by the nearest training projection):
 
 * :mod:`.aspect_filter`: discrete Bayes filter over the aspects of the top-level graph

@@ -1,7 +1,7 @@
 """Discrete Bayes filter over the visual aspects of the top-level topological map.
 
-Seed 000, Section 3.2 localizes in the top-level map by the smallest robust reconstruction
-error ``||y - E_U w^U(y)||`` over the aspects' eigenspaces, one frame at a time.  Seed 001
+Štivec et al., Section 3.2 localizes in the top-level map by the smallest robust reconstruction
+error ``||y - E_U w^U(y)||`` over the aspects' eigenspaces, one frame at a time.  Jogan et al.
 (Sections 2 and 3.2) adds "short range readings from the odometry, which helps us to calculate
 a probabilistic function for the momentary positional estimate" and leaves its design as future
 work.  This module is this project's design of that function on the top level:
@@ -208,7 +208,7 @@ class ErrorLikelihood:
         log L_a(e) = log((1 - outlier) * softmax(-e / T)_a + outlier / A),   T = tau * scale
 
     ``e`` (A,) are the robust reconstruction errors of the frame in every aspect's eigenspace
-    (seed 000 Sect. 3.2; smaller is better).  The values are normalized over aspects (they are
+    (Štivec et al. Sect. 3.2; smaller is better).  The values are normalized over aspects (they are
     the probabilities of each aspect under a uniform prior), which the filter may use as a
     likelihood since only ratios between aspects matter.  The outlier floor bounds how strongly
     one frame (an occluded one, say) can rule an aspect out: a ratio of at most

@@ -1,7 +1,7 @@
 """A Kalman filter of the panorama's rotation (the visual compass) fused with odometry turns.
 
-Seed 000, Appendix A gives every view its heading by the visual compass, one frame at a time;
-seed 001 (Sections 2 and 3.2) names "short range readings from the odometry" as the way to a
+Štivec et al., Appendix A gives every view its heading by the visual compass, one frame at a time;
+Jogan et al. (Sections 2 and 3.2) names "short range readings from the odometry" as the way to a
 "probabilistic function for the momentary positional estimate" and leaves it as future work.
 This module is this project's design of that function for the heading: a Kalman filter while
 the robot is tracked (:class:`HeadingFilter`) and a vote over all rotations for the first

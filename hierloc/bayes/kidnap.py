@@ -1,8 +1,8 @@
 """Kidnapping detection: the posterior of a teleport under the filter's own model, and the
 augmented-MCL averages.
 
-Seed 000, Section 3.2 evaluates localization as solving the kidnapped robot problem frame by
-frame; with the Bayesian layer (this project's design of seed 001's "probabilistic function
+Štivec et al., Section 3.2 evaluates localization as solving the kidnapped robot problem frame by
+frame; with the Bayesian layer (this project's design of Jogan et al.'s "probabilistic function
 for the momentary positional estimate", Sections 2 and 3.2) a filter carries its belief from
 frame to frame and must notice when that belief has become wrong.
 

@@ -1,7 +1,7 @@
 """Particle filter for the position inside the current visual aspect.
 
-Seed 000, Section 3.2 localizes at the bottom level by "comparing the projection w^U to
-projections of training images belonging to the corresponding visual aspect"; seed 001,
+Štivec et al., Section 3.2 localizes at the bottom level by "comparing the projection w^U to
+projections of training images belonging to the corresponding visual aspect"; Jogan et al.,
 Sections 2 and 3.2, adds short-range odometry for "a probabilistic function for the momentary
 positional estimate" (this project's design of that future work).  Here that estimate is a
 particle filter in the aspect's bottom-level layout frame:
@@ -455,7 +455,7 @@ class ParticleFilter:
         """Weight the particles by the appearance of the current frame; resample if needed.
 
         appearance_distances : (m,) distances from the query's projection to each training
-            frame's projection (seed 000 Sect. 3.2, bottom level).
+            frame's projection (Štivec et al. Sect. 3.2, bottom level).
         rng : numpy Generator (or seed) for the systematic resampling.
         arrival : probability ``eps`` per frame that the robot has come to an unpredicted
             place of the aspect (default 0: off).  The prediction is then the mixture

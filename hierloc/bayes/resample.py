@@ -1,9 +1,9 @@
 """Resampling of weighted particles and log-space weight arithmetic.
 
 Part of the Bayesian layer that this project designs as the "probabilistic function for the
-momentary positional estimate" computed with short-range odometry (seed 001, Sections 2 and
+momentary positional estimate" computed with short-range odometry (Jogan et al., Sections 2 and
 3.2; the filter itself is the seed's future work, see :mod:`hierloc.bayes`).  The particle
-filter inside a visual aspect (seed 000, Section 3.2, bottom level) resamples with these.
+filter inside a visual aspect (Štivec et al., Section 3.2, bottom level) resamples with these.
 
 Four resamplers, each split into
 

@@ -1,6 +1,6 @@
-"""Dataset folders (``shared/DATASET.md``) and panorama preprocessing.
+"""Dataset folders (``docs/DATASET.md``) and panorama preprocessing.
 
-Seed 000 Sec. 2 and seed 001 Sec. 2.1 start from sequences of omnidirectional
+Štivec et al. Sec. 2 and Jogan et al. Sec. 2.1 start from sequences of omnidirectional
 images; this package reads and writes them in the project's folder format,
 unwraps catadioptric images, and imports video files.
 

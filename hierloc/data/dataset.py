@@ -1,4 +1,4 @@
-"""Reading and writing dataset folders (``shared/DATASET.md``).
+"""Reading and writing dataset folders (``docs/DATASET.md``).
 
 The folder format is the contract between hierloc and outside tools: ``frames.csv``
 (one row per frame in capture order; ``image`` required; ``t``, ``x``, ``y``,
@@ -6,8 +6,8 @@ The folder format is the contract between hierloc and outside tools: ``frames.cs
 ``dataset.json`` (projection, calibration, units, name) and the image files.
 Frame ``i`` is the ``i``-th data row; every output refers to frames by that index.
 
-It feeds the pipeline of seed 000 (Sec. 2: a sequence of omnidirectional images
-with orientations) and the odometry-aided localization of seed 001 (Sec. 2, short
+It feeds the pipeline of Štivec et al. (Sec. 2: a sequence of omnidirectional images
+with orientations) and the odometry-aided localization of Jogan et al. (Sec. 2, short
 range odometry).  Readers stop at the first problem with one message naming the
 file and the row; writers build the folder beside its target and rename it into
 place, so a failure leaves nothing half-written.

@@ -1,8 +1,8 @@
 """Panorama preprocessing: image files to grey float32 panoramas of a working size,
 and the unwrapping of catadioptric (mirror) images into cylindrical panoramas.
 
-Implements the image side of the dataset contract (``shared/DATASET.md``) that
-seed 000 (Sec. 3, omnidirectional images from a catadioptric camera) and seed 001
+Implements the image side of the dataset contract (``docs/DATASET.md``) that
+Štivec et al. (Sec. 3, omnidirectional images from a catadioptric camera) and Jogan et al.
 (Sec. 2.1, the panoramic sensor) start from.  Unwrapping uses ``cv2.remap`` with a
 polar map built once per calibration and raw image size (bilinear), then an
 area-averaging resize to the working size.

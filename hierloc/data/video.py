@@ -1,6 +1,6 @@
-"""Import a video file into a dataset folder (``shared/DATASET.md``).
+"""Import a video file into a dataset folder (``docs/DATASET.md``).
 
-A robot's omnidirectional camera often records video (seed 000 Sec. 3.2 uses 409
+A robot's omnidirectional camera often records video (Štivec et al. Sec. 3.2 uses 409
 images extracted from the video of the FS2HSC data set).  Every ``every``-th frame
 is written as a grey PNG, with its time stamp; with a calibration the folder is
 marked ``catadioptric`` so that readers unwrap the mirror images.

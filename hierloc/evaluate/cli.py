@@ -1,5 +1,5 @@
-"""The ``hierloc evaluate ...`` and ``hierloc demo`` commands (seed 000 Sec. 2.3, 3.2;
-seed 001 Sec. 4).
+"""The ``hierloc evaluate ...`` and ``hierloc demo`` commands (Štivec et al. Sec. 2.3, 3.2;
+Jogan et al. Sec. 4).
 
 ``register(sub)`` is called by :func:`hierloc.cli.build_parser` with its sub-command action.
 Every command writes its folder atomically (a temporary folder renamed at the end) and turns
@@ -182,7 +182,7 @@ def register(sub) -> None:
     esub = e.add_subparsers(dest="evaluation", metavar="EVALUATION")  # same parser class
     e.set_defaults(func=lambda a: (e.print_help(), 2)[1])
 
-    c = esub.add_parser("occlusion", help="seed 000 Fig. 15-17: all methods against occlusion")
+    c = esub.add_parser("occlusion", help="Štivec et al. Fig. 15-17: all methods against occlusion")
     c.add_argument("model", type=Path)
     c.add_argument("dataset", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
@@ -211,7 +211,7 @@ def register(sub) -> None:
     _exec_opts(c)
     c.set_defaults(func=cmd_kidnapped)
 
-    c = esub.add_parser("layout", help="seed 000 Fig. 9: hierarchical against flat layout")
+    c = esub.add_parser("layout", help="Štivec et al. Fig. 9: hierarchical against flat layout")
     c.add_argument("dataset", type=Path)
     c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
     c.add_argument("--time-limit", type=_float("--time-limit", 0.0), default=None,
@@ -222,7 +222,7 @@ def register(sub) -> None:
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_layout)
 
-    c = esub.add_parser("homing", help="seed 001 Fig. 5: closed-loop point-to-point navigation")
+    c = esub.add_parser("homing", help="Jogan et al. Fig. 5: closed-loop point-to-point navigation")
     c.add_argument("world", help="a simulated world: office, outdoor, campus or rooms")
     c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
     c.add_argument("--seed", type=_int("--seed", 0), default=0)

@@ -1,4 +1,5 @@
-"""Shared pieces of the evaluations (seed 000 Sec. 3.2; seed 001 Sec. 4): cached loading of a
+"""Shared pieces of the evaluations (Štivec et al. Sec. 3.2; Jogan et al. Sec. 4): cached loading
+of a
 model and a dataset split inside a worker, frame selection, input checks, JSON hygiene and the
 "what was plotted" record of a figure.
 

@@ -1,6 +1,6 @@
 """``hierloc demo``: the whole pipeline on the simulated office, in a few minutes.
 
-Simulates the ``office`` world (seed 000 Sec. 3.1: three loops around a table), builds the
+Simulates the ``office`` world (Štivec et al. Sec. 3.1: three loops around a table), builds the
 hierarchical map (Sec. 2), draws it (Fig. 3a, 3b/14a, 7/14b), runs the occlusion sweep of
 Sec. 3.2 (Fig. 15, 16, 17; every ``sweep_stride``-th test frame so that it fits the time
 budget) and the kidnapped-robot protocol, and writes ``report.md``, ``report.html`` (figures
@@ -110,7 +110,7 @@ def run_demo(out_dir, params: DemoParams | None = None, echo=print) -> Path:
                         "timings": timings, "occlusion": sweep, "kidnapped": kid})
         write_json(tmp / "report.json", doc)
         map_sec = Section(
-            "The map (seed 000 Fig. 3, 7, 14)",
+            "The map (Štivec et al. Fig. 3, 7, 14)",
             [f"Simulated `{params.world}` (seed {params.seed}): {int(hmap.frames.size)} "
              f"training and {int((run.split == 'test').sum())} test frames. The map: "
              f"{hmap.n_aspects} visual aspects, {len(hmap.top_edges)} top-level edges, "

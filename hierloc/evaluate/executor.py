@@ -1,6 +1,6 @@
 """One executor for every evaluation sweep: local processes or a Dask cluster.
 
-Seed 000 Sec. 2.3 stresses that the hierarchy "enables the distribution of the computational
+Štivec et al. Sec. 2.3 stresses that the hierarchy "enables the distribution of the computational
 load to a number of smaller subtasks" (the bottom-level layouts); the evaluations of Sec. 3.2
 (occlusion levels x trials x methods, kidnapped-robot trials, worlds) are embarrassingly
 parallel in the same way.  Every sweep here is a list of independent tasks mapped over ONE

@@ -1,6 +1,6 @@
-"""Closed-loop point-to-point navigation in the simulator (seed 001 Sec. 4, Fig. 5).
+"""Closed-loop point-to-point navigation in the simulator (Jogan et al. Sec. 4, Fig. 5).
 
-Seed 001 Sec. 4: the robot, placed at an arbitrary position, is sent to a goal given by a
+Jogan et al. Sec. 4: the robot, placed at an arbitrary position, is sent to a goal given by a
 previously acquired panorama; it "estimates his momentary position and orientation, then ...
 the goal's position and determines the vector which points in its directions.  He then moves
 for 70cm in the direction of the goal and again performs localization", in static and in
@@ -82,7 +82,7 @@ class HomingParams:
     """Parameters of the homing runs (module docstring).
 
     seed : simulation, build, pairs and noise (default 0).  pairs : start-goal pairs per
-    condition (3).  step : move length, m (0.7, seed 001).  max_steps : moves at most (40).
+    condition (3).  step : move length, m (0.7, Jogan et al.).  max_steps : moves at most (40).
     success_radius : a run succeeds within this final distance, m (0.3).
     arrive : stop when the estimated remaining distance is below this, m (0.15).
     min_separation, max_separation : true start-goal distance, m (3, 8).
@@ -657,7 +657,7 @@ def run_homing(world: str, params: HomingParams | None = None,
                                    "mean_final_distance": float(np.mean(fd)),
                                    "success_rate": float(np.mean([r["success"] for r in rs])),
                                    "mean_steps": float(np.mean([r["steps"] for r in rs]))}
-    return jsonable({"kind": "homing", "reproduces": "seed 001 Sec. 4, Fig. 5",
+    return jsonable({"kind": "homing", "reproduces": "Jogan et al. Sec. 4, Fig. 5",
                      "world": world, "params": pd, "n_training_frames": int(hmap.frames.size),
                      "n_aspects": int(hmap.n_aspects),
                      "training_xy": np.asarray(hmap.truth)[:, :2].round(4).tolist(),
@@ -702,7 +702,7 @@ def plot_homing(rep: dict, pair: int = 0):
         ax.set_ylim(lo[1], hi[1])
         ax.tick_params(labelsize=7)
     axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"Homing in {rep['world']} (seed 001 Fig. 5), start-goal pair {pair}: "
+    fig.suptitle(f"Homing in {rep['world']} (Jogan et al. Fig. 5), start-goal pair {pair}: "
                  "numbers pair each stop with its estimate", fontsize=10)
     fig.tight_layout()
     return fig

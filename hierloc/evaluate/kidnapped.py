@@ -1,6 +1,7 @@
-"""The kidnapped-robot protocol (seed 000 Sec. 3.2, seed 001 Sec. 4) for a tracking localizer.
+"""The kidnapped-robot protocol (Štivec et al. Sec. 3.2, Jogan et al. Sec. 4) for a tracking
+localizer.
 
-Seed 000 Sec. 3.2 poses localization as the kidnapped-robot problem frame by frame; a filter
+Štivec et al. Sec. 3.2 poses localization as the kidnapped-robot problem frame by frame; a filter
 that carries its belief over time (``method="filter"``) must notice a teleport and re-localize.
 Per trial, seeded by ``(seed, trial)``:
 
@@ -249,8 +250,8 @@ def run_kidnapped(model, dataset, params: KidnapParams | None = None,
             "kidnap_flags": int(sum(len(r["flags"]) for r in rs)),
             "correct_rate": float(np.mean([r["correct_rate"] for r in rs])),
         }
-    return jsonable({"kind": "kidnapped", "reproduces": "seed 000 Sec. 3.2 kidnapped robot; "
-                     "seed 001 Sec. 4 (robot placed at an arbitrary position)",
+    return jsonable({"kind": "kidnapped", "reproduces": "Štivec et al. Sec. 3.2 kidnapped robot; "
+                     "Jogan et al. Sec. 4 (robot placed at an arbitrary position)",
                      "model": model, "dataset": dataset, "params": asdict(params),
                      "n_frames": int(len(pos)), "summary": summary, "trials": results})
 

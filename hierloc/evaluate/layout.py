@@ -1,4 +1,4 @@
-"""Hierarchical against flat topological layout: the stages on a time axis (seed 000 Sec. 2.3,
+"""Hierarchical against flat topological layout: the stages on a time axis (Štivec et al. Sec. 2.3,
 Fig. 9).
 
 Runs the stages of map building of :func:`hierloc.build.build_map` on one dataset split and
@@ -140,7 +140,8 @@ def run_layout(dataset, params: LayoutParams | None = None, executor: Executor |
         "flat_iterations": int(fl.n_iter), "time_limit": float(limit),
         "ratio": t_flat / max(t_hier, 1e-9), "ratio_is_lower_bound": bool(fl.capped),
     }
-    return jsonable({"kind": "layout", "reproduces": "seed 000 Fig. 9", "dataset": str(dataset),
+    return jsonable({"kind": "layout", "reproduces": "Štivec et al. Fig. 9",
+                     "dataset": str(dataset),
                      "params": asdict(params), "n_frames": n, "n_aspects": int(asp.n_aspects),
                      "executor": ex.describe(), "stages": stages, "summary": summary})
 

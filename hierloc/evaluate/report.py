@@ -1,6 +1,7 @@
 """Reports of the evaluations: report.json (every number plotted), report.md and report.html.
 
-The figures reproduce seed 000 Fig. 9, 15, 16, 17 and seed 001 Fig. 5; this module only turns
+The figures reproduce Štivec et al. Fig. 9, 15, 16, 17 and Jogan et al. Fig. 5; this module only
+turns
 the report documents of :mod:`.sweep`, :mod:`.kidnapped`, :mod:`.layout` and :mod:`.homing`
 into text: a Markdown file with the figures linked, an HTML file with them embedded (base64),
 so it can be opened or mailed alone.
@@ -126,14 +127,14 @@ def sweep_sections(rep: dict) -> list[Section]:
             f"level, seed {p['seed']}, occlusion fill `{p['fill']}` (random rectangles), map of "
             f"{rep['n_training_frames']} training frames in {rep['n_aspects']} aspects.")
     return [
-        Section("Occlusion sweep: correct visual aspect (seed 000 Fig. 15)", [info],
+        Section("Occlusion sweep: correct visual aspect (Štivec et al. Fig. 15)", [info],
                 (head, rows_a), [("fig15_correct_aspect.png",
                                   "Probability of the correct aspect against occlusion")]),
-        Section("Occlusion sweep: localization error (seed 000 Fig. 16)",
+        Section("Occlusion sweep: localization error (Štivec et al. Fig. 16)",
                 ["Mean true distance (m) from the test frame to the matched training frame."],
                 (head, rows_e), [("fig16_position_error.png",
                                   "Localization error (m) against occlusion")]),
-        Section("Distance profiles (seed 000 Fig. 17)",
+        Section("Distance profiles (Štivec et al. Fig. 17)",
                 [f"Test frame {rep['profiles']['frame']}: distances from its projection to "
                  "every training projection in the global eigenspace (plain, robust) and in the "
                  "eigenspace of its true aspect (robust)."], None,
@@ -175,7 +176,7 @@ def layout_sections(rep: dict) -> list[Section]:
            f"{s['hierarchical_layout_seconds']:.2f} s; flat layout "
            f"{s['flat_layout_seconds']:.2f} s ({how}); "
            f"ratio flat / hierarchical {'>= ' if s['flat_capped'] else ''}{s['ratio']:.1f}.")
-    return [Section("Hierarchical against flat layout (seed 000 Fig. 9)", [txt], (head, rows),
+    return [Section("Hierarchical against flat layout (Štivec et al. Fig. 9)", [txt], (head, rows),
                     [("fig9_layout_timing.png", "Stages of map building on a time axis")])]
 
 
@@ -191,5 +192,5 @@ def homing_sections(rep: dict) -> list[Section]:
             f"{rep['params']['success_radius']} m in {fmt(v['success_rate'], 2)} of the runs"
             for k, v in s.items()]
     figs = [(f, c) for f, c in rep.get("figure_captions", {}).items()]
-    return [Section("Homing: point-to-point navigation (seed 001 Fig. 5)", txt, (head, rows),
+    return [Section("Homing: point-to-point navigation (Jogan et al. Fig. 5)", txt, (head, rows),
                     figs)]

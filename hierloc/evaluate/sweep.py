@@ -1,4 +1,4 @@
-"""The occlusion sweep of seed 000 Sec. 3.2 (Fig. 15, 16, 17), with the filter as a 4th method.
+"""The occlusion sweep of Štivec et al. Sec. 3.2 (Fig. 15, 16, 17), with the filter as a 4th method.
 
 For every occlusion level (default 0, 15, 30, 45, 60, 75 % of the image area) and trial, every
 selected test frame is covered by random rectangles (:func:`hierloc.sim.occlude`; default fill
@@ -248,7 +248,7 @@ def _report(params, hmap, ds, pos, results, profiles, model, dataset) -> dict:
                           for p in profiles}}
     return jsonable({
         "kind": "occlusion-sweep",
-        "reproduces": "seed 000 Fig. 15, 16, 17 (filter added as a 4th method)",
+        "reproduces": "Štivec et al. Fig. 15, 16, 17 (filter added as a 4th method)",
         "model": model, "dataset": dataset, "params": asdict(params),
         "n_frames": int(len(pos)), "frames": [int(ds.index[p]) for p in pos],
         "n_training_frames": n_train, "n_aspects": int(hmap.n_aspects),

@@ -1,4 +1,5 @@
-"""hierloc.localize: localization in the hierarchical map (seed 000 Sect. 3.2; seed 001 Sect. 3.2).
+"""hierloc.localize: localization in the hierarchical map (Štivec et al. Sect. 3.2; Jogan et al.
+Sect. 3.2).
 
 Methods (:class:`Localizer`, ``method=``): ``global`` and ``global-robust`` (one global
 eigenspace, plain / robust projection, nearest training projection), ``hierarchy`` (robust

@@ -1,4 +1,4 @@
-"""Aligning a query panorama to the map's reference heading (seed 000, Appendix A).
+"""Aligning a query panorama to the map's reference heading (Štivec et al., Appendix A).
 
 The map's eigenspaces describe compass-aligned images (the build rolls every training
 panorama into one reference heading, Appendix A).  A query may come at any heading, so before
@@ -6,7 +6,7 @@ it is projected it is scored at all its W rotations at once against the map's gl
 eigenspace (eq. A.1 by FFT, :class:`hierloc.compass.RotationScorer`, prepared once; the
 eigenspace truncated to ``dim`` eigenimages, ~12, which carry the heading).
 
-Occlusion (seed 000 Sect. 3.2) biases the plain residual of eq. A.1, so with ``robust=True``
+Occlusion (Štivec et al. Sect. 3.2) biases the plain residual of eq. A.1, so with ``robust=True``
 the ``n_candidates`` deepest local minima of the FFT residual (plus, in the tracker, the shift
 predicted from the previous heading and the odometry turn) are re-scored together, as one
 array operation over the candidates, by a trimmed least-squares fit: plain projection, then
@@ -23,7 +23,7 @@ the trimmed refits start from that corrupted plain fit (measured on the office t
 fill: the true rotation among the 6 FFT candidates for 33% of the frames, the trimmed score over
 ALL rotations right for 23%).  :class:`MatchCompass` adds candidates that do not go through a
 least-squares fit at all: for every rotation and every aspect mean image the number of pixels
-whose grey level matches (the ``K1 |C|`` term of the MDL savings of seed 001 Sect. 3.2 with the
+whose grey level matches (the ``K1 |C|`` term of the MDL savings of Jogan et al. Sect. 3.2 with the
 aspect mean as the model), counted for all W rotations at once by FFT cross-correlation of
 grey-level indicator images; an occluded pixel simply does not count.  Its best rotation was
 right for 46-50% of the same frames, one of its 4 best local maxima for 64-67%.

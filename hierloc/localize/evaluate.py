@@ -1,6 +1,6 @@
-"""Scoring localization against ground truth (seed 000 Sect. 3.2, Fig. 15-16; kidnapping).
+"""Scoring localization against ground truth (Štivec et al. Sect. 3.2, Fig. 15-16; kidnapping).
 
-Seed 000 Sect. 3.2 measures (Fig. 15) the probability of determining the correct visual aspect,
+Štivec et al. Sect. 3.2 measures (Fig. 15) the probability of determining the correct visual aspect,
 with the ground truth "determined from the odometry", and (Fig. 16) the localization error in
 metres.  Here, with a simulator's exact poses:
 
@@ -17,7 +17,8 @@ metres.  Here, with a simulator's exact poses:
   two aspects, and the ragged boundary between consecutive aspects); a pose with a margin of a
   few centimetres has a true aspect no appearance method can be expected to pin down, so
   :func:`score` also reports the share of such poses and the correct aspect rate without them;
-* kidnapping (seed 000 Sect. 3.2 and seed 001 Sect. 4): a teleport is recovered at the first
+* kidnapping (Štivec et al. Sect. 3.2 and Jogan et al. Sect. 4): a teleport is recovered at the
+  first
   frame from which ``run`` frames in a row are right (right aspect and matched frame within
   ``radius`` m); frames away from teleports are those outside ``[t, t + window)`` of every
   teleport t.

@@ -1,4 +1,4 @@
-"""Writing localization results and the ``hierloc localize`` entry point (seed 000 Sect. 3.2).
+"""Writing localization results and the ``hierloc localize`` entry point (Štivec et al. Sect. 3.2).
 
 ``write_localize_csv`` writes one row per localized frame, atomically
 (:func:`hierloc._util.atomic_file`)::

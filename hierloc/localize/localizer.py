@@ -1,6 +1,6 @@
 """Localization in the hierarchical map: four methods behind one interface.
 
-Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary view ``y``
+Štivec et al., Section 3.2 (Fig. 15-17) compares three ways to localize a momentary view ``y``
 (after aligning it to the map's reference heading with the visual compass, Appendix A):
 
 ``global``
@@ -9,7 +9,7 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
     gives the matched frame, its aspect the top-level location (the aspect of the nearest
     non-transitional training projection when the match is transitional).
 ``global-robust``
-    the same eigenspace, robust coefficients (Leonardis & Bischof; seed 001 Sect. 3.2), at
+    the same eigenspace, robust coefficients (Leonardis & Bischof; Jogan et al. Sect. 3.2), at
     the rotation with the most compatible pixels against one of the global templates,
     training views reconstructed from the same eigenspace (``Localizer._global_robust``:
     under heavy occlusion the compass, not the robust projection, broke this method first).
@@ -30,7 +30,7 @@ Seed 000, Section 3.2 (Fig. 15-17) compares three ways to localize a momentary v
     projection: with no outlying pixels to reject, the least-squares fit over every pixel is the
     estimate (``LocalizeParams.clean_plain``).
 ``filter``
-    the Bayesian tracker (:mod:`hierloc.localize.tracker`): seed 001's "probabilistic function
+    the Bayesian tracker (:mod:`hierloc.localize.tracker`): Jogan et al.'s "probabilistic function
     for the momentary positional estimate" from short-range odometry.
 
 :class:`Localizer` is the API planners use: ``step(image, odometry)`` per frame,
@@ -232,7 +232,7 @@ class _MapModel:
             self._plain_um = np.einsum("apd,ad->ap", self.a_basis64, self.a_mean64)
             self._plain_mm = np.einsum("ad,ad->a", self.a_mean64, self.a_mean64)
         self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
-        # calibrated likelihood of the robust errors (seed 000 Sect. 3.2 errors of the
+        # calibrated likelihood of the robust errors (Štivec et al. Sect. 3.2 errors of the
         # training images in every aspect, computed at build time)
         self.lik = None
         if hmap.aspect_errors is not None:
@@ -456,14 +456,14 @@ class Localizer:
         The rotation: with ``global_templates`` (the default), the one at which the query has
         the most compatible pixels with one of the global templates, the global eigenspace's
         reconstructions of spread training frames (:func:`global_templates`,
-        :class:`~hierloc.localize.align.MatchCompass`; the ``K1 |C|`` term of seed 001's MDL
+        :class:`~hierloc.localize.align.MatchCompass`; the ``K1 |C|`` term of Jogan et al.'s MDL
         savings with a training view as the model), to a fraction of a column by a parabola
         through the neighbouring scores.  An occluded pixel there simply does not count,
         where in a least-squares fit it pulls the coefficients.  Without templates: the
         compass's rotation and the ``global_candidates`` deepest local minima of its trimmed
         score are robustly projected, and the one whose recognized training view explains
         the query best wins (the truncated error, one common threshold, of the query against
-        ``mean + V g_j``, the reconstruction of its nearest training projection j; seed 000
+        ``mean + V g_j``, the reconstruction of its nearest training projection j; Štivec et al.
         Appendix A: the rotation of least reconstruction error).  Then the robust projection
         at that rotation.
 
@@ -554,7 +554,7 @@ class Localizer:
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
         and the ``match_candidates`` rotations of :class:`MatchCompass` are each robustly
         projected into every aspect; the rotation whose best aspect has the least error wins
-        (seed 000 Appendix A: the rotation of least reconstruction error; Sect. 3.2: the
+        (Štivec et al. Appendix A: the rotation of least reconstruction error; Sect. 3.2: the
         aspect of least robust error).  A compass rotation whose best aspect explains the view
         as well as the training images are explained (``match_accept``) is kept as it is; a
         candidate outside the filter's heading gate has to be clearly better
@@ -658,7 +658,7 @@ class Localizer:
     @staticmethod
     def _least_full_error(res) -> int:
         """The aspect of least full reconstruction error ``sum_i r_i^2`` over all pixels
-        (seed 000 Sect. 3.2's ``argmin_i ||y - E_{U_i} w^{U_i}(y)||``), for a clean view."""
+        (Štivec et al. Sect. 3.2's ``argmin_i ||y - E_{U_i} w^{U_i}(y)||``), for a clean view."""
         r = res.residual
         return int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
 

@@ -1,4 +1,5 @@
-"""Parameters of localization in the hierarchical map (seed 000 Sect. 3.2; seed 001 Sect. 3.2).
+"""Parameters of localization in the hierarchical map (Štivec et al. Sect. 3.2; Jogan et al. Sect.
+3.2).
 
 One frozen dataclass, :class:`LocalizeParams`, with documented defaults, validated on
 construction (:class:`hierloc._util.HierlocError` on bad values).
@@ -16,7 +17,7 @@ from hierloc.subspace.robust_fast import ProjectionParams
 
 __all__ = ["METHODS", "FILLS", "LocalizeParams"]
 
-#: the localization methods (seed 000 Sect. 3.2 and the Bayesian tracker)
+#: the localization methods (Štivec et al. Sect. 3.2 and the Bayesian tracker)
 METHODS = ("global", "global-robust", "hierarchy", "filter")
 #: occlusion fills of hierloc.sim.occlude
 FILLS = ("const", "noise")
@@ -262,7 +263,7 @@ class LocalizeParams:
     clean_full_error : ``hierarchy``: for a clean view (its best plain error within the level
         of the training frames', :meth:`~hierloc.localize.localizer._MapModel.is_clean_anywhere`)
         the aspect is the one of least full reconstruction error of the robust coefficients,
-        ``mean_i r_i^2`` over all pixels (seed 000 Sect. 3.2's
+        ``mean_i r_i^2`` over all pixels (Štivec et al. Sect. 3.2's
         ``argmin_i ||y - E_{U_i} w^{U_i}(y)||``); other views keep the truncated error, which
         caps what an occluded pixel can cost.  On a clean view the truncation only drops the
         pixels that tell neighbouring aspects apart.  Default True.  Measured on the seed-0 maps

@@ -1,8 +1,8 @@
 """The combined Bayesian tracker (``method="filter"``) over the hierarchical map.
 
-Seed 001, Sections 2 and 3.2: "short range readings from the odometry ... help us to calculate
+Jogan et al., Sections 2 and 3.2: "short range readings from the odometry ... help us to calculate
 a probabilistic function for the momentary positional estimate" (left there as future work);
-seed 000, Section 3.2: the top level by the robust reconstruction errors in the aspects'
+Štivec et al., Section 3.2: the top level by the robust reconstruction errors in the aspects'
 eigenspaces, the bottom level by the nearest training projection inside the aspect.  This
 module joins the tested pieces of :mod:`hierloc.bayes`:
 
@@ -255,7 +255,7 @@ def colocated_frames(coeffs: np.ndarray, separation: int = 3,
     ``(indptr (n+1,), indices)``: the frames g more than ``separation`` frames away in capture
     order whose global coefficients lie within the median distance between consecutive
     frames of frame f's (as alike as one step along the path: the same place on another
-    pass; seed 000 Sect. 2.3 closes loops at a far stricter level)."""
+    pass; Štivec et al. Sect. 2.3 closes loops at a far stricter level)."""
     c = np.asarray(coeffs, dtype=np.float64)
     n = c.shape[0]
     if n < 2:
@@ -395,7 +395,8 @@ class Tracker:
             j = np.clip(np.searchsorted(s, target), 1, s.size - 1)
             j = np.where(np.abs(s[j - 1] - target) <= np.abs(s[j] - target), j - 1, j)
             # a transitional frame lies between the aspects before and after it on the path
-            # (seed 000 Sect. 2.2): half to each (a labelled frame gives both halves to its own)
+            # (Štivec et al. Sect. 2.2): half to each (a labelled frame gives both halves to its
+            # own)
             w = 0.5 * q * share
             row += np.bincount(self.path_prev[j], weights=w, minlength=self.m.A)
             row += np.bincount(self.path_next[j], weights=w, minlength=self.m.A)

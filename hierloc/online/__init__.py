@@ -1,9 +1,9 @@
 """hierloc.online: mapping while localizing, and extending a map with a new run.
 
-Seed 001, Section 3.3 (incremental eigenspaces used "from the very first moment of the
+Jogan et al., Section 3.3 (incremental eigenspaces used "from the very first moment of the
 exploration", images discarded once encoded, the model segmented into submodels by a multiple
-eigenspace growing procedure) on the hierarchical map of seed 000 (Sections 2.1-2.3, Appendix
-A), and seed 000's future work (Sect. 4: augmenting an existing map with novel information).
+eigenspace growing procedure) on the hierarchical map of Štivec et al. (Sections 2.1-2.3, Appendix
+A), and Štivec et al.'s future work (Sect. 4: augmenting an existing map with novel information).
 
     from hierloc.online import OnlineMapper, OnlineParams, build_online, extend_map
     hmap, trace = build_online(read_dataset("run", split="train"), OnlineParams(), seed=0)

@@ -1,9 +1,9 @@
 """The online map as a regular model; building a run online and extending a map with a run.
 
-Seed 001, Section 3.3 (the model is usable and growing from the first frame; images are
-discarded once encoded) and seed 000, Section 4 (future work: "augment existing maps with
+Jogan et al., Section 3.3 (the model is usable and growing from the first frame; images are
+discarded once encoded) and Štivec et al., Section 4 (future work: "augment existing maps with
 novel information").  :func:`to_map` turns an :class:`~hierloc.online.OnlineMapper` into a
-:class:`~hierloc.hmap.HierarchicalMap` with every field the batch build (seed 000 Sect. 2)
+:class:`~hierloc.hmap.HierarchicalMap` with every field the batch build (Štivec et al. Sect. 2)
 fills: aspects with their eigenspaces and members, bottom-level layouts (re-annealed only where
 they changed), the top-level graph and its layout, the global eigenspace (the baselines of
 Sect. 3.2 and the query compass), headings, odometry, and ``aspect_errors`` (the calibration

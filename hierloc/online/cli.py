@@ -1,4 +1,4 @@
-"""Command bodies of ``hierloc build --online`` and ``hierloc extend`` (seed 001 Sect. 3.3).
+"""Command bodies of ``hierloc build --online`` and ``hierloc extend`` (Jogan et al. Sect. 3.3).
 
 ``hierloc build DATASET --online -o MODEL.hmap [--trace TRACE.csv]`` maps the split's frames
 one at a time (:func:`hierloc.online.build_online`); ``hierloc extend MODEL DATASET -o

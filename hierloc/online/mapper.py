@@ -1,22 +1,23 @@
-"""Online mapping: localize while learning, one frame at a time (seed 001, Section 3.3).
+"""Online mapping: localize while learning, one frame at a time (Jogan et al., Section 3.3).
 
-Seed 001, Section 3.3 ("The SLAM Approach"): "from the very first moment of the exploration
+Jogan et al., Section 3.3 ("The SLAM Approach"): "from the very first moment of the exploration
 (learning) phase, the robot can use the momentary model of the environment, as it is built
 incrementally"; images are encoded into incrementally updated eigenspaces whose coefficients
 of earlier images are updated too, so that "we can discard the original images immediately";
 "by applying a multiple eigenspace growing procedure, it can be segmented into logical
-submodels".  Seed 000 names the same as its future work (Sect. 4: "an incremental method that
+submodels".  Štivec et al. names the same as its future work (Sect. 4: "an incremental method that
 would allow to augment existing maps with novel information").  This module is that procedure
-on the map of seed 000 (Sections 2.1-2.3, Appendix A).  Per frame, in capture order:
+on the map of Štivec et al. (Sections 2.1-2.3, Appendix A).  Per frame, in capture order:
 
-1. **Compass** (seed 000 Appendix A.1, :mod:`hierloc.compass`): the heading is predicted from
+1. **Compass** (Štivec et al. Appendix A.1, :mod:`hierloc.compass`): the heading is predicted from
    the previous frame's heading plus the odometry turn (or, without odometry, the
    frame-to-frame increment scored at all rotations against the previous frame), the image is
    scored at every rotation (FFT) against the global incremental eigenspace of the frames
    aligned so far, and the two are fused by the compass's Kalman step (its forward filter; an
    online mapper cannot smooth backwards).  The first frame of a run that extends a map is
    aligned against the map's global eigenspace over all rotations.
-2. **Localize** (seed 000 Sect. 3.2, seed 001 Sect. 3.2): the aligned image's coefficients in
+2. **Localize** (Štivec et al. Sect. 3.2, Jogan et al. Sect. 3.2): the aligned image's
+coefficients in
    the global eigenspace (``global_dim``) screen the map: the aspects of the ``screen_k``
    nearest frames, plus the current aspect, are the candidates (at most ``n_candidates``); the
    image is robust-projected into just these (:func:`hierloc.subspace.robust_fast.
@@ -25,9 +26,9 @@ on the map of seed 000 (Sections 2.1-2.3, Appendix A).  Per frame, in capture or
    frames older, accepted only when it is at most ``revisit_factor`` times as far as
    consecutive frames are here (median of the last ``revisit_window`` consecutive distances;
    the local median was measured better than the run's: outdoor precision 0.953 / recall
-   0.851 against 0.944 / 0.828 at the same factor): seed 000 Sect. 2.3, "Loop closing",
+   0.851 against 0.944 / 0.828 at the same factor): Štivec et al. Sect. 2.3, "Loop closing",
    "significantly more similar than consecutive images", read as "as alike as".
-3. **Learn** (seed 000 Sect. 2.1; growth measures of the batch method,
+3. **Learn** (Štivec et al. Sect. 2.1; growth measures of the batch method,
    :class:`hierloc.aspects.AspectParams`): a recognized revisit joins the revisited frame's
    aspect when that passes the measures below, or is raised into it (``revisit_priority``);
    otherwise the image joins the candidate of least robust error
@@ -45,7 +46,7 @@ on the map of seed 000 (Sections 2.1-2.3, Appendix A).  Per frame, in capture or
    reconstructions (exact in the span of both bases and the difference of the means) at the
    smallest passing dimension; they are merged when every member passes ``theta1``, the mean
    passes ``theta2`` and the MDL savings of the union exceed the sum of the two.
-5. **Layouts** (seed 000 Sect. 2.3): a node is placed when its frame arrives, one preferred
+5. **Layouts** (Štivec et al. Sect. 2.3): a node is placed when its frame arrives, one preferred
    edge length along the motion heading from the aspect's previous member (a new pass starts
    at the revisited node, else at the aspect's most similar member); aspects that changed are
    re-annealed with the force model (loop-closing pairs from their coefficients as in the
@@ -728,7 +729,7 @@ class OnlineMapper:
         return out
 
     def _robust(self, x: np.ndarray, aspects: list[int]) -> np.ndarray:
-        """Robust inlier errors of ``x`` in the given aspects (seed 001 Sect. 3.2)."""
+        """Robust inlier errors of ``x`` in the given aspects (Jogan et al. Sect. 3.2)."""
         As = [self.aspects[a] for a in aspects]
         B, dims = pad_bases([A.inc.basis_[:, :A.p] for A in As])
         if B.shape[2] == 0:

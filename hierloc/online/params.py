@@ -1,4 +1,4 @@
-"""Parameters of the online mapper (seed 001, Section 3.3; seed 000, Sections 2.1-2.3).
+"""Parameters of the online mapper (Jogan et al., Section 3.3; Štivec et al., Sections 2.1-2.3).
 
 The growth thresholds and the MDL weights are those of the batch multiple eigenspaces
 (:class:`hierloc.aspects.AspectParams`: ``theta1``, ``theta2``, ``max_dim``, ``k1``, ``k2``,

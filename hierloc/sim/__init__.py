@@ -1,13 +1,13 @@
 """Simulated panoramic worlds, paths, odometry and image perturbations.
 
-Synthetic stand-ins, with exact ground truth, for the experiments of seed 000
+Synthetic stand-ins, with exact ground truth, for the experiments of Štivec et al.
 Sec. 3 (office, outdoor and campus paths with loops; localization under
-occlusion, Sec. 3.2) and seed 001 Sec. 4 (an indoor environment of rooms).
+occlusion, Sec. 3.2) and Jogan et al. Sec. 4 (an indoor environment of rooms).
 
     from hierloc.sim import simulate, render_panorama, occlude
     run = simulate("office", seed=0)          # train rows first, then test rows
     run.images, run.poses, run.odometry, run.split, run.kidnapped
-    run.write("data/office")                  # a dataset folder (shared/DATASET.md)
+    run.write("data/office")                  # a dataset folder (docs/DATASET.md)
     simulate("campus", kidnaps=3, catadioptric=True)
     img, mask = occlude(run.images[0], 0.3, rng=0, fill="noise")
 

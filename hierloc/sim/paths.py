@@ -1,10 +1,10 @@
 """Robot paths, drifting odometry and complete simulated runs.
 
-Imitates the data of seed 000 Sec. 3: a training run along a route with loops that
+Imitates the data of Štivec et al. Sec. 3: a training run along a route with loops that
 revisit places (office: three loops around the table, ~400 frames; outdoor ~70 m;
-campus ~170 m) and a separate test run (seed 000 Sec. 3.2 localizes test images
+campus ~170 m) and a separate test run (Štivec et al. Sec. 3.2 localizes test images
 taken on the same path but not in the training set), plus the kidnapped-robot
-setting of Sec. 3.2 and seed 001 Sec. 4 (the robot put at an arbitrary position).
+setting of Sec. 3.2 and Jogan et al. Sec. 4 (the robot put at an arbitrary position).
 
 The test run is a different wander of the same route: a smooth lateral offset of
 0.05-0.2 m, a different sampling step and phase, and a different heading wander

@@ -1,9 +1,9 @@
 """Image perturbations: occlusion and illumination changes.
 
-Occlusion follows seed 000 Sec. 3.2: "randomly generated rectangular areas which were
+Occlusion follows Štivec et al. Sec. 3.2: "randomly generated rectangular areas which were
 filled with randomly generated pixel values", at a given fraction of the image area
 (0 %, 15 %, ... 75 % in Fig. 15-17).  Illumination changes (global gain, a gradient
-across the image, soft shadows) are the nuisances seed 001 (Sec. 3, robust and
+across the image, soft shadows) are the nuisances Jogan et al. (Sec. 3, robust and
 illumination-insensitive eigenspaces) is built to withstand.
 
 Both are pure functions of the input and a ``numpy.random.Generator``; they return
@@ -93,7 +93,7 @@ def occlude(image, fraction: float, rng=None, fill: str = "const",
 
     Rectangles are added (and the last one trimmed) until their union covers exactly
     ``round(fraction * H * W)`` pixels.  ``fill="const"``: each rectangle one random grey;
-    ``fill="noise"``: random pixel values (seed 000 Sec. 3.2).  ``n_rects``: about how
+    ``fill="noise"``: random pixel values (Štivec et al. Sec. 3.2).  ``n_rects``: about how
     many rectangles share the area (default 2..6 at random).  Returns (image, mask) with
     the mask True on covered pixels, both shaped like the input; a batch gets
     independent rectangles per image.

@@ -1,7 +1,7 @@
 """Planted image structure for tests and benchmarks: smooth random panoramic patterns.
 
 Not a world of the simulator; a generator of images that lie near a known low-dimensional
-affine subspace (the structure seed 001 Sec. 2.2 and 3.1-3.3 model with eigenspaces), so
+affine subspace (the structure Jogan et al. Sec. 2.2 and 3.1-3.3 model with eigenspaces), so
 that eigenspace methods can be held against what was planted.
 """
 

@@ -1,6 +1,6 @@
 """Ray-casting renderer of cylindrical panoramas and catadioptric mirror images.
 
-Produces the omnidirectional views that seed 000 (Sec. 2.1, Sec. 3) and seed 001
+Produces the omnidirectional views that Štivec et al. (Sec. 2.1, Sec. 3) and Jogan et al.
 (Sec. 2, Sec. 4) take from a panoramic camera, with exact ground truth.  Image
 convention (DATASET.md): column ``j`` of a ``W``-wide panorama looks at azimuth
 ``2*pi*j/W`` counterclockwise from the robot's forward direction ``theta``; row 0

@@ -1,8 +1,8 @@
 """Procedural, seeded surface textures for the simulated worlds.
 
-Stands in for the real environments of seed 000 Sec. 3 (an office around a table,
+Stands in for the real environments of Štivec et al. Sec. 3 (an office around a table,
 an unstructured outdoor path, a campus around a faculty building) and the indoor
-homing environment of seed 001 Sec. 4: every surface gets a grey-level texture with
+homing environment of Jogan et al. Sec. 4: every surface gets a grey-level texture with
 both low-frequency content (wide patches, doors, windows, posters) and
 high-frequency content (books, fence posts, bark, fine stripes), so that
 appearance changes fast near objects and slowly in open space.

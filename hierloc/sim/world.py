@@ -1,11 +1,11 @@
 """2-D floor-plan worlds for the panoramic simulator.
 
-The built-in worlds imitate the environments of seed 000 Sec. 3: ``office`` (a
+The built-in worlds imitate the environments of Štivec et al. Sec. 3: ``office`` (a
 robot making three loops around a table in the centre of an office, ~400 frames),
 ``outdoor`` (an unstructured path of ~70 m with loops of varying size) and
 ``campus`` (~170 m around a faculty building with several loops); ``rooms`` is a
 small test world of three clearly distinct rooms joined by doors (the indoor
-setting of seed 001 Sec. 4).  Custom worlds are built in code::
+setting of Jogan et al. Sec. 4).  Custom worlds are built in code::
 
     World(walls=[Wall((0, 0), (6, 0)), ...], objects=[Box((3, 2), (1, 0.6), 0.75)],
           route=[(1, 1), (5, 1), (5, 3), (1, 3)], closed_route=True)

@@ -1,15 +1,15 @@
 """hierloc.subspace: the eigenspace toolkit.
 
-* :mod:`.eigenspace` batch eigenspace, energy / MDL dimension (seed 000 Sect. 2.1, 3.2;
-  seed 001 Sect. 2.2)
+* :mod:`.eigenspace` batch eigenspace, energy / MDL dimension (Štivec et al. Sect. 2.1, 3.2;
+  Jogan et al. Sect. 2.2)
 * :mod:`.incremental` incremental eigenspace with coefficient update (Artac, Jogan &
-  Leonardis 2002; seed 001 Sect. 3.3)
+  Leonardis 2002; Jogan et al. Sect. 3.3)
 * :mod:`.robust` robust coefficients by hypothesize-and-select (Leonardis & Bischof 2000;
-  seed 001 Sect. 3.2, seed 000 Sect. 3.2)
-* :mod:`.empca` EM-PCA with missing pixels, robust PCA (Roweis 1998; seed 001 Sect. 3.1)
-* :mod:`.filtered` filtered eigenspaces for illumination (Jogan et al. 2002; seed 001
+  Jogan et al. Sect. 3.2, Štivec et al. Sect. 3.2)
+* :mod:`.empca` EM-PCA with missing pixels, robust PCA (Roweis 1998; Jogan et al. Sect. 3.1)
+* :mod:`.filtered` filtered eigenspaces for illumination (Jogan et al. 2002; Jogan et al.
   Sect. 3.2)
-* :mod:`.spinning` eigenspace of spinning images (Jogan & Leonardis; seed 001 Sect. 3.1)
+* :mod:`.spinning` eigenspace of spinning images (Jogan & Leonardis; Jogan et al. Sect. 3.1)
 * :mod:`.robust_fast` the same hypothesize-and-select robust coefficients with settings for a
   query stream (fewer, smaller hypotheses), used by localization and its calibration
 """

@@ -1,9 +1,9 @@
 """Batch eigenspace (PCA) of panoramic images, with energy or MDL choice of dimension.
 
 Implements the panoramic eigenspace model of Jogan et al., "A Framework for Robust and
-Incremental Self-localization of a Mobile Robot" (seed 001, Section 2.2: images represented
+Incremental Self-localization of a Mobile Robot" (Jogan et al., Section 2.2: images represented
 by their projections onto the eigenvectors of the training set; matching in the
-low-dimensional space) and the per-aspect eigenspaces of Stivec, Jogan & Leonardis (seed 000,
+low-dimensional space) and the per-aspect eigenspaces of Stivec, Jogan & Leonardis (Štivec et al.,
 Section 2.1, eq. 1: x ~ mean + sum_k c_k u_k, and Section 3.2: w_y = V^T (y - mean)).
 
 Conventions

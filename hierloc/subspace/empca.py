@@ -1,10 +1,10 @@
 """EM-PCA with missing pixels (Roweis 1998) and robust PCA by masking outliers.
 
-Implements the learning module of seed 001, Section 3.1: principal axes computed by the EM
+Implements the learning module of Jogan et al., Section 3.1: principal axes computed by the EM
 algorithm of Roweis, "EM algorithms for PCA and SPCA", NIPS 1998 (E-step: estimate the
 coefficients with the current eigenvectors; M-step: the eigenvectors that maximize the
 expected joint likelihood), run on the observed subset of pixels so that outlying pixels,
-treated as missing, do not distort the subspace (robust PCA, seed 001 ref. [20]).  Details
+treated as missing, do not distort the subspace (robust PCA, Jogan et al. ref. [20]).  Details
 follow METHOD_NOTES.md ("EM-PCA with missing data; robust PCA").
 
 Model: image i is ``y_i ~ m + C x_i`` (C: D x p).

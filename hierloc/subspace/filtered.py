@@ -1,6 +1,6 @@
 """Filtered eigenspaces: illumination-insensitive coefficients (Jogan et al. 2002).
 
-Implements seed 001, Section 3.2 (illumination paragraph and Fig. 4): following Jogan,
+Implements Jogan et al., Section 3.2 (illumination paragraph and Fig. 4): following Jogan,
 Leonardis, Wildenauer & Bischof, "Mobile robot localization under varying illumination",
 ICPR 2002, the eigenimages and the input image are convolved with linear filters; because
 the eigenspace model is linear, F(x) = F(m) + sum_j a_j F(e_j) holds exactly, so the stored

@@ -1,6 +1,6 @@
 """Incremental eigenspace with updated coefficients (Artac, Jogan & Leonardis 2002).
 
-Implements the on-line model of seed 001, Section 3.3 ("The SLAM Approach": update the
+Implements the on-line model of Jogan et al., Section 3.3 ("The SLAM Approach": update the
 eigenvectors and the low-dimensional representations of all images together, so that the
 original images can be discarded immediately) following the update of Artac, Jogan &
 Leonardis, "Mobile robot localization using an incremental eigenspace model", ICRA 2002

@@ -1,8 +1,8 @@
 """Robust eigenspace coefficients by hypothesize-and-select (Leonardis & Bischof 2000).
 
 Implements the robust recovery of coefficients of Leonardis & Bischof, "Robust recognition
-using eigenimages", CVIU 78(1), 2000, as used in seed 001, Section 3.2 ("Adaptable Robust
-Recognition Module", Fig. 3) and seed 000, Section 3.2 (minimize
+using eigenimages", CVIU 78(1), 2000, as used in Jogan et al., Section 3.2 ("Adaptable Robust
+Recognition Module", Fig. 3) and Štivec et al., Section 3.2 (minimize
 E(r) = sum_i (x_{r_i} - sum_j w_j v_{j, r_i})^2 over random point subsets r, alpha-trimming,
 MDL selection of hypotheses).  Parameter defaults follow METHOD_NOTES.md ("Robust
 coefficients").
@@ -41,7 +41,7 @@ after trimming, z the same quantile of |N(0, 1)|: consistent for Gaussian noise,
 unaffected by up to ``1 - scale_quantile`` of outlying pixels).  theta >= ``theta_min``.
 
 Error of an image in an eigenspace: the mean squared residual over its inliers
-(|residual| < theta), as used to pick the aspect in seed 000, Section 3.2.
+(|residual| < theta), as used to pick the aspect in Štivec et al., Section 3.2.
 """
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ class RobustMultiResult:
 
 
 def project(x, mean, basis) -> np.ndarray:
-    """Plain (non-robust) projection ``basis^T (x - mean)`` (seed 000, Section 3.2)."""
+    """Plain (non-robust) projection ``basis^T (x - mean)`` (Štivec et al., Section 3.2)."""
     mean = np.asarray(mean, dtype=np.float64).reshape(-1)
     basis = np.asarray(basis, dtype=np.float64)
     v = as_image_vector(x, mean.size)

@@ -1,8 +1,9 @@
 """Fast robust projection of one image into many eigenspaces at once (query stream).
 
-Seed 000, Section 3.2 localizes a momentary view ``y`` by robust projections ``w^{U_i}(y)`` into
+Štivec et al., Section 3.2 localizes a momentary view ``y`` by robust projections ``w^{U_i}(y)``
+into
 the eigenspaces of all visual aspects (the hypothesize-and-select method of Leonardis &
-Bischof, seed 001, Section 3.2, Fig. 3): random point subsets ``r`` of ``k >= p`` pixels, least
+Bischof, Jogan et al., Section 3.2, Fig. 3): random point subsets ``r`` of ``k >= p`` pixels, least
 squares ``E(r) = sum_i (x_{r_i} - sum_j w_j v_{j, r_i})^2`` on them, alpha-trimming to the
 points of small error, the domain of compatible points, and MDL selection among the
 hypotheses.
@@ -19,7 +20,7 @@ chosen for a query stream (documented deviations; :class:`ProjectionParams`):
   down to ``4 p`` points, gathering the kept points instead of masking them;
 * selection by the MDL savings on ``eval_pixels`` shared random pixels, written as the
   truncated quadratic ``sum_i [|r_i| < theta] (1 - r_i^2 / theta^2)`` (``K1 = K2 = 1`` of
-  seed 000 Sect. 3.2 in units of ``theta^2``), the ``n_keep`` best hypotheses refitted on
+  Štivec et al. Sect. 3.2 in units of ``theta^2``), the ``n_keep`` best hypotheses refitted on
   their compatible points;
 * optional extra hypotheses given as coefficients (``init``: the previous frame's fit, where
   a tracker has one), which compete in the same selection;
@@ -263,7 +264,7 @@ def plain_project(x, stack: EigenspaceStack, params: ProjectionParams | None = N
                   ) -> ProjectionResult:
     """Plain projection (least squares over every pixel) of ``x`` (D,) into every eigenspace of
     ``stack``, as a :class:`ProjectionResult` like :func:`robust_project`'s: the estimate for
-    a view with no outlying pixels to reject (seed 000 Sect. 3.2's standard projection).
+    a view with no outlying pixels to reject (Štivec et al. Sect. 3.2's standard projection).
 
     The coefficients are ``U_a^T (x - mean_a)`` (orthonormal bases); each threshold follows
     :func:`robust_project`'s rule, ``max(theta_scale * quantile(|r_a|, scale_quantile) / z,

@@ -1,6 +1,6 @@
 """Eigenspace of spinning images: rotation-invariant panoramic recognition (Jogan & Leonardis).
 
-Implements seed 001, Section 3.1 (second paragraph: the "eigenspace of spinning-images",
+Implements Jogan et al., Section 3.1 (second paragraph: the "eigenspace of spinning-images",
 which integrates all rotated versions of each panorama and matches an image against the
 whole set of rotations at once), after Jogan & Leonardis, "Robust localization using an
 omnidirectional appearance-based subspace model of environment", RAS 45(1), 2003.  The

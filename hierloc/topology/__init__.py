@@ -1,4 +1,4 @@
-"""Topological maps by a physical force model (seed 000, Section 2.3 and Fig. 6-9).
+"""Topological maps by a physical force model (Štivec et al., Section 2.3 and Fig. 6-9).
 
 ``forces``: the forces of eqs. (2)-(7); ``anneal``: the annealed layout, merging and
 loop-closure candidates; ``hierarchy``: the top-level graph of aspects, the hierarchical

@@ -1,8 +1,9 @@
-"""Annealed force layout, merging and loop-closure candidates (seed 000, Section 2.3, Fig. 6, 8).
+"""Annealed force layout, merging and loop-closure candidates (Štivec et al., Section 2.3, Fig. 6,
+8).
 
 Finds a stable solution of the force model of eqs. (5) and (7) (see ``forces.py``) with the
 force-directed placement of Fruchterman & Reingold (1991) under a simulated-annealing
-temperature (Kirkpatrick et al. 1983; seed 000, Fig. 6):
+temperature (Kirkpatrick et al. 1983; Štivec et al., Fig. 6):
 
 * initial layout: dead reckoning, i.e. unit (kappa) steps along the preferred edge
   headings from a breadth-first traversal of every component (a component without edges to
@@ -295,7 +296,7 @@ def _merge_into(groups, new_pairs):
 
 def loop_candidates(appearance, consecutive_pairs=None, factor=0.5, min_separation=2,
                     percentile=10.0, precomputed=False, order=None, best_only=True):
-    """Loop-closure candidate pairs from appearance (seed 000, Section 2.3, "Loop closing").
+    """Loop-closure candidate pairs from appearance (Štivec et al., Section 2.3, "Loop closing").
 
     appearance: (n, p) coefficient vectors (Euclidean distances), or with
         ``precomputed=True`` an (n, n) symmetric distance matrix.

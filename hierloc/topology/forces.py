@@ -1,7 +1,7 @@
-"""The physical force model of a topological map (seed 000, Section 2.3, eqs. 2-7).
+"""The physical force model of a topological map (Štivec et al., Section 2.3, eqs. 2-7).
 
 Implements the forces of "Physical force model" and "Loop closing" in Section 2.3 of
-seed 000 (after Hafner's model and Fruchterman & Reingold 1991):
+Štivec et al. (after Hafner's model and Fruchterman & Reingold 1991):
 
 * repulsion between ALL node pairs, eq. (3) ``F_rep(v, w) = -kappa nu / d``;
 * springs on the edges, eq. (3) ``F_attr(v, w) = d nu / kappa``;
@@ -142,7 +142,7 @@ class ForceParams:
         g = float(self.gamma)
         if not (np.isfinite(g) and 0.0 < g < 1.0):
             raise HierlocError(f"ForceParams.gamma must lie strictly between 0 and 1 "
-                               f"(seed 000, eq. 6), got {self.gamma!r}")
+                               f"(Štivec et al., eq. 6), got {self.gamma!r}")
         pos("rot_weight", self.rot_weight, allow_zero=True)
         pos("rep_weight", self.rep_weight, allow_zero=True)
         if self.force_law not in _LAWS:

@@ -1,4 +1,5 @@
-"""Hierarchical and flat topological layouts (seed 000, Section 2.3 "Hierarchical map building",
+"""Hierarchical and flat topological layouts (Štivec et al., Section 2.3 "Hierarchical map
+building",
 Fig. 7 and Fig. 9; Section 3.1).
 
 The top level is a graph of visual aspects: two aspects are joined when the robot went
