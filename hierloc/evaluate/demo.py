@@ -115,9 +115,12 @@ def run_demo(out_dir, params: DemoParams | None = None, echo=print) -> Path:
              f"training and {int((run.split == 'test').sum())} test frames. The map: "
              f"{hmap.n_aspects} visual aspects, {len(hmap.top_edges)} top-level edges, "
              f"{len(hmap.merged_frames())} merged (loop-closing) node pairs."], None,
-            [("hierarchy.png", "Hierarchy of topological maps (Level 1 and Level 0 layouts)"),
-             ("membership.png", "Aspect membership along the training sequence"),
-             ("aspects_on_path.png", "Visual aspects on the true path")])
+            [("hierarchy.png", "Hierarchy of topological maps, Level 1 and Level 0 layouts "
+                              "(after Štivec et al., Fig. 7)"),
+             ("membership.png", "Aspect membership along the training sequence "
+                              "(after Štivec et al., Fig. 3a)"),
+             ("aspects_on_path.png",
+              "Visual aspects on the true path (after Štivec et al., Fig. 3b)")])
         time_sec = Section("Run time", [", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
                                         + f" ({params.workers} worker processes)."])
         intro = [f"Everything here was produced by `hierloc demo` into `{out}`; the numbers are "

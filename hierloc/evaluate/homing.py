@@ -720,6 +720,7 @@ def write_homing_figures(rep: dict, out_dir) -> dict:
         plotted[name] = figure_data(fig)
         save_figure(fig, Path(out_dir) / name)
         files[name] = name
-        caps[name] = f"Homing, start-goal pair {k}: true stops and estimates"
+        caps[name] = (f"Homing, start-goal pair {k}: true stops and estimates "
+                      "(after Jogan et al., Fig. 5)")
     rep["figures"], rep["plotted"], rep["figure_captions"] = files, plotted, caps
     return files

@@ -129,16 +129,19 @@ def sweep_sections(rep: dict) -> list[Section]:
     return [
         Section("Occlusion sweep: correct visual aspect (Štivec et al. Fig. 15)", [info],
                 (head, rows_a), [("fig15_correct_aspect.png",
-                                  "Probability of the correct aspect against occlusion")]),
+                                  "Probability of the correct aspect against occlusion "
+                                  "(after Štivec et al., Fig. 15)")]),
         Section("Occlusion sweep: localization error (Štivec et al. Fig. 16)",
                 ["Mean true distance (m) from the test frame to the matched training frame."],
                 (head, rows_e), [("fig16_position_error.png",
-                                  "Localization error (m) against occlusion")]),
+                                  "Localization error (m) against occlusion "
+                                  "(after Štivec et al., Fig. 16)")]),
         Section("Distance profiles (Štivec et al. Fig. 17)",
                 [f"Test frame {rep['profiles']['frame']}: distances from its projection to "
                  "every training projection in the global eigenspace (plain, robust) and in the "
                  "eigenspace of its true aspect (robust)."], None,
-                [("fig17_distance_profiles.png", "Distance profiles at each occlusion level")]),
+                [("fig17_distance_profiles.png", "Distance profiles at each occlusion level "
+                 "(after Štivec et al., Fig. 17)")]),
     ]
 
 
@@ -160,7 +163,8 @@ def kidnap_sections(rep: dict) -> list[Section]:
            f"across a cut). Re-localized: right aspect and matched frame within {p['radius']} m "
            f"for {p['run']} frames in a row; kept: no {p['run']} wrong frames in a row after "
            "that until the next teleport.")
-    figs = [(f, f"Belief in the true aspect around each teleport ({f.split('_')[-1][:-4]})")
+    figs = [(f, f"Belief in the true aspect around each teleport ({f.split('_')[-1][:-4]}; "
+             "the kidnapped robot of Štivec et al., Sect. 3.2)")
             for f in rep.get("figures", {})]
     return [Section("Kidnapped robot", [txt], (head, rows), figs)]
 
@@ -177,7 +181,8 @@ def layout_sections(rep: dict) -> list[Section]:
            f"{s['flat_layout_seconds']:.2f} s ({how}); "
            f"ratio flat / hierarchical {'>= ' if s['flat_capped'] else ''}{s['ratio']:.1f}.")
     return [Section("Hierarchical against flat layout (Štivec et al. Fig. 9)", [txt], (head, rows),
-                    [("fig9_layout_timing.png", "Stages of map building on a time axis")])]
+                    [("fig9_layout_timing.png", "Stages of map building on a time axis "
+                                                  "(after Štivec et al., Fig. 9)")])]
 
 
 def homing_sections(rep: dict) -> list[Section]:
