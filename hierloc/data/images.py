@@ -34,6 +34,9 @@ from hierloc._util import HierlocError
 __all__ = [
     "DEFAULT_SIZE",
     "Calibration",
+    "MAX_PIXELS",
+    "image_header_size",
+    "max_pixels",
     "read_image",
     "to_grey_float",
     "resize_panorama",
@@ -43,6 +46,10 @@ __all__ = [
 
 DEFAULT_SIZE: tuple[int, int] = (48, 192)
 MIN_SIDE = 4          # the smallest image side read (as the smallest --size)
+MAX_PIXELS = 100_000_000
+"""Largest image (width x height) read by default: a 12K equirectangular panorama
+(12288 x 6144, 75 megapixels) fits; decoding one costs at most ~1.2 GB (16-bit colour plus
+the grey float copy).  Raise it with the environment variable ``HIERLOC_MAX_PIXELS``."""
 
 
 @dataclass(frozen=True)
@@ -156,17 +163,87 @@ def _structure_problem(data: bytes) -> str | None:
     return None
 
 
+def max_pixels() -> int:
+    """The pixel-count limit in force: ``HIERLOC_MAX_PIXELS`` if set, else ``MAX_PIXELS``."""
+    text = os.environ.get("HIERLOC_MAX_PIXELS", "").strip()
+    if not text:
+        return MAX_PIXELS
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise HierlocError(f"HIERLOC_MAX_PIXELS must be a positive whole number of pixels, "
+                           f"got {text!r}")
+    return value
+
+
+# JPEG start-of-frame markers (baseline, extended, progressive, lossless, arithmetic); C4,
+# C8 and CC are other segments (Huffman tables, reserved, arithmetic conditioning)
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def image_header_size(path: str | Path, chunk: int = 65536) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk or a JPEG's start-of-frame segment, read
+    without decoding the pixels (at most a few segment headers are read); None when the
+    header cannot be parsed (the decoder then decides)."""
+    with open(path, "rb") as fh:
+        head = fh.read(32)
+        if head.startswith(_PNG_MAGIC):
+            if len(head) >= 24 and head[12:16] == b"IHDR":
+                return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+            return None
+        if not head.startswith(_JPEG_MAGIC):
+            return None
+        pos = 2
+        for _ in range(1000):                  # segments before the frame header
+            fh.seek(pos)
+            seg = fh.read(9)
+            if len(seg) < 4 or seg[0] != 0xFF:
+                return None
+            marker = seg[1]
+            if marker == 0xFF:                 # fill byte
+                pos += 1
+                continue
+            if marker in (0x01,) or 0xD0 <= marker <= 0xD7:
+                pos += 2
+                continue
+            length = int.from_bytes(seg[2:4], "big")
+            if marker in _JPEG_SOF:
+                if len(seg) < 9:
+                    return None
+                return int.from_bytes(seg[7:9], "big"), int.from_bytes(seg[5:7], "big")
+            if marker == 0xDA or length < 2:   # scan data before any frame header
+                return None
+            pos += 2 + length
+    return None
+
+
 def read_image(path: str | Path, where: str = "") -> np.ndarray:
     """Read an image file (PNG/JPEG, 8/16 bit, grey or colour) as grey float32 in [0, 1].
 
     Refused with :class:`HierlocError` naming the file: a missing or empty file, one that
-    is not PNG/JPEG, a truncated one, and one whose decoder reports damage (the message
-    quotes the decoder).
+    is not PNG/JPEG, a truncated one, one whose decoder reports damage (the message quotes
+    the decoder), and one whose header declares more than :func:`max_pixels` pixels
+    (checked before anything is decoded, so memory stays bounded on any input).
     """
     path = Path(path)
     prefix = f"{where}: " if where else ""
     if not path.is_file():
         raise HierlocError(f"{prefix}image file not found: {path}")
+    try:
+        wh = image_header_size(path)
+    except OSError as exc:
+        raise HierlocError(f"{prefix}cannot read image file {path} ({exc.strerror})") from None
+    limit = max_pixels()
+    if wh is not None and wh[0] * wh[1] > limit:
+        raise HierlocError(
+            f"{prefix}image is {wh[0]}x{wh[1]} (WxH, {wh[0] * wh[1]:,} pixels), more than the "
+            f"limit of {limit:,}; set HIERLOC_MAX_PIXELS to read larger images: {path}")
+    if path.stat().st_size > 4 * limit + (1 << 20):
+        raise HierlocError(
+            f"{prefix}image file is {path.stat().st_size:,} bytes, more than any image within "
+            f"the limit of {limit:,} pixels needs; set HIERLOC_MAX_PIXELS to read it: {path}")
     try:
         raw = path.read_bytes()
     except OSError as exc:
