@@ -19,8 +19,8 @@ grey+alpha images and non-ASCII file names; an image path that is absolute or cl
 dataset folder (``../``) is refused; so are an unbalanced quote (it would swallow the rest of
 the file as one field), a number with ``_`` (Python reads ``1_0`` as 10), a pose beyond 1e9 (it
 overflows the distances), a ``kidnapped`` flag other than 0/1/true/false/yes/no, an image under
-4x4 pixels or one OpenCV refuses to decode, and an output path that would destroy an input
-(equal to it, a folder holding it, a dataset folder, a folder holding models, the current
+4x4 pixels or over the pixel limit (read from its header, before decoding), and an output
+path that would destroy an input (equal to it, a folder holding it, a dataset folder, a folder holding models, the current
 folder) or that two outputs of one command share.  A header with an empty column name is
 accepted (an unknown column, kept and ignored).
 """
@@ -390,7 +390,7 @@ CASES = [
     C("unknown_option", "info {model} --verbose", ("unrecognized arguments: --verbose",)),
     C("unknown_command", "frobnicate", ("invalid choice: 'frobnicate'",)),
     # ---------------------------------------------------------------- round 2
-    C("image_pixel_bomb", "check {ds}", (CSV, r"row 3 .*OpenCV refuses it"),
+    C("image_pixel_bomb", "check {ds}", (CSV, r"row 3 .*60000x60000 .*more than the limit"),
       ds_edit(lambda d: _image(d, 3).write_bytes(_png_header_only(60000, 60000)))),
     C("image_too_small", "check {ds}", (CSV, r"row 0 .*image is 2x3 \(WxH\), too small"),
       ds_edit(lambda d: cv2.imwrite(str(_image(d, 0)), np.zeros((3, 2), np.uint8)))),
