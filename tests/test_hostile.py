@@ -20,9 +20,9 @@ dataset folder (``../``) is refused; so are an unbalanced quote (it would swallo
 the file as one field), a number with ``_`` (Python reads ``1_0`` as 10), a pose beyond 1e9 (it
 overflows the distances), a ``kidnapped`` flag other than 0/1/true/false/yes/no, an image under
 4x4 pixels or over the pixel limit (read from its header, before decoding), and an output
-path that would destroy an input (equal to it, a folder holding it, a dataset folder, a folder holding models, the current
-folder) or that two outputs of one command share.  A header with an empty column name is
-accepted (an unknown column, kept and ignored).
+path that would destroy an input (equal to it, a folder holding it, a dataset folder, a
+folder holding models, the current folder) or that two outputs of one command share.  A
+header with an empty column name is accepted (an unknown column, kept and ignored).
 """
 
 from __future__ import annotations
