@@ -1,7 +1,8 @@
-"""Converters of command-line option values for argparse, shared by every ``hierloc`` command.
+"""Converters of command-line option values and the help formatter, shared by every ``hierloc``
+command.
 
 Not a method of the papers: the input-checking convention of DESIGN.md (a bad option is one
-clear message naming it, exit status 2).
+clear message naming it, exit status 2) and help pages a new user can work from.
 """
 
 from __future__ import annotations
@@ -9,11 +10,39 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import textwrap
 from pathlib import Path
 
 from hierloc._util import HierlocError, check_replaceable
 
-__all__ = ["int_at_least", "float_above", "check_outputs"]
+__all__ = ["HelpFormatter", "int_at_least", "float_above", "check_outputs"]
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """argparse help that re-wraps prose but keeps examples as written.
+
+    A description or epilog is split into paragraphs at blank lines; a paragraph with an
+    indented line (the example command lines of an epilog) is printed line by line as written,
+    any other paragraph is re-wrapped to the terminal width.  Argument help is wrapped as usual;
+    defaults appear where a help text names ``%(default)s``.  Prose re-wraps to any terminal
+    while a command line broken by the wrapper could not be copied.
+    """
+
+    def __init__(self, prog: str, indent_increment: int = 2, max_help_position: int = 30,
+                 width: int | None = None):
+        super().__init__(prog, indent_increment, max_help_position, width)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        paragraphs = textwrap.dedent(text).strip("\n").split("\n\n")
+        out = []
+        for para in paragraphs:
+            lines = para.splitlines()
+            if any(line.startswith(" ") for line in lines):
+                out.append("\n".join(indent + line for line in lines))
+            else:
+                out.append(textwrap.fill(" ".join(para.split()), width, initial_indent=indent,
+                                         subsequent_indent=indent))
+        return "\n\n".join(out)
 
 
 def int_at_least(name: str, lo: int):

@@ -21,20 +21,23 @@ __all__ = ["register", "register_demo", "cmd_occlusion", "cmd_kidnapped", "cmd_l
 
 def _exec_opts(c, default_workers: int = 1):
     c.add_argument("--workers", type=_int("--workers", 1), default=default_workers,
-                   help=f"local processes ({default_workers})")
+                   help="local processes running the tasks, >= 1 (default %(default)s)")
     c.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="run the tasks on a Dask scheduler (tcp://host:8786) or 'local' "
-                        "(a LocalCluster of --workers processes)")
+                        "(a LocalCluster of --workers processes); default: local processes, "
+                        "no Dask")
     c.add_argument("--dask-timeout", type=_float("--dask-timeout", 0.0), default=10.0,
-                   help="seconds to wait for the Dask scheduler (10)")
+                   metavar="SECONDS",
+                   help="seconds to wait for the Dask scheduler, > 0 (default %(default)s)")
 
 
 def _frames_opts(c):
-    c.add_argument("--split", choices=("train", "test"), default="test")
-    c.add_argument("--limit", type=_int("--limit", 1), default=None,
-                   help="at most N frames (after --stride)")
-    c.add_argument("--stride", type=_int("--stride", 1), default=1,
-                   help="every k-th frame of the split (1)")
+    c.add_argument("--split", choices=("train", "test"), default="test",
+                   help="the frames evaluated: train or test (default %(default)s)")
+    c.add_argument("--limit", type=_int("--limit", 1), default=None, metavar="N",
+                   help="at most N frames, counted after --stride (default: all)")
+    c.add_argument("--stride", type=_int("--stride", 1), default=1, metavar="K",
+                   help="every K-th frame of the split, >= 1 (default %(default)s)")
 
 
 def _executor(args):
@@ -172,63 +175,159 @@ def cmd_demo(args) -> int:
 
 # ---------------------------------------------------------------------------- parsers
 
+_REPORT = ("report.md, report.html (figures embedded) and report.json (every plotted number)")
+
 
 def register(sub) -> None:
     """Add ``evaluate`` (occlusion, kidnapped, layout, homing) and ``demo`` to ``sub``."""
     from hierloc.localize import METHODS
 
-    e = sub.add_parser("evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout "
-                                        "timing, homing")
-    esub = e.add_subparsers(dest="evaluation", metavar="EVALUATION")  # same parser class
+    methods = ", ".join(METHODS)
+    e = sub.add_parser(
+        "evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout timing, homing",
+        description=(
+            "Run one evaluation of the papers' experiments and write its folder: the figures, "
+            f"{_REPORT}.  The folder is written atomically and replaces only an earlier "
+            "evaluation folder.  The tasks run on --workers local processes or on a Dask "
+            "cluster (--dask); every task is seeded by --seed and its own key, so the numbers "
+            "other than timings do not depend on where the tasks ran."),
+        epilog=("examples:\n"
+                "  hierloc evaluate occlusion office.hmap office-run -o office-sweep\n"
+                "  hierloc evaluate kidnapped office.hmap office-run -o office-kidnapped\n"
+                "  hierloc evaluate layout office-run -o office-layout\n"
+                "  hierloc evaluate homing rooms -o rooms-homing"))
+    esub = e.add_subparsers(dest="evaluation", metavar="EVALUATION",  # same parser class
+                            help="the evaluation to run; 'hierloc evaluate EVALUATION "
+                                 "--help' describes it")
     e.set_defaults(func=lambda a: (e.print_help(), 2)[1])
 
-    c = esub.add_parser("occlusion", help="Štivec et al. Fig. 15-17: all methods against occlusion")
-    c.add_argument("model", type=Path)
-    c.add_argument("dataset", type=Path)
-    c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
+    c = esub.add_parser(
+        "occlusion", help="Štivec et al., Sect. 3.2, Fig. 15-17: all methods against occlusion",
+        description=(
+            "The occlusion sweep of Štivec et al., Sect. 3.2: at every occlusion level and "
+            "trial each selected frame is covered by random rectangles (the same rectangles "
+            "for every method) and localized by every method.  Writes "
+            "fig15_correct_aspect.png (probability of the correct visual aspect), "
+            "fig16_position_error.png (mean distance in metres from the frame to its matched "
+            "training frame), fig17_distance_profiles.png (distances of one test image's "
+            f"projection to all training projections) and {_REPORT}; prints both curves as "
+            "tables.  Needs a dataset with ground truth and a model built from it."),
+        epilog=("examples:\n"
+                "  hierloc evaluate occlusion office.hmap office-run -o office-sweep\n"
+                "  hierloc evaluate occlusion office.hmap office-run -o quick-sweep \\\n"
+                "      --levels 0,0.6 --methods global,hierarchy --stride 4 --workers 2"))
+    c.add_argument("model", type=Path, help="model file (.hmap) to localize in")
+    c.add_argument("dataset", type=Path,
+                   help="dataset folder with ground-truth poses whose frames are localized")
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
+                   help="evaluation folder to write")
     c.add_argument("--levels", default="0,0.15,0.3,0.45,0.6,0.75",
-                   help="occlusion fractions in [0, 1) (0,0.15,0.3,0.45,0.6,0.75)")
-    c.add_argument("--methods", default=",".join(METHODS), help=",".join(METHODS))
-    c.add_argument("--trials", type=_int("--trials", 1), default=1)
-    c.add_argument("--seed", type=_int("--seed", 0), default=0)
+                   help="comma-separated occlusion fractions of the image area, each in "
+                        "[0, 1) (default %(default)s)")
+    c.add_argument("--methods", default=",".join(METHODS),
+                   help=f"comma-separated localization methods, any of {methods} (default "
+                        "%(default)s)")
+    c.add_argument("--trials", type=_int("--trials", 1), default=1,
+                   help="independent occlusion draws per level, >= 1 (default %(default)s)")
+    c.add_argument("--seed", type=_int("--seed", 0), default=0,
+                   help="root seed of every task's occlusion and localizer; an integer >= 0 "
+                        "(default %(default)s)")
     c.add_argument("--fill", choices=("const", "noise"), default="const",
-                   help="one grey per rectangle (const) or random pixels (noise)")
+                   help="const: one random grey level per rectangle; noise: random pixels, as "
+                        "in the paper (default %(default)s)")
     _frames_opts(c)
     _exec_opts(c)
     c.set_defaults(func=cmd_occlusion)
 
-    c = esub.add_parser("kidnapped", help="kidnapped-robot protocol (teleports, re-localizing)")
-    c.add_argument("model", type=Path)
-    c.add_argument("dataset", type=Path)
-    c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
-    c.add_argument("--trials", type=_int("--trials", 1), default=3)
-    c.add_argument("--teleports", type=_int("--teleports", 1), default=3)
-    c.add_argument("--min-piece", type=_int("--min-piece", 2), default=25,
-                   help="frames between teleports at least (25)")
-    c.add_argument("--seed", type=_int("--seed", 0), default=0)
-    c.add_argument("--methods", default="filter", help="(filter) any of " + ",".join(METHODS))
+    c = esub.add_parser(
+        "kidnapped", help="kidnapped-robot protocol (teleports, re-localizing)",
+        description=(
+            "The kidnapped-robot protocol (Štivec et al., Sect. 3.2; Jogan et al., Sect. 4) "
+            "for a localizer that carries its belief over time: per trial the selected frames "
+            "are cut at --teleports random places into pieces of at least --min-piece frames "
+            "and the pieces shuffled (odometry sees nothing across a cut); the localizer must "
+            "notice each teleport and re-localize.  A frame is right when its aspect is the "
+            "true one and its matched training frame within 0.5 m.  Reports per method the "
+            "share of successful trials, the frames and metres to re-localize and the false "
+            f"kidnapping alarms; writes kidnapped_belief_METHOD.png and {_REPORT}.  Needs a "
+            "dataset with ground truth."),
+        epilog=("examples:\n"
+                "  hierloc evaluate kidnapped office.hmap office-run -o office-kidnapped\n"
+                "  hierloc evaluate kidnapped office.hmap office-run -o kidnapped \\\n"
+                "      --methods filter,hierarchy --trials 5 --stride 2"))
+    c.add_argument("model", type=Path, help="model file (.hmap) to localize in")
+    c.add_argument("dataset", type=Path,
+                   help="dataset folder with ground-truth poses (and odometry for the filter)")
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
+                   help="evaluation folder to write")
+    c.add_argument("--trials", type=_int("--trials", 1), default=3,
+                   help="independent shuffles of the frames, >= 1 (default %(default)s)")
+    c.add_argument("--teleports", type=_int("--teleports", 1), default=3,
+                   help="cuts (teleports) per trial, >= 1 (default %(default)s)")
+    c.add_argument("--min-piece", type=_int("--min-piece", 2), default=25, metavar="N",
+                   help="frames between teleports at least, >= 2 (default %(default)s)")
+    c.add_argument("--seed", type=_int("--seed", 0), default=0,
+                   help="root seed of the shuffles and the localizers; an integer >= 0 "
+                        "(default %(default)s)")
+    c.add_argument("--methods", default="filter",
+                   help=f"comma-separated localization methods, any of {methods} (default "
+                        "%(default)s)")
     _frames_opts(c)
     _exec_opts(c)
     c.set_defaults(func=cmd_kidnapped)
 
-    c = esub.add_parser("layout", help="Štivec et al. Fig. 9: hierarchical against flat layout")
-    c.add_argument("dataset", type=Path)
-    c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
+    c = esub.add_parser(
+        "layout", help="Štivec et al., Sect. 2.3, Fig. 9: hierarchical against flat layout",
+        description=(
+            "Time the stages of map building on one split (Štivec et al., Sect. 2.3, Fig. 9): "
+            "visual compass, multiple eigenspaces, then the force-model layout both ways, "
+            "hierarchical (top level, then one bottom-level layout per aspect, spread over "
+            "the executor) and flat (one layout of all frames, run until stable or "
+            "--time-limit and then reported as capped).  Writes fig9_layout_timing.png (the "
+            f"stages on a time axis) and {_REPORT}; prints the two layout times and their "
+            "ratio."),
+        epilog=("examples:\n"
+                "  hierloc evaluate layout office-run -o office-layout\n"
+                "  hierloc evaluate layout campus-run -o campus-layout --time-limit 60 "
+                "--workers 2"))
+    c.add_argument("dataset", type=Path, help="dataset folder whose split is laid out")
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
+                   help="evaluation folder to write")
     c.add_argument("--time-limit", type=_float("--time-limit", 0.0), default=None,
-                   help="cap of the flat layout in seconds (default 100 x the hierarchical "
-                        "layout time, within [10, 300])")
-    c.add_argument("--split", choices=("train", "test"), default="train")
-    c.add_argument("--seed", type=_int("--seed", 0), default=0)
+                   metavar="SECONDS",
+                   help="cap of the flat layout in seconds, > 0 (default 100 x the "
+                        "hierarchical layout time, within [10, 300])")
+    c.add_argument("--split", choices=("train", "test"), default="train",
+                   help="the frames laid out: train or test (default %(default)s)")
+    c.add_argument("--seed", type=_int("--seed", 0), default=0,
+                   help="seed of every stage; an integer >= 0 (default %(default)s)")
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_layout)
 
-    c = esub.add_parser("homing", help="Jogan et al. Fig. 5: closed-loop point-to-point navigation")
+    c = esub.add_parser(
+        "homing", help="Jogan et al., Sect. 4, Fig. 5: closed-loop point-to-point navigation",
+        description=(
+            "Closed-loop homing in the simulator (Jogan et al., Sect. 4, Fig. 5): simulate "
+            "the world's training run and build its map, then send the robot from a start "
+            "3-8 m away to a goal given by a training panorama: localize, take the direction "
+            "to the goal from the map, move 0.7 m, repeat.  Runs a clean and a harsh "
+            "condition (30% occluded, illumination changed), each with plain (global "
+            "eigenspace) and robust (filter) localization.  Writes fig5_homing_pairK.png per "
+            f"pair and {_REPORT}; prints the median final distance in metres and the share of "
+            "runs ending within 0.3 m of the goal."),
+        epilog=("examples:\n"
+                "  hierloc evaluate homing rooms -o rooms-homing\n"
+                "  hierloc evaluate homing office -o office-homing --pairs 3 --max-steps 20"))
     c.add_argument("world", help="a simulated world: office, outdoor, campus or rooms")
-    c.add_argument("-o", "--output", type=Path, required=True, help="folder to write")
-    c.add_argument("--seed", type=_int("--seed", 0), default=0)
+    c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
+                   help="evaluation folder to write")
+    c.add_argument("--seed", type=_int("--seed", 0), default=0,
+                   help="seed of the simulation, the build, the start-goal pairs and the "
+                        "noise; an integer >= 0 (default %(default)s)")
     c.add_argument("--pairs", type=_int("--pairs", 1), default=6,
-                   help="start-goal pairs per condition (6)")
-    c.add_argument("--max-steps", type=_int("--max-steps", 1), default=40)
+                   help="start-goal pairs per condition, >= 1 (default %(default)s)")
+    c.add_argument("--max-steps", type=_int("--max-steps", 1), default=40,
+                   help="moves per run at most, >= 1 (default %(default)s)")
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_homing)
 
@@ -237,8 +336,23 @@ def register(sub) -> None:
 
 def register_demo(sub) -> None:
     """Add ``hierloc demo`` to ``sub``."""
-    c = sub.add_parser("demo", help="the main job: simulate office, build, evaluate, report")
-    c.add_argument("-o", "--output", type=Path, default=Path("demo-out"))
-    c.add_argument("--seed", type=_int("--seed", 0), default=0)
-    c.add_argument("--workers", type=_int("--workers", 1), default=2)
+    c = sub.add_parser(
+        "demo", help="the main job: simulate office, build, evaluate, report",
+        description=(
+            "The whole pipeline on the simulated office of Štivec et al., Sect. 3.1, in a few "
+            "minutes on 2 cores: simulate the office world, build its hierarchical map "
+            "(Sect. 2), draw it, run the occlusion sweep of Sect. 3.2 on every 4th test frame "
+            "and the kidnapped-robot protocol, and write one folder with the figures, "
+            f"{_REPORT}.  This is what 'make demo' runs."),
+        epilog=("examples:\n"
+                "  hierloc demo\n"
+                "  hierloc demo -o demo-seed1 --seed 1 --workers 1"))
+    c.add_argument("-o", "--output", type=Path, default=Path("demo-out"), metavar="FOLDER",
+                   help="demo folder to write (default %(default)s)")
+    c.add_argument("--seed", type=_int("--seed", 0), default=0,
+                   help="seed of the simulation, the build and the evaluations; an integer >= 0 "
+                        "(default %(default)s)")
+    c.add_argument("--workers", type=_int("--workers", 1), default=2,
+                   help="local processes for the bottom-level layouts and the evaluations, "
+                        ">= 1 (default %(default)s)")
     c.set_defaults(func=cmd_demo)

@@ -17,6 +17,10 @@ import sys
 from pathlib import Path
 
 from hierloc._util import HierlocError, atomic_file
+from hierloc.cli_common import load_map, summarize_map
+from hierloc.data import read_dataset
+from hierloc.online.build import build_online, extend_map
+from hierloc.online.params import OnlineParams
 
 __all__ = ["cmd_build_online", "cmd_extend", "write_trace"]
 
@@ -60,10 +64,6 @@ def _save(hmap, output: Path, trace_rows, trace: Path | None) -> None:
 
 def cmd_build_online(args) -> int:
     """``hierloc build --online``: the body called from :mod:`hierloc.cli`."""
-    from hierloc.cli import summarize_map
-    from hierloc.data import read_dataset
-    from hierloc.online import OnlineParams, build_online
-
     trace = getattr(args, "trace", None)
     _check_outputs(args.output, trace)
     if getattr(args, "flat", False):
@@ -84,14 +84,9 @@ def cmd_build_online(args) -> int:
 
 def cmd_extend(args) -> int:
     """``hierloc extend MODEL DATASET -o MODEL2``."""
-    from hierloc.cli import summarize_map
-    from hierloc.data import read_dataset
-    from hierloc.hmap import HierarchicalMap
-    from hierloc.online import extend_map
-
     trace = getattr(args, "trace", None)
     _check_outputs(args.output, trace)
-    hmap = HierarchicalMap.load(args.model)
+    hmap = load_map(args.model)
     size = tuple(int(v) for v in hmap.image_shape)
     ds = read_dataset(args.dataset, size=size, split=args.split,
                       progress=sys.stderr.isatty())

@@ -1,0 +1,66 @@
+"""Pieces shared by the ``hierloc`` command bodies: model loading and the one-screen summaries.
+
+Used by :mod:`hierloc.cli` (``check``, ``build``, ``info``, ``plot``, ``check-loops``) and by
+:mod:`hierloc.online.cli` (``build --online``, ``extend``); it imports neither, so the command
+modules import it at the top without an import cycle.  Not a method of the papers: the summaries
+report what the map of Štivec et al. (Sect. 2) holds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hierloc.hmap import HierarchicalMap
+
+__all__ = ["load_map", "summarize_dataset", "summarize_map"]
+
+
+def load_map(path):
+    """Load a ``.hmap`` model file (:meth:`hierloc.hmap.HierarchicalMap.load`)."""
+    return HierarchicalMap.load(path)
+
+
+def summarize_dataset(ds) -> str:
+    """A one-screen summary of a dataset (used by ``check`` and the demo)."""
+    lines = [f"dataset     {ds.root}  (name: {ds.name}, projection: {ds.projection})"]
+    per = "  ".join(f"{k}: {v}" for k, v in ds.splits().items())
+    lines.append(f"frames      {len(ds)}  {per}")
+    if ds.raw_shape is not None:
+        h, w = ds.raw_shape
+        lines.append(f"image size  {h}x{w} (HxW) in the files, working panoramas "
+                     f"{ds.size[0]}x{ds.size[1]}")
+    length = ds.path_length()
+    lines.append("ground truth " + (f"yes, path length {length:.1f} m" if length is not None
+                                    else "no"))
+    lines.append("odometry    " + ("yes" if ds.odometry is not None else "no"))
+    kid = ds.kidnapped
+    if kid is not None:
+        lines.append(f"kidnapped   {int(kid.sum())} teleports marked")
+    known = {"image", "t", "x", "y", "theta", "odom_x", "odom_y", "odom_theta", "split",
+             "kidnapped"}
+    extra = [c for c in ds.header if c not in known]
+    if extra:
+        lines.append("other cols  " + ", ".join(extra))
+    return "\n".join(lines)
+
+
+def summarize_map(m) -> str:
+    """A one-screen summary of a hierarchical map: frames, aspects and their mean eigenspace
+    dimension, transitional frames, top-level edges, layout kind and the build's stage times."""
+    n = m.frames.size
+    trans = int((m.aspect_of_frame < 0).sum())
+    dims = [a.dim for a in m.aspects]
+    t = m.timings
+    stages = ", ".join(f"{k} {t[k]:.1f}s" for k in
+                       ("compass", "aspects", "layout", "global eigenspace", "calibration",
+                        "total") if k in t)
+    return "\n".join([
+        f"frames       {n} (dataset {m.info.get('dataset', '?')}, "
+        f"split {m.info.get('split', 'train')})",
+        f"aspects      {m.n_aspects}, mean eigenspace dimension {np.mean(dims):.2f} "
+        f"(total {int(np.sum(dims))})",
+        f"transitional {trans} frames ({100.0 * trans / max(n, 1):.1f}%)",
+        f"top level    {len(m.top_edges)} edges; merged node pairs {len(m.merged_frames())}",
+        f"layout       {m.info.get('layout', 'hierarchical')}",
+        f"time         {stages}",
+    ])
