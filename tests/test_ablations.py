@@ -1,0 +1,124 @@
+"""The ablation folders of evaluation/ablations and their common runner.
+
+Every folder holds a README.md with the sections Question, Command, Table and "On the tune
+worlds", and a run.py whose --help exits 0; the runner's dotted options, report-world refusal
+and paired differences are checked on hand-made values.
+"""
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hierloc._util import HierlocError
+from hierloc.bayes import HeadingParams
+from hierloc.localize import LocalizeParams
+
+ROOT = Path(__file__).resolve().parents[1] / "evaluation" / "ablations"
+FOLDERS = sorted(p for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith("__"))
+
+
+def _common():
+    spec = importlib.util.spec_from_file_location("ablation_common", ROOT / "common.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+common = _common()
+
+
+def test_the_required_folders_exist():
+    names = {p.name for p in FOLDERS}
+    required = {"error_repeats", "clean_plain", "track_coefficients", "heading_vote",
+                "heading_filter", "kidnap_confirm", "global_templates", "occluded_outlier",
+                "particle_hop", "off_path", "direction_floor", "rotation_evidence",
+                "overlap_reach", "clean_full_error", "plain_match", "temper", "assign_knn"}
+    assert required <= names
+
+
+@pytest.mark.parametrize("folder", FOLDERS, ids=lambda p: p.name)
+def test_folder_has_readme_sections_and_run_py(folder):
+    text = (folder / "README.md").read_text()
+    heads = [line.strip() for line in text.splitlines() if line.startswith("## ")]
+    for want in ("## Question", "## Command", "## Table", "## On the tune worlds"):
+        assert want in heads, f"{folder.name}: no section {want!r}"
+    assert f"python evaluation/ablations/{folder.name}/run.py" in text
+    assert (folder / "run.py").is_file()
+    # every folder's run.py calls the common runner
+    assert "run_ablation(" in (folder / "run.py").read_text()
+
+
+def test_every_run_py_helps():
+    # all at once (one process each), so the test stays fast on two cores
+    procs = {p.name: subprocess.Popen([sys.executable, str(p / "run.py"), "--help"],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for p in FOLDERS}
+    for name, proc in procs.items():
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, f"{name}: {err}"
+        assert "--worlds" in out and "--seeds" in out and "--json" in out
+
+
+def test_dotted_options_replace_nested_fields():
+    p = LocalizeParams()
+    q = common.replace_path(p, "kidnap.threshold", 0.3)
+    assert q.kidnap.threshold == 0.3 and q.kidnap.patience == p.kidnap.patience
+    assert p.kidnap.threshold == 0.1                       # the original is untouched
+    assert common.get_path(q, "kidnap.threshold") == 0.3
+    r = common.replace_path(p, "heading_filter", None)
+    assert r.heading_filter is None and p.heading_filter == HeadingParams()
+    assert common.replace_path(p, "projection.final_refits", 2).projection.final_refits == 2
+    with pytest.raises(HierlocError, match="no field 'nope'"):
+        common.get_path(p, "motion.nope")
+    with pytest.raises(HierlocError, match="not a parameter set"):
+        common.get_path(r, "heading_filter.gate")
+    with pytest.raises(HierlocError, match="LocalizeParams"):     # validation still runs
+        common.replace_path(p, "error_repeats", 0)
+
+
+def test_report_worlds_are_refused():
+    for ok in ("office", "indoor-0", "mixed-9", "outdoor-110", "mixed--2"):
+        assert common.check_world(ok) == ok
+    for bad in ("indoor-100", "outdoor-105", "mixed-109"):
+        with pytest.raises(HierlocError, match="report world"):
+            common.check_world(bad)
+
+
+def test_paired_differences_and_table():
+    # two values on three seeds; the paired difference is the mean of per-seed differences
+    base = [0.90, 0.95, 0.80]
+    other = [0.92, 0.94, 0.86]
+    runs = []
+    for vi, (label, rates) in enumerate((("3 (default)", base), ("1", other))):
+        for sd, r in enumerate(rates):
+            runs.append({"world": "office", "method": "filter", "level": 0.6, "value": label,
+                         "vi": vi, "seed": sd, "correct_aspect_rate": r, "correct_rate": r,
+                         "median_position_error": 0.1 + sd, "n_kidnap_flags": sd})
+    variants = [(3, None, None), (1, None, None)]
+    rows = common._rows(runs, variants, 3, 0)
+    by = {r["value"]: r for r in rows}
+    d = np.subtract(other, base)
+    assert by["1"]["diff"] == pytest.approx(d.mean())
+    assert by["1"]["diff_sem"] == pytest.approx(d.std(ddof=1) / np.sqrt(3))
+    assert by["1"]["rate"] == pytest.approx(np.mean(other))
+    assert by["3 (default)"]["default"] and by["3 (default)"]["kidnap_flags"] == 3
+    assert by["1"]["median_position_error"] == pytest.approx(1.1)
+    table = common.format_table("error_repeats", rows)
+    assert f"+{100 * d.mean():.2f} ± {100 * d.std(ddof=1) / np.sqrt(3):.2f}" in table
+    assert table.count("| office | filter | 60% |") == 2
+
+
+def test_bad_grid_is_refused_before_any_work(tmp_path):
+    with pytest.raises(HierlocError, match="--levels"):
+        common.run_ablation("error_repeats", (1, 3), levels=(1.5,), cache=tmp_path)
+    with pytest.raises(HierlocError, match="--methods"):
+        common.run_ablation("error_repeats", (1, 3), methods=("nope",), cache=tmp_path)
+    with pytest.raises(HierlocError, match="report world"):
+        common.run_ablation("error_repeats", (1, 3), worlds=("indoor-101",), cache=tmp_path)
+    with pytest.raises(HierlocError, match="LocalizeParams"):
+        common.run_ablation("error_repeats", (0, 3), cache=tmp_path)
+    assert not any(tmp_path.iterdir())
