@@ -11,17 +11,25 @@ occlusion, Sec. 3.2) and Jogan et al. Sec. 4 (an indoor environment of rooms).
     simulate("campus", kidnaps=3, catadioptric=True)
     img, mask = occlude(run.images[0], 0.3, rng=0, fill="noise")
 
-Worlds: ``office``, ``outdoor``, ``campus``, ``rooms`` (``get_world``), or your own
+Worlds: ``office``, ``outdoor``, ``campus``, ``rooms`` (``get_world``), generated ones
+``indoor-N``, ``outdoor-N``, ``mixed-N`` for any integer N (``families.py``; tune on some
+numbers, report on others), or your own
 ``World(walls=[Wall(...)], objects=[Box(...), Cylinder(...)], route=[...])``.
+
+    run = simulate("indoor-3", seed=0, capture="sparse")   # frames ~1 m apart
+    run = simulate("mixed--2", capture="tour")            # a few panoramas per region
 """
 
+from hierloc.sim.families import FAMILIES, family_world, parse_world_name
 from hierloc.sim.paths import (
+    CAPTURES,
     OdometryNoise,
     PathParams,
     SimRun,
     dead_reckon,
     route_poses,
     simulate,
+    tour_positions,
     wrap_angle,
 )
 from hierloc.sim.perturb import illuminate, occlude
@@ -47,6 +55,11 @@ from hierloc.sim.world import (
 )
 
 __all__ = [
+    "CAPTURES",
+    "FAMILIES",
+    "family_world",
+    "parse_world_name",
+    "tour_positions",
     "OdometryNoise",
     "PathParams",
     "SimRun",

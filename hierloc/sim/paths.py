@@ -9,8 +9,13 @@ setting of Sec. 3.2 and Jogan et al. Sec. 4 (the robot put at an arbitrary posit
 The test run is a different wander of the same route: a smooth lateral offset of
 0.05-0.2 m, a different sampling step and phase, and a different heading wander
 (the robot's heading is not always along its motion, so the visual compass has
-work to do).  Odometry integrates the true increments with noise proportional to
-distance and turn, plus a small per-run systematic bias, so it drifts.
+work to do).  A world with its own ``test_route`` (the generated families) is tested
+along that route instead.  Three captures: ``dense`` (frames every ``World.spacing``),
+``sparse`` (every 1 m along the same routes, the setting of a map from few images) and
+``tour`` (a few panoramas per region at random positions and headings in no order,
+like a 360-camera house tour; no odometry).  Odometry integrates the true increments
+with noise proportional to distance and turn, plus a small per-run systematic bias, so
+it drifts.
 """
 
 from __future__ import annotations
@@ -24,8 +29,8 @@ from hierloc._util import HierlocError, as_generator
 from hierloc.sim.render import Catadioptric, render_batch, render_catadioptric_batch
 from hierloc.sim.world import World, get_world
 
-__all__ = ["OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle", "simulate", "route_poses",
-           "dead_reckon", "wrap_angle"]
+__all__ = ["CAPTURES", "OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle", "simulate",
+           "route_poses", "tour_positions", "dead_reckon", "wrap_angle"]
 
 
 def wrap_angle(a):
@@ -111,25 +116,30 @@ def _smooth_wander(s: np.ndarray, rng, amp: float, wl: tuple[float, float]) -> n
 
 def route_poses(world: World, spacing: float | None = None, n: int | None = None, *,
                 phase: float = 0.0, offset=None, heading_amp: float = 0.0,
-                rng=None, params: PathParams | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Sample poses along ``world.route``.
+                rng=None, params: PathParams | None = None,
+                which: str = "train") -> tuple[np.ndarray, np.ndarray]:
+    """Sample poses along ``world.route`` (``which="test"``: along ``world.test_route``).
 
     Every ``spacing`` metres from ``phase`` (or ``n`` evenly spaced samples), optionally
     shifted laterally by ``offset(s)`` metres (a callable of arc length; left positive)
     and with heading = direction of motion + a smooth random wander of ``heading_amp``
     radians.  Returns (poses (n, 3), arc length (n,)).
     """
-    if world.route is None:
-        raise HierlocError(f"world {world.name!r} has no route; pass route=... to World")
+    if which not in ("train", "test"):
+        raise HierlocError(f"route_poses: which must be 'train' or 'test', got {which!r}")
+    route = world.route if which == "train" else world.test_route
+    closed = world.closed_route if which == "train" else False
+    if route is None:
+        key = "route" if which == "train" else "test_route"
+        raise HierlocError(f"world {world.name!r} has no {key}; pass {key}=... to World")
     params = params or PathParams()
     rng = as_generator(rng)
-    route = world.route
     s_r = _arclength(route)
     L = s_r[-1]
     if n is not None:
         if n < 2:
             raise HierlocError(f"need at least 2 samples, got n={n}")
-        s = np.linspace(0, L, int(n), endpoint=not world.closed_route) + phase
+        s = np.linspace(0, L, int(n), endpoint=not closed) + phase
         s = np.clip(s, 0, L)
     else:
         if not spacing or spacing <= 0:
@@ -205,19 +215,21 @@ class SimRun:
     images: (n, H, W) float32 in [0, 1] (raw mirror images if catadioptric);
     panoramas: the directly rendered panoramas (same as images unless catadioptric);
     poses: true (n, 3) x, y, theta; odometry: (n, 3) dead reckoning (train and test each
-    start at their first true pose); split: "train"/"test"; kidnapped: True at the first
-    frame after each teleport; t: time stamps (s); regions: region name per frame
-    ("" if the world has none); route_s: arc length (m) along the world's route of the
-    route point each frame was sampled from (the test run is offset laterally from it);
-    meta: what ``write`` puts into dataset.json.
+    start at their first true pose; None for a tour); split: "train"/"test"; kidnapped:
+    True at the first frame after each teleport; t: time stamps (s; None for a tour);
+    regions: region name per frame ("" if the world has none); route_s: arc length (m)
+    along the route each frame was sampled from (the training route for training frames;
+    for test frames the world's test route if it has one, else the training route, from
+    which the test run is offset laterally; None for a tour); meta: what ``write`` puts
+    into dataset.json.
     """
 
     images: np.ndarray
     poses: np.ndarray
-    odometry: np.ndarray
+    odometry: np.ndarray | None
     split: np.ndarray
     kidnapped: np.ndarray
-    t: np.ndarray
+    t: np.ndarray | None
     world: str
     meta: dict = field(default_factory=dict)
     regions: np.ndarray | None = None
@@ -247,15 +259,16 @@ class SimRun:
             return None if a is None else np.asarray(a)[idx]
 
         return SimRun(images=self.images[idx], poses=self.poses[idx],
-                      odometry=self.odometry[idx], split=self.split[idx],
-                      kidnapped=self.kidnapped[idx], t=self.t[idx], world=self.world,
+                      odometry=pick(self.odometry), split=self.split[idx],
+                      kidnapped=self.kidnapped[idx], t=pick(self.t), world=self.world,
                       meta=dict(self.meta), regions=pick(self.regions),
                       panoramas=pick(self.panoramas), route_s=pick(self.route_s))
 
     def write(self, out_dir: str | Path, image_format: str = "png", bits: int = 8) -> Path:
         """Write the run as a dataset folder (DATASET.md) via ``hierloc.data.write_dataset``.
 
-        Extra columns: ``kidnapped`` (0/1) and, if the world has regions, ``region``.
+        Extra columns: ``kidnapped`` (0/1), ``route_s`` (unless a tour) and, if the world
+        has regions, ``region``.  A tour has no odometry and no time columns.
         """
         from hierloc.data import write_dataset
 
@@ -309,11 +322,129 @@ def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
     return order, flags
 
 
+CAPTURES = ("dense", "sparse", "tour")
+SPARSE_SPACING = 1.0  # training frame spacing (m) of capture="sparse"
+
+
+def _render(world: World, poses: np.ndarray, size, catadioptric, rng_noise, meta: dict):
+    """Panoramas (and raw mirror images if ``catadioptric``) of ``poses``; fills ``meta``."""
+    pano = render_batch(world, poses, size, rng=rng_noise)
+    images = pano
+    if catadioptric:
+        cata = catadioptric if isinstance(catadioptric, Catadioptric) else Catadioptric()
+        images = render_catadioptric_batch(world, poses, cata, rng=rng_noise)
+        meta["projection"] = "catadioptric"
+        meta["calibration"] = cata.to_dict()
+    return images, pano
+
+
+def _base_meta(world: World, seed, size, capture: str) -> dict:
+    return {"name": world.name, "world": world.name, "seed": seed if isinstance(seed, int)
+            else None, "units": "m", "projection": "panoramic",
+            "size": [int(size[0]), int(size[1])], "capture": capture,
+            "family": world.family, "world_number": world.world_number}
+
+
+def _allocate(weights: np.ndarray, total: int) -> np.ndarray:
+    """Split ``total`` into integers proportional to ``weights`` (largest remainders)."""
+    w = np.asarray(weights, float)
+    q = total * w / w.sum()
+    out = np.floor(q).astype(int)
+    rest = total - out.sum()
+    out[np.argsort(-(q - out), kind="stable")[:rest]] += 1
+    return out
+
+
+def tour_positions(world: World, rng, n_train: int | None = None,
+                   n_test: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of a panorama tour of ``world``: a few per region, in no order.
+
+    Each region (``World.regions``; without regions, cells of ``50 * spacing`` m over the
+    route) that the training route passes gets ``clip(round(k / 50), 1, 4)`` training
+    positions, k being the number of dense training frames in it, and half as many
+    (at least 1) test positions; ``n_train`` / ``n_test`` instead fix the totals, split
+    over the regions in the same proportions.  Positions are uniform in the region, at
+    least 0.4 m from every surface, within ``12 * spacing`` m of the training route (so
+    they are in the part of the world the robot can reach) and ``6 * spacing`` m from
+    each other.  Returns (train xy (a, 2), test xy (b, 2)), each randomly permuted.
+    """
+    rng = as_generator(rng)
+    sp = world.spacing
+    pts = route_poses(world, sp)[0][:, :2]
+    if world.regions:
+        labels = world.region_of(pts)
+        boxes = dict(world.regions)
+    else:
+        cell = 50 * sp
+        ij = np.floor(pts / cell).astype(int)
+        labels = np.array([f"{i},{j}" for i, j in ij])
+        boxes = {f"{i},{j}": (i * cell, j * cell, (i + 1) * cell, (j + 1) * cell)
+                 for i, j in set(map(tuple, ij))}
+    names = [k for k in boxes if np.any(labels == k)]
+    counts = np.array([np.sum(labels == k) for k in names])
+    n_tr = np.clip(np.round(counts / 50), 1, 4).astype(int)
+    n_te = np.maximum(1, (n_tr + 1) // 2)
+    if n_train is not None:
+        n_tr = _allocate(n_tr, int(n_train))
+    if n_test is not None:
+        n_te = _allocate(n_te, int(n_test))
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(pts)
+    reach, sep = 12 * sp, 6 * sp
+    chosen: list = []
+    out_tr, out_te = [], []
+    for k, a, b in zip(names, n_tr, n_te, strict=True):
+        x0, y0, x1, y1 = boxes[k]
+        cand = rng.uniform((x0, y0), (x1, y1), size=(3000, 2))
+        if world.regions:
+            cand = cand[world.region_of(cand) == k]
+        cand = cand[tree.query(cand)[0] <= reach]
+        cand = cand[world.clearance(cand) >= 0.4] if len(cand) else cand
+        picked = []
+        for c in cand:
+            if len(picked) == a + b:
+                break
+            if all(np.hypot(*(c - q)) >= sep for q in chosen):
+                picked.append(c)
+                chosen.append(c)
+        out_tr += picked[:a]
+        out_te += picked[a:]
+    if not out_tr or not out_te:
+        raise HierlocError(f"world {world.name!r}: found no free positions for a tour")
+    tr = np.asarray(out_tr)[rng.permutation(len(out_tr))]
+    te = np.asarray(out_te)[rng.permutation(len(out_te))]
+    return tr, te
+
+
+def _simulate_tour(world: World, seed, size, catadioptric, n_test, n_train, noise) -> SimRun:
+    """A panorama tour: random positions and headings per region, no odometry, no order."""
+    rng = as_generator(seed)
+    g_pos, g_head, g_img = rng.spawn(3)
+    tr, te = tour_positions(world, g_pos, n_train, n_test)
+    xy = np.vstack([tr, te])
+    poses = np.c_[xy, wrap_angle(g_head.uniform(-np.pi, np.pi, len(xy)))]
+    meta = _base_meta(world, seed, size, "tour")
+    meta.update({"n_train": int(len(tr)), "n_test": int(len(te)), "kidnaps": 0,
+                 "path_length_train": None,
+                 "camera": {"height": world.camera.height, "elev_top": world.camera.elev_top,
+                            "elev_bottom": world.camera.elev_bottom},
+                 "spacing_train": None, "spacing_test": None, "heading_wander_deg": None,
+                 "simulator": "hierloc.sim"})
+    images, pano = _render(world, poses, size, catadioptric, g_img if noise else None, meta)
+    regions = world.region_of(xy) if world.regions else np.full(len(xy), "")
+    n = len(xy)
+    return SimRun(images=images, poses=poses, odometry=None,
+                  split=np.array(["train"] * len(tr) + ["test"] * len(te)),
+                  kidnapped=np.zeros(n, bool), t=None, world=world.name, meta=meta,
+                  regions=regions, panoramas=pano, route_s=None)
+
+
 def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Catadioptric = False,
              kidnaps: int = 0, n_test: int | None = None, *, n_train: int | None = None,
              noise: bool = True, odometry: OdometryNoise | None = None,
-             params: PathParams | None = None) -> SimRun:
-    """Simulate a training and a test run in ``world`` (a name or a ``World``).
+             params: PathParams | None = None, capture: str = "dense") -> SimRun:
+    """Simulate a training and a test run in ``world`` (a name, ``FAMILY-N`` or a ``World``).
 
     seed: paths, heading wander, odometry noise and sensor noise (the world's textures and
     layout depend only on the world, built with its own seed).
@@ -322,6 +453,15 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
     kidnaps: number of teleports in the test run.  n_test / n_train: number of test /
     training frames evenly spaced over the route (default: the world's sampling steps).
     noise: add sensor noise (the camera's noise level).
+    capture: ``dense`` (default; frames every ``World.spacing`` m along the routes),
+    ``sparse`` (every ``SPARSE_SPACING`` = 1 m, test frames ``test_spacing / spacing``
+    times that) or ``tour`` (a few panoramas per region at random positions and headings
+    in no order, ``tour_positions``; no odometry, so ``odometry`` and ``t`` are None and
+    kidnaps are refused).
+
+    The test run follows ``world.test_route`` as it is when the world has one (the
+    generated families do: it carries its own lateral offsets); otherwise it is the
+    training route offset sideways by ``params.offset_min..offset_max``.
     """
     world = get_world(world)
     params = params or PathParams()
@@ -332,12 +472,25 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
     for nm, v in (("n_test", n_test), ("n_train", n_train)):
         if v is not None and not (isinstance(v, (int, np.integer)) and v >= 2):
             raise HierlocError(f"{nm} must be an int >= 2 or None, got {v!r}")
+    if capture not in CAPTURES:
+        raise HierlocError(f"capture must be one of {', '.join(CAPTURES)}, got {capture!r}")
+    if capture == "tour":
+        if kidnaps:
+            raise HierlocError(
+                f"kidnaps={kidnaps}: a tour's frames are in no particular order, so there is "
+                "no path to teleport away from; use capture='dense' or 'sparse' for kidnaps")
+        return _simulate_tour(world, seed, size, catadioptric, n_test, n_train, noise)
     rng = as_generator(seed)
     g_train, g_test, g_off, g_cut, g_odo, g_img = rng.spawn(6)
     amp = np.deg2rad(params.heading_wander) if params.heading_wander is not None \
         else world.heading_wander
+    if capture == "dense":
+        sp_tr, sp_te = world.spacing, world.test_spacing
+    else:
+        sp_tr = SPARSE_SPACING
+        sp_te = SPARSE_SPACING * world.test_spacing / world.spacing
 
-    tr, s_tr = route_poses(world, world.spacing, n_train, heading_amp=amp, rng=g_train,
+    tr, s_tr = route_poses(world, sp_tr, n_train, heading_amp=amp, rng=g_train,
                            params=params)
     lo, hi = params.offset_min, params.offset_max
     sign = g_off.choice([-1.0, 1.0])
@@ -347,9 +500,13 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
     def offset(s):
         return sign * (lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * s / lam + ph)))
 
-    phase = g_off.uniform(0, world.test_spacing) if n_test is None else 0.0
-    te, s_te = route_poses(world, world.test_spacing, n_test, phase=phase, offset=offset,
-                           heading_amp=amp, rng=g_test, params=params)
+    phase = g_off.uniform(0, sp_te) if n_test is None else 0.0
+    if world.test_route is None:
+        te, s_te = route_poses(world, sp_te, n_test, phase=phase, offset=offset,
+                               heading_amp=amp, rng=g_test, params=params)
+    else:
+        te, s_te = route_poses(world, sp_te, n_test, phase=phase, heading_amp=amp,
+                               rng=g_test, params=params, which="test")
     clear = world.clearance(np.vstack([tr[:, :2], te[:, :2]]))
     if clear.min() < 0.1:
         i = int(np.argmin(clear))
@@ -371,24 +528,17 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
 
     poses = np.vstack([tr, te])
     rng_noise = g_img if noise else None
-    pano = render_batch(world, poses, size, rng=rng_noise)
-    meta = {"name": world.name, "world": world.name, "seed": seed if isinstance(seed, int)
-            else None, "units": "m", "projection": "panoramic",
-            "size": [int(size[0]), int(size[1])], "n_train": int(len(tr)),
-            "n_test": int(len(te)), "kidnaps": int(kidnaps),
-            "path_length_train": float(s_tr[-1] - s_tr[0]),
-            "camera": {"height": world.camera.height, "elev_top": world.camera.elev_top,
-                       "elev_bottom": world.camera.elev_bottom},
-            "spacing_train": world.spacing if n_train is None else None,
-            "spacing_test": world.test_spacing if n_test is None else None,
-            "heading_wander_deg": float(np.rad2deg(amp)),
-            "simulator": "hierloc.sim"}
-    images = pano
-    if catadioptric:
-        cata = catadioptric if isinstance(catadioptric, Catadioptric) else Catadioptric()
-        images = render_catadioptric_batch(world, poses, cata, rng=rng_noise)
-        meta["projection"] = "catadioptric"
-        meta["calibration"] = cata.to_dict()
+    meta = _base_meta(world, seed, size, capture)
+    meta.update({"n_train": int(len(tr)),
+                 "n_test": int(len(te)), "kidnaps": int(kidnaps),
+                 "path_length_train": float(s_tr[-1] - s_tr[0]),
+                 "camera": {"height": world.camera.height, "elev_top": world.camera.elev_top,
+                            "elev_bottom": world.camera.elev_bottom},
+                 "spacing_train": sp_tr if n_train is None else None,
+                 "spacing_test": sp_te if n_test is None else None,
+                 "heading_wander_deg": float(np.rad2deg(amp)),
+                 "simulator": "hierloc.sim"})
+    images, pano = _render(world, poses, size, catadioptric, rng_noise, meta)
     regions = world.region_of(poses[:, :2]) if world.regions else np.full(len(poses), "")
     return SimRun(images=images, poses=poses, odometry=np.vstack([odo_tr, odo_te]),
                   split=np.array(["train"] * len(tr) + ["test"] * len(te)),

@@ -13,7 +13,10 @@ primitives).  The nearest ``LAYERS`` hits along each ray are kept, so a pixel
 above a low table shows the wall behind it.  For each pixel the first hit whose
 vertical extent covers the pixel's line of sight gives the texture sample (from a
 mip-mapped atlas chosen by the ray's footprint); otherwise the floor, ceiling
-(indoors) or ground, skyline and sky (outdoors).
+(indoors) or ground, skyline and sky (outdoors).  An outdoor world's ``roofs``
+(building interiors) put a ceiling at ``ceiling_height`` over their rectangles: a line
+of sight stops at the ceiling plane where it crosses it above a roof, so from inside a
+building the view is that of an indoor world and through its doorway that of the yard.
 
 Catadioptric images are made by rendering a high-resolution panorama and mapping
 it into the mirror annulus with ``cv2.remap``, the exact inverse of the unwrap
@@ -215,6 +218,16 @@ def _render_chunk(world: World, poses: np.ndarray, h: int, w: int, cam: Camera) 
     stop = obj | (z < 0)
     if world.indoor:
         stop |= z > ceil_h
+    roofed = None
+    if not world.indoor and len(world.roofs):
+        # a line of sight meets the ceiling plane once, at ground distance g; it stops
+        # there if that point lies under a roof (World.roofs)
+        up = np.flatnonzero(elev > 0)
+        roofed = np.zeros((n, h, R), bool)
+        gr = ((ceil_h - cam.height) / np.tan(elev[up])).astype(np.float64)
+        roofed[:, up] = world.under_roof(ox[:, None, None] + gr[None, :, None] * dx[:, None, :],
+                                         oy[:, None, None] + gr[None, :, None] * dy[:, None, :])
+        stop |= (z > ceil_h) & roofed[..., None]
     first = np.argmax(stop, axis=-1)[..., None]                            # (n, h, R, 1)
     is_obj = np.take_along_axis(obj, first, -1)[..., 0]
     zf = np.take_along_axis(z, first, -1)[..., 0]
@@ -240,13 +253,31 @@ def _render_chunk(world: World, poses: np.ndarray, h: int, w: int, cam: Camera) 
         ix = np.floor(fxp / world.floor_tile).astype(np.int64) % G
         iy = np.floor(fyp / world.floor_tile).astype(np.int64) % G
         base = 0.36 if world.indoor else 0.42
+        if roofed is not None:  # indoor floor under the roofs of an outdoor world
+            base = np.where(world.under_roof(fxp, fyp), np.float32(0.36), np.float32(0.42))
         fade = np.exp(-g / (6.0 * world.floor_tile))[None, :, None]
         fl = base + c.floor_grid[ix, iy] * fade - 0.04 * (1 - fade)
         val[:, below_rows] = np.where(sub, fl, val[:, below_rows])
     if len(above_rows):
         sub = ~is_obj[:, above_rows]
         ea = elev[above_rows]
-        if world.indoor:
+        if roofed is not None:
+            g = ((ceil_h - cam.height) / np.maximum(np.tan(ea), 1e-6)).astype(np.float32)
+            cx_ = ox[:, None, None] + g[None, :, None] * dx[:, None, :]
+            cy_ = oy[:, None, None] + g[None, :, None] * dy[:, None, :]
+            fx = np.abs(np.mod(cx_ / 2.0, 1.0) - 0.5)
+            fy = np.abs(np.mod(cy_ / 2.0, 1.0) - 0.5)
+            lamp = (fx < 0.12) & (fy < 0.28)
+            fade = np.exp(-g / 8.0)[None, :, None]
+            ceiling = 0.8 + np.where(lamp, 0.18, 0.0) * fade
+            A = len(c.skyline)
+            ai = (np.mod(az, 2 * np.pi) / (2 * np.pi) * A).astype(np.int64) % A
+            el = ea[None, :, None]
+            sky = (0.82 + 0.12 * el / max(np.deg2rad(cam.elev_top), 1e-3)
+                   + c.clouds[ai][:, None, :])
+            sky = np.where(el < c.skyline[ai][:, None, :], c.skyline_grey[ai][:, None, :], sky)
+            bg = np.where(roofed[:, above_rows], ceiling, sky)
+        elif world.indoor:
             g = ((ceil_h - cam.height) / np.maximum(np.tan(ea), 1e-6)).astype(np.float32)
             cx_ = ox[:, None, None] + g[None, :, None] * dx[:, None, :]
             cy_ = oy[:, None, None] + g[None, :, None] * dy[:, None, :]

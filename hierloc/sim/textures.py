@@ -237,9 +237,92 @@ def _hedge(tex, texel, rng):
     tex += _smooth_noise(tex.shape, rng, 1, 0.08)
 
 
+def _tiles(tex, texel, rng, length, height):
+    """Square tiles of side 0.15-0.3 m with dark grout, each tile its own grey."""
+    nv, nu = tex.shape
+    side = rng.uniform(0.15, 0.3)
+    lo = rng.uniform(0.45, 0.7)
+    k = max(1, int(round(side / texel)))
+    tiles = rng.uniform(lo, lo + 0.25, size=(nv // k + 1, nu // k + 1)).astype(np.float32)
+    tex[:] = tiles[np.arange(nv) // k][:, np.arange(nu) // k]
+    grout = (np.arange(nu) % k == 0)[None, :] | (np.arange(nv) % k == 0)[:, None]
+    tex[grout] = lo - 0.25
+    top = rng.uniform(1.2, min(2.0, height))  # tiled up to a band, plain above
+    _rect(tex, texel, 0, length, top, height, rng.uniform(0.6, 0.85))
+    _rect(tex, texel, 0, length, top, top + 0.06, rng.uniform(0.1, 0.3))
+
+
+def _brick(tex, texel, rng, length, height):
+    """Staggered bricks (0.2-0.3 m x 0.06-0.09 m) with light mortar."""
+    nv, nu = tex.shape
+    bh = max(2, int(rng.uniform(0.06, 0.09) / texel))
+    bw = max(3, int(rng.uniform(0.2, 0.3) / texel))
+    base = rng.uniform(0.2, 0.45)
+    rows = np.arange(nv) // bh
+    u = np.arange(nu)[None, :] + (rows[:, None] % 2) * (bw // 2)
+    ids = rows[:, None] * (nu // bw + 2) + u // bw
+    vals = base + rng.uniform(-0.08, 0.08, size=int(ids.max()) + 1).astype(np.float32)
+    tex[:] = vals[ids]
+    mortar = (np.arange(nv) % bh == 0)[:, None] | (u % bw == 0)
+    tex[mortar] = base + 0.3
+
+
+def _panel(tex, texel, rng, length, height):
+    """Wainscot: vertical boards up to 0.9-1.2 m, a light plain wall with pictures above."""
+    nv, nu = tex.shape
+    top = rng.uniform(0.9, 1.2)
+    tex[:] = rng.uniform(0.65, 0.85) + _smooth_noise(tex.shape, rng, max(2, int(0.6 / texel)),
+                                                     0.04)
+    boards = rng.uniform(0.2, 0.4) + _stripes(nu, texel, rng, 0.08, 0.16, 0.06)
+    _rect(tex, texel, 0, length, 0, top, np.broadcast_to(boards, (nv, nu)))
+    _rect(tex, texel, 0, length, top, top + 0.05, rng.uniform(0.05, 0.2))
+    u = rng.uniform(0.3, 1.5)
+    while u < length - 0.8:
+        w, h = rng.uniform(0.3, 0.7), rng.uniform(0.3, 0.6)
+        z = rng.uniform(top + 0.3, max(top + 0.35, min(2.2, height - 0.1) - h))
+        _rect(tex, texel, u, u + w, z, z + h, _poster(rng, texel, w, h))
+        u += w + rng.exponential(1.5) + 0.4
+
+
+def _wallpaper(tex, texel, rng, length, height):
+    """A periodic vertical pattern (period 0.08-0.3 m) with a repeating motif, and posters."""
+    nv, nu = tex.shape
+    per = rng.uniform(0.08, 0.3)
+    u = np.arange(nu) * texel
+    z = np.arange(nv) * texel
+    motif = np.sin(2 * np.pi * u / per)[None, :] * np.cos(2 * np.pi * z / (per * 1.5))[:, None]
+    tex[:] = rng.uniform(0.4, 0.7) + rng.uniform(0.06, 0.14) * motif
+    tex += _stripes(nu, texel, rng, per / 4, per / 2, 0.03)[None, :]
+    _rect(tex, texel, 0, length, 0, 0.1, rng.uniform(0.1, 0.25))  # baseboard
+    u0 = rng.uniform(0.5, 2.0)
+    while u0 < length - 1.0:
+        w, h = rng.uniform(0.4, 1.0), rng.uniform(0.4, 0.8)
+        zz = rng.uniform(1.0, max(1.05, min(2.2, height - 0.2) - h))
+        _rect(tex, texel, u0, u0 + w, zz, zz + h, _poster(rng, texel, w, h))
+        u0 += w + rng.exponential(2.0) + 0.5
+
+
+def _concrete(tex, texel, rng, length, height):
+    """Raw concrete: mottled mid grey with formwork joints every 0.9-1.5 m and tie holes."""
+    nv, nu = tex.shape
+    tex[:] = rng.uniform(0.45, 0.6)
+    for cell, amp in ((1.0, 0.06), (0.2, 0.05), (0.05, 0.03)):
+        tex += _smooth_noise(tex.shape, rng, max(1, int(cell / texel)), amp)
+    pw, ph = rng.uniform(0.9, 1.5), rng.uniform(0.6, 1.2)
+    for u in np.arange(pw, length, pw):
+        _rect(tex, texel, u, u + 0.02, 0, height, 0.3)
+        for zz in np.arange(ph / 2, height, ph):
+            _rect(tex, texel, u - pw / 2, u - pw / 2 + 0.03, zz, zz + 0.03, 0.2)
+    for zz in np.arange(ph, height, ph):
+        _rect(tex, texel, 0, length, zz, zz + 0.02, 0.35)
+
+
+_WALL_STYLES = {"tiles": _tiles, "brick": _brick, "panel": _panel, "wallpaper": _wallpaper,
+                "concrete": _concrete}
+
 TEXTURE_KINDS = ("wall", "window_wall", "plain_wall", "shelf", "table", "cabinet", "box",
                  "plant", "tree", "crown", "building", "car", "fence", "hedge", "pillar", "room_a",
-                 "room_b", "room_c")
+                 "room_b", "room_c", "tiles", "brick", "panel", "wallpaper", "concrete")
 
 
 def make_texture(kind: str, length: float, height: float, texel: float,
@@ -293,4 +376,6 @@ def make_texture(kind: str, length: float, height: float, texel: float,
         _fence(tex, texel, rng, length, height)
     elif kind == "hedge":
         _hedge(tex, texel, rng)
+    elif kind in _WALL_STYLES:
+        _WALL_STYLES[kind](tex, texel, rng, length, height)
     return np.clip(tex, 0.0, 1.0).astype(np.float32)

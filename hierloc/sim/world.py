@@ -5,7 +5,9 @@ robot making three loops around a table in the centre of an office, ~400 frames)
 ``outdoor`` (an unstructured path of ~70 m with loops of varying size) and
 ``campus`` (~170 m around a faculty building with several loops); ``rooms`` is a
 small test world of three clearly distinct rooms joined by doors (the indoor
-setting of Jogan et al. Sec. 4).  Custom worlds are built in code::
+setting of Jogan et al. Sec. 4).  ``get_world("indoor-3")`` and the like build
+procedurally generated worlds of three families (``families.py``).  Custom worlds are
+built in code::
 
     World(walls=[Wall((0, 0), (6, 0)), ...], objects=[Box((3, 2), (1, 0.6), 0.75)],
           route=[(1, 1), (5, 1), (5, 3), (1, 3)], closed_route=True)
@@ -221,6 +223,15 @@ class World:
     heading_wander_deg: amplitude of the robot's heading wander around its motion.
     layers: how many nearest surfaces along each ray are considered (a pixel above a
         low object or below a crown sees the next one), default 4.
+    test_route: optional waypoints (k, 2) of a separate test route (an open path, smoothed
+        like ``route``); ``hierloc.sim.simulate`` then samples the test run from it as it
+        is (it carries its own lateral offsets) instead of offsetting the training route.
+    roofs: optional rectangles ``(xmin, ymin, xmax, ymax)`` covered by a ceiling at
+        ``ceiling_height`` in an outdoor world (building interiors a route enters): a line
+        of sight that reaches the ceiling height above a roof sees the ceiling, elsewhere
+        the sky.  Ignored indoors, where the ceiling covers everything.
+    family, world_number: the procedural family and number a world was generated from
+        (``hierloc.sim.families``), None for hand-built worlds.
     """
 
     def __init__(self, walls=(), objects=(), *, name: str = "custom", indoor: bool = True,
@@ -230,7 +241,8 @@ class World:
                  test_spacing: float = 0.13, light_azimuth: float = 0.7,
                  fog_distance: float = 0.0, floor_tile: float = 0.5,
                  floor_contrast: float = 0.05, heading_wander_deg: float = 35.0,
-                 layers: int = 4):
+                 layers: int = 4, test_route=None, roofs=(), family: str | None = None,
+                 world_number: int | None = None):
         self.name = str(name)
         self.walls = tuple(walls)
         self.objects = tuple(objects)
@@ -276,23 +288,49 @@ class World:
                 raise HierlocError(f"region {k!r}: expected (xmin, ymin, xmax, ymax), got {r!r}")
         self.closed_route = bool(closed_route)
         self.route = None if route is None else self._make_route(route, dense_route)
+        self.test_route = (None if test_route is None
+                           else self._make_route(test_route, dense_route, closed=False))
+        rf = np.asarray(list(roofs), dtype=np.float64).reshape(-1, 4)
+        if not (np.isfinite(rf).all() and (rf[:, 0] < rf[:, 2]).all()
+                and (rf[:, 1] < rf[:, 3]).all()):
+            raise HierlocError(
+                f"roofs: expected rectangles (xmin, ymin, xmax, ymax), got {roofs!r}")
+        if len(rf) and not self.ceiling_height > self.camera.height:
+            raise HierlocError(
+                f"ceiling_height {self.ceiling_height} (of the roofs) must exceed the camera "
+                f"height {self.camera.height}")
+        self.roofs = rf if not self.indoor else np.zeros((0, 4))
+        self.family = None if family is None else str(family)
+        self.world_number = None if world_number is None else int(world_number)
         self._c = self._compile()
 
     # ------------------------------------------------------------------ route
-    def _make_route(self, route, dense: bool) -> np.ndarray:
+    def _make_route(self, route, dense: bool, closed: bool | None = None) -> np.ndarray:
+        closed = self.closed_route if closed is None else closed
         pts = np.asarray(route, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
             raise HierlocError(f"route: expected (k>=2, 2) finite waypoints, got shape {pts.shape}")
         keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-9]
         pts = pts[keep]
-        if self.closed_route and np.hypot(*(pts[-1] - pts[0])) > 1e-9:
+        if closed and np.hypot(*(pts[-1] - pts[0])) > 1e-9:
             pts = np.vstack([pts, pts[:1]])
         if dense or len(pts) < 3:
             return pts
         s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
-        cs = CubicSpline(s, pts, bc_type="periodic" if self.closed_route else "not-a-knot")
+        cs = CubicSpline(s, pts, bc_type="periodic" if closed else "not-a-knot")
         ss = np.linspace(0, s[-1], max(10, int(s[-1] / 0.02)))
         return cs(ss)
+
+    def under_roof(self, x, y) -> np.ndarray:
+        """True where the floor-plan point (x, y) (arrays of any one shape) has a ceiling
+        above it: everywhere indoors, inside one of ``roofs`` outdoors."""
+        x, y = np.asarray(x), np.asarray(y)
+        if self.indoor:
+            return np.ones(np.broadcast(x, y).shape, bool)
+        out = np.zeros(np.broadcast(x, y).shape, bool)
+        for x0, y0, x1, y1 in self.roofs:
+            out |= (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        return out
 
     def region_of(self, xy) -> np.ndarray:
         """Region name for each position (n, 2) (first match; "" if in none)."""
@@ -693,14 +731,27 @@ def world_names() -> list[str]:
 
 
 def get_world(name: str | World, seed: int = 0) -> World:
-    """A built-in world by name (``office``, ``outdoor``, ``campus``, ``rooms``), or ``name``
-    itself if it is already a ``World``.  Built worlds are cached per (name, seed)."""
+    """A built-in world by name (``office``, ``outdoor``, ``campus``, ``rooms``), a generated
+    one by family and number (``indoor-3``, ``outdoor-105``, ``mixed--2``; see
+    ``hierloc.sim.families``), or ``name`` itself if it is already a ``World``.
+
+    seed: texture and layout seed of a named world; a family world is fixed by its number,
+    so ``seed`` must stay 0 for it.  Built worlds are cached per (name, seed).
+    """
     if isinstance(name, World):
         return name
     if name not in _BUILDERS:
-        raise HierlocError(
-            f"unknown world {name!r}; known worlds: {', '.join(WORLD_NAMES)} "
-            "(or pass a hierloc.sim.World)")
+        from hierloc.sim.families import family_world, parse_world_name
+
+        family, number = parse_world_name(name)
+        if int(seed) != 0:
+            raise HierlocError(
+                f"world {name!r}: a family world is fixed by its number; pass seed=0 "
+                f"(got seed={seed}) and pick another number instead")
+        key = (f"{family}-{number}", 0)
+        if key not in _CACHE:
+            _CACHE[key] = family_world(family, number)
+        return _CACHE[key]
     key = (name, int(seed))
     if key not in _CACHE:
         _CACHE[key] = _BUILDERS[name](int(seed))
