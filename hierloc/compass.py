@@ -57,12 +57,35 @@ the heading predicted from the previous frame, and the result is treated as a
 measurement of a 1-D Kalman filter on the heading, whose prediction adds either
 the odometry's heading increment (``odometry_dtheta``) or the compass's own
 frame-to-frame increment (image ``i`` scored at all rotations against image
-``i-1``); a backward (RTS) pass then smooths the headings.  Why (measured on the
-simulated training runs, evaluation/compass_accuracy.py): the A.1 argmin alone
-jumps by up to 180 deg on campus, and its errors are place-dependent (parallax
-of near objects biases the whole-image best shift by several degrees, with a
-correlation length of tens of frames) while consecutive frames give increments
-with small error; the filter combines the two.
+``i-1``).  Why (measured on the simulated training runs,
+evaluation/compass_accuracy.py): the A.1 argmin alone jumps by up to 180 deg on
+campus, and its errors are place-dependent (parallax of near objects biases the
+whole-image best shift by several degrees, with a correlation length of tens of
+frames) while consecutive frames give increments with small error.
+
+Batch fusion (``smooth``, default on; not in the paper)
+------------------------------------------------------
+The forward filter places every image in the eigenspace; the final headings are the
+robust least-squares solution of three kinds of measurement of the whole sequence:
+
+* the increments between consecutive frames (odometry, or image against image);
+* the A.1 measurements against the incremental eigenspace (Procedure 1 for the first
+  M frames);
+* loop closures: pairs of frames from different passes at one place, found by
+  rotation-invariant signatures (the magnitudes of each row's column spectrum), whose
+  relative rotation is scored over all rotations by FFT.  Two views from one place see
+  near objects at the same azimuths, so these pairs carry no translational parallax,
+  whichever way the robot was travelling on either pass.
+
+Without loops and with fixed noise this is the Rauch-Tung-Striebel smoother of the
+forward filter.  The noise levels come from the sequence itself (``adapt_noise``): the
+structure function of the A.1 measurements against the integrated increments gives the
+increments' per-frame variance and the A.1 error's variance and correlation length (a
+correlated A.1 error is averaged over as many frames as it stays correlated), and the
+loops' mutual consistency gives theirs; so that captures of other spacings and image
+sizes need no retuning.  Measured on the procedural tune worlds (numbers 0-9 of each
+family, routes looped both ways) the loops and the measured noise levels remove the
+direction-dependent error and most of the place-dependent one.
 
 Options measured and dropped: re-aligning every image against the batch
 eigenspace of all aligned images (20 or 60 dimensions; the image itself is in
@@ -592,15 +615,28 @@ class CompassParams:
         Standard deviation of the predicted heading increment per frame (degrees):
         of the odometry's ``dtheta`` when given, else of the frame-to-frame
         increment measured by the compass itself (image ``i`` against image ``i-1``).
+        Used by the forward filter, and by the batch fusion without ``adapt_noise``.
     measurement_sigma_deg : float, default 3.75
         Standard deviation of one A.1 measurement against the incremental
         eigenspace (degrees); its errors come from parallax and vary from place to
-        place, hence the large value.
+        place, hence the large value.  Used as ``step_sigma_deg`` is.
     smooth : bool, default True
-        Run the backward (Rauch-Tung-Striebel) pass over the filtered headings.
+        Replace the forward-filtered headings by the batch fusion of the whole
+        sequence (:func:`align_sequence`); False keeps the forward filter's.
     increment_weight_power : int, default 4
         Exponent of the travel weights (floor ``weight_floor``) of the
         frame-to-frame increment used when no odometry is given.
+    adapt_noise : bool, default True
+        Batch fusion: take the variances of the increments and of A.1 from the
+        sequence's own structure function instead of the two sigmas above.
+    loop_closures : bool, default True
+        Batch fusion: add the relative rotations of frames that revisit one place on
+        different passes (no translational parallax between them).
+    loop_distance : float, default 1.5
+        A pair is a loop when its signatures are nearer than this many times the
+        median distance of consecutive frames (scale-free in the capture's spacing).
+    loop_neighbours : int, default 2
+        At most this many loop partners per frame (its nearest earlier ones).
     """
 
     m_initial: int = 15
@@ -622,6 +658,10 @@ class CompassParams:
     measurement_sigma_deg: float = 3.75
     smooth: bool = True
     increment_weight_power: int = 4
+    adapt_noise: bool = True
+    loop_closures: bool = True
+    loop_distance: float = 1.5
+    loop_neighbours: int = 2
 
     def __post_init__(self):
         def _int(name, lo, allow_none=False):
@@ -675,7 +715,16 @@ class CompassParams:
                     "CompassParams.robust_params: expected RobustParams or None, got "
                     f"{type(self.robust_params).__name__}"
                 )
-        for name in ("refine", "robust", "motion_prior", "smooth"):
+        _int("loop_neighbours", 1)
+        ld = self.loop_distance
+        if isinstance(ld, bool) or not isinstance(ld, (int, float)) or not (
+            np.isfinite(ld) and ld > 0
+        ):
+            raise HierlocError(
+                f"CompassParams.loop_distance: expected a finite number > 0, got {ld!r}"
+            )
+        for name in ("refine", "robust", "motion_prior", "smooth", "adapt_noise",
+                     "loop_closures"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise HierlocError(
                     f"CompassParams.{name}: expected True or False, got {getattr(self, name)!r}"
@@ -821,23 +870,269 @@ def _choose(image, mean, basis, params, rng, column=0, prior=None) -> tuple[floa
     return out
 
 
-def _increment(prev, image, params, column, half) -> tuple[float, bool]:
+def _increment(
+    prev, image, params, column, half, following=None, preceding=None
+) -> tuple[float, bool]:
     """Shift ``d`` (columns, wrapped) with ``np.roll(image, d) ~ prev``, all rotations by FFT.
 
     The best shift within ``+-half`` columns is taken when it is a minimum inside that
-    window (``(d, True)``); otherwise (a sharp turn) the best over the whole circle
-    (``(d, False)``).
+    window and the best over the whole circle is not below half its residual
+    (``(d, True)``); otherwise (a sharp turn, e.g. turning on the spot) the best over the
+    whole circle (``(d, False)``).  A sharp turn must persist: when ``following`` (the next
+    image) matches ``prev`` without one, or ``image`` matches ``preceding`` (the image before
+    ``prev``) without one, one of the two is taken for an outlier (e.g. a half-turned
+    reflection) and the window's best is kept.
     """
     w = image.shape[1]
     weights = column_weights(w, "travel", params.weight_floor, params.increment_weight_power)
-    sc = RotationScorer(prev.ravel(), np.zeros((prev.size, 0)), image.shape, False, weights)
-    r = sc._score(image[None], np.array([int(column)]))[0]
     dist = np.abs(wrap_shift(np.arange(w), w))
-    b = int(np.argmin(np.where(dist <= half, r, np.inf)))
-    inside = abs(wrap_shift(b, w)) <= half - 1.0
-    if not inside:
+
+    def best(img, ref):
+        sc = RotationScorer(ref.ravel(), np.zeros((ref.size, 0)), image.shape, False, weights)
+        r = sc._score(img[None], np.array([int(column)]))[0]
+        b = int(np.argmin(np.where(dist <= half, r, np.inf)))
+        turn = abs(wrap_shift(b, w)) > half - 1.0 or float(np.min(r)) < 0.5 * float(r[b])
+        return r, b, turn
+
+    r, b, turn = best(image, prev)
+    if turn and abs(wrap_shift(b, w)) <= half - 1.0:
+        if following is not None:
+            turn = best(following, prev)[2]
+        if turn and preceding is not None:
+            turn = best(image, preceding)[2]
+    if turn:
         b = int(np.argmin(r))
-    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), inside
+    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), not turn
+
+
+def _descriptors(imgs: np.ndarray) -> np.ndarray:
+    """Rotation-invariant signatures ``(n, H*K)``: the magnitudes of every row's column
+    spectrum at frequencies ``1..K`` (``K = max(1, W // 8)``), unit length.
+
+    A rotation only changes the phases of the column spectrum, so two views from one place
+    have near signatures whatever their headings (the Fourier signature of panoramas).
+    """
+    n, _, w = imgs.shape
+    k = max(1, w // 8)
+    v = np.abs(np.fft.rfft(imgs, axis=-1)[:, :, 1 : k + 1]).reshape(n, -1)
+    return v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
+
+
+def _loop_pairs(imgs: np.ndarray, params: CompassParams) -> tuple[np.ndarray, np.ndarray]:
+    """Frame pairs ``(i, j)``, ``j < i``, that revisit one place on different passes.
+
+    Signatures (:func:`_descriptors`) are compared; ``c`` is the median distance of
+    consecutive frames, ``f`` that of frames half the run apart, the *gap* twice the
+    smallest lag whose median distance exceeds ``min(2 c, (c + f) / 2)`` (frames closer in
+    time belong to the same pass, also when the sensor noise hides the motion between
+    consecutive frames or, on a sparse capture, consecutive frames are already as unlike
+    as any two).  Each frame keeps its
+    ``loop_neighbours`` nearest frames more than a gap before it, if nearer than
+    ``loop_distance * c``.  The threshold scales with the capture's own spacing.
+    """
+    n = imgs.shape[0]
+    if n < 4:
+        return np.zeros(0, int), np.zeros(0, int)
+    desc = _descriptors(imgs)
+    c = float(np.median(np.linalg.norm(desc[1:] - desc[:-1], axis=1)))
+    thr = params.loop_distance * max(c, 1e-12)
+    far = float(np.median(np.linalg.norm(desc[n // 2 :] - desc[: n - n // 2], axis=1)))
+    gap_thr = min(2.0 * c, 0.5 * (c + far))
+    gap = 0
+    for lag in range(1, n // 2):
+        if np.median(np.linalg.norm(desc[lag:] - desc[:-lag], axis=1)) > gap_thr:
+            gap = 2 * lag
+            break
+    if gap == 0:  # the whole run looks alike: no place can be told apart from another
+        return np.zeros(0, int), np.zeros(0, int)
+    sq = np.sum(desc * desc, axis=1)
+    ii, jj = [], []
+    k = params.loop_neighbours
+    for start in range(gap + 1, n, 256):
+        rows = np.arange(start, min(n, start + 256))
+        d2 = sq[rows, None] + sq[None, :] - 2.0 * desc[rows] @ desc.T
+        d2[np.arange(n)[None, :] > rows[:, None] - gap] = np.inf
+        kk = min(k, n)
+        best = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+        bd = np.take_along_axis(d2, best, axis=1)
+        ok = bd <= thr * thr
+        ii.append(np.broadcast_to(rows[:, None], best.shape)[ok])
+        jj.append(best[ok])
+    return np.concatenate(ii).astype(int), np.concatenate(jj).astype(int)
+
+
+def _relative(image, other, weights, column) -> tuple[float, float]:
+    """Shift ``d`` (columns) with ``np.roll(image, d) ~ other`` over all rotations (FFT), and
+    its residual."""
+    w = image.shape[1]
+    sc = RotationScorer(other.ravel(), np.zeros((other.size, 0)), image.shape, False, weights)
+    r = sc._score(image[None], None if weights is None else np.array([int(column)]))[0]
+    b = int(np.argmin(r))
+    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), float(r[b])
+
+
+def _noise_levels(d, z, valid_d) -> tuple[float, float] | None:
+    """Per-frame variances ``(q, r)`` of the increments and of the absolute measurements.
+
+    With ``u = z - cumsum(d)`` the structure function ``V(L) = var(u[i+L] - u[i])`` (robust,
+    from the median absolute deviation) of a random walk of the increments plus an AR(1)
+    measurement error (variance ``s2``, lag-one correlation ``rho``) is
+    ``V(L) = q L + 2 s2 (1 - rho^L)``; it is fitted over lags ``1 .. n/4`` (least squares
+    in relative error, ``rho`` on a grid of correlation times ``1 / (1 - rho)`` from 1 to
+    1000 frames).  ``r = s2 (1 + rho) / (1 - rho)`` is the variance
+    of a white measurement with the same integrated autocorrelation, so that the fusion
+    averages a correlated error over as many frames as it stays correlated.  Returns None
+    when there are too few measurements.
+    """
+    n = len(z)
+    u = z - np.concatenate([[0.0], np.cumsum(np.where(valid_d, d, 0.0))])
+    # a frame after an unreliable increment starts a new segment (its jump is not a drift)
+    seg = np.concatenate([[0], np.cumsum(~valid_d)])
+    lags = np.unique(np.round(np.geomspace(1, max(2, n // 4), 14)).astype(int))
+    vs, ls = [], []
+    for lag in lags:
+        a, b = u[lag:], u[:-lag]
+        ok = np.isfinite(a) & np.isfinite(b) & (seg[lag:] == seg[:-lag])
+        if ok.sum() < 20:
+            continue
+        dd = a[ok] - b[ok]
+        mad = 1.4826 * np.median(np.abs(dd - np.median(dd)))
+        vs.append(mad * mad)
+        ls.append(lag)
+    if len(vs) < 3:
+        return None
+    v, lg = np.asarray(vs), np.asarray(ls, dtype=float)
+    best = None
+    for rho in np.concatenate([[0.0], 1.0 - np.geomspace(0.5, 1e-3, 40)]):
+        a = np.stack([lg, 2.0 * (1.0 - rho**lg)], axis=1) / np.maximum(v, 1e-12)[:, None]
+        coef, *_ = np.linalg.lstsq(a, np.ones_like(v), rcond=None)
+        coef = np.maximum(coef, 0.0)
+        err = float(np.sum((a @ coef - 1.0) ** 2))
+        if best is None or err < best[0]:
+            best = (err, coef, rho)
+    _, (q, s2), rho = best
+    return float(q), float(s2 * (1.0 + rho) / (1.0 - rho))
+
+
+def _solve(x0, d, q, z, r, li, lj, rho, r_loop, robust_iters: int = 4) -> np.ndarray:
+    """Least-squares shifts ``x`` of the chain of increments, absolute measurements and loops.
+
+    Minimizes ``sum (x_i - x_{i-1} - d_i)^2 / q_i + sum w_z (x_i - z_i)^2 / r
+    + sum w_l (x_i - x_j - rho_ij)^2 / r_loop``; ``w`` are Cauchy weights
+    ``1 / (1 + (e / 3 sigma)^2)`` of the previous solution's residuals ``e``, starting
+    from ``x0`` (absolute measurements and loops may be wrong matches; the increments
+    are trusted as given, through ``q_i``).  Without loops and robust weights this is the
+    Rauch-Tung-Striebel smoother's solution.  A sparse symmetric system per iteration.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import spsolve
+
+    n = len(x0)
+    zi = np.flatnonzero(np.isfinite(z))
+    x = x0.copy()
+    i1 = np.arange(1, n)
+    for _ in range(robust_iters + 1):
+        ez = (x[zi] - z[zi]) / (3.0 * np.sqrt(r))
+        wz = 1.0 / (1.0 + ez * ez)
+        el = (x[li] - x[lj] - rho) / (3.0 * np.sqrt(r_loop))
+        wl = 1.0 / (1.0 + el * el)
+        a_inc = 1.0 / q
+        a_z = wz / r
+        a_l = wl / r_loop
+        rows = np.concatenate([i1, i1 - 1, i1, i1 - 1, zi, li, lj, li, lj, [0]])
+        cols = np.concatenate([i1, i1 - 1, i1 - 1, i1, zi, li, lj, lj, li, [0]])
+        vals = np.concatenate([a_inc, a_inc, -a_inc, -a_inc, a_z, a_l, a_l, -a_l, -a_l,
+                               [1e-9 * float(np.max(a_inc, initial=1.0))]])
+        mat = coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsc()
+        rhs = np.zeros(n)
+        np.add.at(rhs, i1, a_inc * d)
+        np.add.at(rhs, i1 - 1, -a_inc * d)
+        np.add.at(rhs, zi, a_z * z[zi])
+        np.add.at(rhs, li, a_l * rho)
+        np.add.at(rhs, lj, -a_l * rho)
+        rhs[0] += 1e-9 * float(np.max(a_inc, initial=1.0)) * x0[0]
+        x = spsolve(mat, rhs)
+    return x
+
+
+def _fuse(imgs, params, cols, x_f, z, d, d_ok, dth, q, r, half) -> np.ndarray:
+    """Final shifts of a tracked sequence: the batch fusion of :func:`align_sequence`.
+
+    The increments ``d`` (odometry, or image ``i`` against image ``i-1``), the absolute
+    A.1 measurements ``z`` (Procedure 1 for the first M frames) and, with
+    ``loop_closures``, the relative rotations of frame pairs that revisit one place on
+    different passes (:func:`_loop_pairs`, all rotations of the one image scored against
+    the other by FFT) are fused by robust least squares (:func:`_solve`).  With
+    ``adapt_noise`` the variances of the increments and of A.1 come from the sequence
+    itself (:func:`_noise_levels`) instead of ``step_sigma_deg`` and
+    ``measurement_sigma_deg``, and that of the loops from their own residuals.  The frame-0
+    reference of the forward pass is kept.
+    """
+    n, _, w = imgs.shape
+    m = min(params.m_initial, n)
+    d = d.copy()
+    col_per_rad = w / (2.0 * np.pi)
+    for i in range(1, m):
+        if dth is not None:
+            d[i - 1] = float(dth[i - 1]) * col_per_rad
+        else:
+            d[i - 1], d_ok[i - 1] = _increment(
+                imgs[i - 1], imgs[i], params, cols[i], half,
+                imgs[i + 1] if i + 1 < n else None, imgs[i - 2] if i >= 2 else None,
+            )
+    r_z = r
+    q_ok = q
+    if params.adapt_noise:
+        est = _noise_levels(d, z, d_ok)
+        if est is not None:
+            floor = (0.02 * (w / 360.0)) ** 2  # (0.02 deg)^2 in columns^2
+            q_ok = max(est[0], floor)
+            r_z = float(np.clip(est[1], 0.01 * r, half * half))
+    qi = np.where(d_ok, q_ok, half * half)
+    li = lj = np.zeros(0, int)
+    rho = np.zeros(0)
+    if params.loop_closures:
+        li, lj = _loop_pairs(imgs, params)
+    if li.size:
+        weights = column_weights(w, params.weighting, params.weight_floor, params.weight_power)
+        rel = np.array(
+            [_relative(imgs[i], imgs[j], weights, cols[i]) for i, j in zip(li, lj, strict=True)]
+        )
+        pred = x_f[li] - x_f[lj]
+        rho = pred + wrap_shift(rel[:, 0] - pred, w)
+        keep = np.abs(rho - pred) <= half  # a loop the forward pass cannot reach is aliased
+        li, lj, rho = li[keep], lj[keep], rho[keep]
+    r_loop = _loop_noise(li, lj, rho, d, d_ok, r_z, w) if li.size else r_z
+    # the first M frames start from the increments back from frame M, so that a frame
+    # Procedure 1 got wrong (on a sparse capture) is seen as an outlier by the robust fit
+    x0 = x_f.copy()
+    if m < n:
+        x0[:m] = x_f[m] - np.cumsum(d[:m][::-1])[::-1]
+    x = _solve(x0, d, qi, z, r_z, li, lj, rho, r_loop)
+    return x - (x[0] - x_f[0])
+
+
+def _loop_noise(li, lj, rho, d, d_ok, r_z, w) -> float:
+    """Variance of one loop's relative rotation from the loops' mutual consistency.
+
+    Two loops ``(i, j)`` and ``(i+1, j+1)`` differ by the two passes' increments ``d[i]``
+    (into frame ``i+1``) and ``d[j]``: ``e = rho_{i+1,j+1} - rho_{i,j} - d[i] + d[j]`` has
+    variance ``2 r_loop + 2 q``; ``r_loop = var(e) / 2`` (robust, from the median absolute
+    deviation; an upper bound, as ``q`` is not known apart from the loops), at least
+    ``(0.05 deg)^2``; ``r_z`` when fewer than 10 such couples.
+    """
+    key = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(li, lj, strict=True))}
+    e = []
+    for k, (a, b) in enumerate(zip(li, lj, strict=True)):
+        k2 = key.get((int(a) + 1, int(b) + 1))
+        if k2 is not None and d_ok[a] and d_ok[b]:
+            e.append(rho[k2] - rho[k] - d[a] + d[b])
+    floor = (0.05 * w / 360.0) ** 2
+    if len(e) < 10:
+        return r_z
+    e = np.asarray(e)
+    var = (1.4826 * float(np.median(np.abs(e - np.median(e))))) ** 2
+    return max(var / 2.0, floor)
 
 
 def _check_motion_inputs(n, odometry_dtheta, travel_azimuth):
@@ -882,11 +1177,11 @@ def align_sequence(
     given, else the compass's own frame-to-frame increment (image ``i`` scored at
     all rotations against image ``i-1``, travel-weighted).  Only the A.1 shifts
     within ``max_turn_deg`` of the prediction are candidates (no catastrophic
-    jumps); the A.1 measurement and the prediction are fused by a Kalman filter
-    (``step_sigma_deg``, ``measurement_sigma_deg``) and, with ``params.smooth``,
-    the filtered headings are smoothed backwards (Rauch-Tung-Striebel).  The
-    images are added to the eigenspace at the forward-filtered shifts; ``aligned``
-    uses the final (smoothed) ones.
+    jumps); the A.1 measurement and the prediction are fused by a forward Kalman
+    filter (``step_sigma_deg``, ``measurement_sigma_deg``) and the images are added
+    to the eigenspace at the forward-filtered shifts.  With ``params.smooth`` the
+    final shifts are the batch fusion of the increments, the A.1 measurements and
+    the loop closures (:func:`_fuse`, module docstring); ``aligned`` uses them.
 
     ``travel_azimuth (n,)`` (radians, robot frame, see :func:`odometry_motion`)
     centres the travel weights of every image on its direction of motion instead
@@ -930,6 +1225,10 @@ def align_sequence(
     p_f = np.full(n, r_meas)
     x_p = shifts.copy()
     p_p = np.full(n, r_meas)
+    z_meas = np.full(n, np.nan)
+    z_meas[:m] = shifts[:m]
+    d_meas = np.zeros(n - 1)
+    d_ok = np.ones(n - 1, dtype=bool)
     for i in range(m, n):
         if not prior:
             shifts[i], int_shifts[i], resid[i] = _choose(
@@ -941,9 +1240,14 @@ def align_sequence(
             if dth is not None:
                 d = float(dth[i - 1]) * col_per_rad
             else:
-                d, inside = _increment(imgs[i - 1], imgs[i], params, cols[i], half)
+                d, inside = _increment(
+                    imgs[i - 1], imgs[i], params, cols[i], half,
+                    imgs[i + 1] if i + 1 < n else None, imgs[i - 2] if i >= 2 else None,
+                )
                 if not inside:  # a sharp turn (or a false match): trust A.1 more
                     q_i = half * half
+                    d_ok[i - 1] = False
+            d_meas[i - 1] = d
             x_p[i] = x_f[i - 1] + d
             p_p[i] = p_f[i - 1] + q_i
             z, b, resid[i] = _choose(
@@ -951,6 +1255,7 @@ def align_sequence(
             )
             if np.isfinite(z):
                 z = x_p[i] + wrap_shift(z - x_p[i], w)
+                z_meas[i] = z
                 gain = p_p[i] / (p_p[i] + r_meas)
                 x_f[i] = x_p[i] + gain * (z - x_p[i])
                 p_f[i] = (1.0 - gain) * p_p[i]
@@ -960,9 +1265,8 @@ def align_sequence(
         inc.add(np.roll(imgs[i], int_shifts[i], axis=1).ravel())
 
     shifts = x_f.copy()
-    if prior and params.smooth:
-        for i in range(n - 2, m - 1, -1):
-            shifts[i] = x_f[i] + p_f[i] / p_p[i + 1] * (shifts[i + 1] - x_p[i + 1])
+    if prior and params.smooth and n > m:
+        shifts = _fuse(imgs, params, cols, x_f, z_meas, d_meas, d_ok, dth, q, r_meas, half)
     shifts = wrap_shift(shifts, w)
     aligned = np.empty((n, h, w), dtype=np.float32)
     for i in range(n):
