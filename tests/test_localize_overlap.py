@@ -78,7 +78,8 @@ def test_filter_reports_the_nearer_pass(corridor):
     truth = true_aspects(hmap, poses)
     got = {}
     for reach in (2.0, 0.0):
-        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(overlap_reach=reach))
+        loc = Localizer(hmap, "filter", rng=0,
+                        params=LocalizeParams(overlap_reach=reach, recognize=reach > 0))
         est = loc.run(ds)
         got[reach] = (np.mean([e.aspect for e in est] == truth),
                       np.mean(position_errors(hmap, est, poses)), est)

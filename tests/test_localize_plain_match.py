@@ -20,7 +20,8 @@ def test_clean_training_views_match_themselves(rooms_train):
     pick = rows[::2]
     hits = {}
     for q in (0.95, None):
-        loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(plain_match=q))
+        loc = Localizer(hm, "hierarchy", rng=0,
+                        params=LocalizeParams(plain_match=q, recognize=False))
         pos = {int(r): i for i, r in enumerate(ds.index)}
         hits[q] = np.mean([loc.step(ds.images[pos[r]]).matched_frame == r for r in pick])
     assert hits[0.95] >= 0.6                  # measured 0.76 over all members
@@ -123,9 +124,11 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
     coefficients (Štivec et al. Sect. 3.2), an occluded view's that of the truncated error (with
     the robust projection of every view, clean_plain=False)."""
     hm, ds = rooms_train
-    loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
+    loc = Localizer(hm, "hierarchy", rng=0,
+                    params=LocalizeParams(clean_plain=False, recognize=False))
     ref = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(clean_full_error=False, clean_plain=False))
+                    params=LocalizeParams(clean_full_error=False, clean_plain=False,
+                                          recognize=False))
     m = loc.model
     n_clean = 0
     for k in range(0, len(ds.images), 7):
@@ -177,8 +180,9 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
     and the training frame nearest to its plain coefficients, without a robust projection (no
     random number drawn); an occluded view is localized exactly as without the option."""
     hm, ds = rooms_train
-    loc = Localizer(hm, "hierarchy", rng=0)
-    ref = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(clean_plain=False))
+    loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(recognize=False))
+    ref = Localizer(hm, "hierarchy", rng=0,
+                    params=LocalizeParams(clean_plain=False, recognize=False))
     m = loc.model
     n_clean = n_occ = 0
     for k in range(0, len(ds.images), 5):
@@ -194,9 +198,8 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
                 assert loc.rng.bit_generator.state == state
                 a = int(np.argmin(m.plain_errors(x)))
                 assert e.aspect == a
-                c = m.plain(a, x)[0]                     # float64 reference coefficients
                 frames = np.asarray(hm.aspects[a].members)
-                near = frames[np.argmin(np.sum((m.a_coeffs[a] - c) ** 2, axis=1))]
+                near = frames[np.argmin(m.views.member_distances(x, a))]
                 assert e.matched_frame == int(near)
                 assert 0.0 <= e.confidence <= 1.0
             else:

@@ -6,8 +6,11 @@ eigenspace, plain / robust projection, nearest training projection), ``hierarchy
 projection into every aspect's eigenspace, least robust error, nearest training projection in
 that aspect) and ``filter`` (discrete Bayes filter over aspects + particle filter inside the
 aspect + kidnap detection, :mod:`.tracker`).  Queries are first aligned to the map's reference
-heading by the visual compass (:mod:`.align`).  :mod:`.evaluate` scores results against ground
-truth, :mod:`.io` writes them.
+heading by the visual compass (:mod:`.align`); a query that is one of the map's own training
+views is recognized as it by every method (:class:`~hierloc.localize.align.ViewMatcher`,
+``LocalizeParams.recognize``).  :mod:`.evaluate` scores results against ground truth and
+re-identifies the training views (:func:`~hierloc.localize.evaluate.reidentify`), :mod:`.io`
+writes them.
 
     from hierloc.localize import Localizer
     loc = Localizer(HierarchicalMap.load("office.hmap"), method="filter", rng=0)
@@ -15,19 +18,22 @@ truth, :mod:`.io` writes them.
     est.aspect, est.matched_frame, est.heading, est.position, est.kidnapped
 """
 
-from hierloc.localize.align import QueryAligner
+from hierloc.localize.align import QueryAligner, ViewMatch, ViewMatcher
 from hierloc.localize.evaluate import (
     aspect_margins,
     heading_errors,
     kidnap_report,
     position_errors,
+    reidentify,
     score,
     true_aspects,
+    turned_heading,
 )
 from hierloc.localize.io import format_summary, localize_dataset, write_localize_csv
 from hierloc.localize.localizer import (
     Estimate,
     Localizer,
+    Recognized,
     check_fill,
     check_method,
     check_occlusion,
@@ -44,6 +50,9 @@ __all__ = [
     "Localizer",
     "ProjectionParams",
     "QueryAligner",
+    "Recognized",
+    "ViewMatch",
+    "ViewMatcher",
     "aspect_margins",
     "check_fill",
     "check_method",
@@ -54,9 +63,11 @@ __all__ = [
     "localize_dataset",
     "odometry_increments",
     "position_errors",
+    "reidentify",
     "robust_project",
     "score",
     "true_aspects",
     "truncated_errors",
+    "turned_heading",
     "write_localize_csv",
 ]

@@ -28,6 +28,14 @@ aspect mean as the model), counted for all W rotations at once by FFT cross-corr
 grey-level indicator images; an occluded pixel simply does not count.  Its best rotation was
 right for 46-50% of the same frames, one of its 4 best local maxima for 64-67%.
 
+Both steps score rotations against models of the map's images (its eigenspaces, its aspect
+means), never against the training views themselves, and on a map learned from few, unlike
+images (a sparse capture, a tour) those models explain no view well at any rotation: the rotation
+of least model residual is then not the view's.  :class:`ViewMatcher` scores every rotation
+against every training frame instead, by lower bounds on the image distance from the projections
+and residuals the map stores; a view that lies within half the gap between a training frame and
+its nearest other frame is recognized as that frame, at the rotation where it matches.
+
 Convention (hierloc.compass): the aligned query is ``np.roll(image, round(shift), axis=1)``
 and the robot's heading in the map frame is ``heading_from_shift(shift, W)``.
 """
@@ -35,6 +43,7 @@ and the robot's heading in the map frame is ``heading_from_shift(shift, W)``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import erfinv
@@ -42,7 +51,7 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.compass import RotationScorer, heading_from_shift, wrap_shift
 
-__all__ = ["QueryAligner", "MatchCompass", "roll_columns"]
+__all__ = ["QueryAligner", "MatchCompass", "ViewMatch", "ViewMatcher", "roll_columns"]
 
 
 class QueryAligner:
@@ -289,3 +298,284 @@ class MatchCompass:
         is_max = (best >= np.roll(best, 1)) & (best >= np.roll(best, -1))
         mx = np.flatnonzero(is_max)
         return mx[np.argsort(-best[mx], kind="stable")][: max(1, int(n))]
+
+
+@dataclass(frozen=True, eq=False)
+class ViewMatch:
+    """The nearest training view of a query (:meth:`ViewMatcher.match`).
+
+    shift : the whole-column rotation ``s`` at which ``np.roll(query, s, axis=1)`` matches.
+    frame : the matched training frame (position in the map's frame list, capture order).
+    distance : the lower bound on ``||roll(query, s) - x_frame||`` (:meth:`ViewMatcher.distances`).
+    gap : half the lower-bound distance from the frame to its nearest other training frame.
+    distances : (n,) the lower bounds to every training frame at ``shift``.
+    offset : the sub-column part of the rotation, in ``[-0.5, 0.5]``: the vertex of the
+        parabola through the squared bounds at ``shift - 1``, ``shift``, ``shift + 1``, or 0
+        when the view is the training image itself (:attr:`identical`), whose rotation is a
+        whole number of columns.
+    identical : the bound is zero up to single-precision rounding, ``distance <= 1e-6 ||y||``
+        (the images are single precision).
+    """
+
+    shift: int
+    frame: int
+    distance: float
+    gap: float
+    distances: np.ndarray
+    offset: float
+    identical: bool
+
+    @property
+    def recognized(self) -> bool:
+        """The view lies within :attr:`gap` of the frame: nearer to it than half the way to
+        any other training frame.  With exact distances no other frame could then be nearer
+        (triangle inequality); with the bounds it is a test, as sharp as the map's
+        projections: on a map whose eigenspaces hold little of its images, views of new
+        places pass it too."""
+        return bool(self.distance <= self.gap)
+
+
+class ViewMatcher:
+    """The nearest training view of a query over all its rotations, from what a map stores.
+
+    The map keeps no training image, only every frame's projections: its global coefficients
+    ``g_j`` (all frames), its coefficients ``c_j`` in its aspect's eigenspace and the norm of its
+    residual there, ``rho_j = ||x_j - m_a - U_a c_j||`` (members), and, for a transitional
+    frame, its distance to the nearest aspect subspace ``phi_j = min_a ||(I - U_a U_a^T)
+    (x_j - m_a)||`` (``own_errors``: ``rho_j^2 / D``, ``phi_j^2 / D``).  Each gives a lower bound
+    on the image distance ``||x - x_j||`` of an aligned query ``x``:
+
+    * ``||V^T (x - x_j)|| = ||g(x) - g_j||`` (orthonormal global basis ``V``);
+    * ``sqrt(||c_a(x) - c_j||^2 + (rho_a(x) - rho_j)^2)`` for a member of aspect a: ``x - x_j``
+      splits orthogonally into ``U_a (c_a(x) - c_j)`` and the difference of the two residuals,
+      whose norm is at least the difference of their norms;
+    * ``|phi(x) - phi_j|`` for a transitional frame: the distance to the nearest of the
+      aspects' subspaces is 1-Lipschitz.
+
+    The distance of frame j is the largest of its bounds.  It is zero at the rotation at which a
+    training view was aligned, however few dimensions the eigenspaces have (a dimension-0
+    aspect, whose members its coefficients cannot tell apart, still has their residual norms),
+    and on a map whose eigenspaces hold its views it is the image distance itself.  All
+    rotations are scored at once: the correlations of the query with the global eigenimages,
+    the aspects' means and their eigenimages at every rotation are one FFT product per column
+    frequency (as :class:`hierloc.compass.RotationScorer` does for eq. A.1), and the bounds of
+    all rotations and frames are matrix products.
+
+    Parameters
+    ----------
+    shape : (H, W).
+    g_mean (D,), g_basis (D, P), g_coeffs (n, P) : the global eigenspace (P may be 0).
+    means (A, D), bases : the aspects' means and a list of A bases (D, p_a) (p_a may be 0).
+    coeffs : list of A (n_a, p_a) member coefficients; members : list of A (n_a,) positions of
+        the members in the frame list.
+    own : (n,) ``own_errors`` (mean squared residual per pixel), or None (then only the
+        coefficient bounds).
+    """
+
+    def __init__(self, shape, g_mean, g_basis, g_coeffs, means, bases, coeffs, members,
+                 own=None):
+        h, w = int(shape[0]), int(shape[1])
+        D = h * w
+        V = np.asarray(g_basis, dtype=np.float64).reshape(D, -1)
+        G = np.asarray(g_coeffs, dtype=np.float64).reshape(-1, V.shape[1])
+        M = np.asarray(means, dtype=np.float64).reshape(-1, D)
+        A = M.shape[0]
+        n = G.shape[0]
+        if len(bases) != A or len(coeffs) != A or len(members) != A:
+            raise HierlocError(f"ViewMatcher: {A} aspect means but {len(bases)} bases, "
+                               f"{len(coeffs)} coefficient sets, {len(members)} member lists")
+        self.shape = (h, w)
+        self.n, self.A, self.P, self.D = n, A, V.shape[1], D
+        Us = [np.asarray(b, dtype=np.float64).reshape(D, -1) for b in bases]
+        self.dims = np.array([u.shape[1] for u in Us], dtype=np.int64)
+        self._off = np.r_[0, np.cumsum(self.dims)].astype(np.int64)
+        rows = np.concatenate([V.T, M] + [u.T for u in Us], axis=0)          # (K, D)
+        spec = np.fft.rfft(rows.reshape(-1, h, w), axis=-1)                  # (K, H, F)
+        self._spec = np.ascontiguousarray(spec.transpose(2, 0, 1))          # (F, K, H)
+        self._V, self._g_mean = V, np.asarray(g_mean, dtype=np.float64).reshape(D)
+        self._M, self._U = M, Us
+        self._gm = V.T @ self._g_mean                                        # (P,)
+        self._mm = np.einsum("ad,ad->a", M, M)                               # (A,)
+        self._um = [u.T @ m for u, m in zip(Us, M, strict=True)]             # (p_a,)
+        members = [np.asarray(p, dtype=np.int64).reshape(-1) for p in members]
+        self.aspect = np.full(n, -1, dtype=np.int64)
+        for a, p in enumerate(members):
+            self.aspect[p] = a
+        self.trans = np.flatnonzero(self.aspect < 0)
+        # the frames reordered aspect by aspect, transitional frames last, so that every
+        # aspect's bounds fill one block of columns; _order[k] is the frame of column k
+        self._order = np.concatenate(members + [self.trans]).astype(np.int64)
+        self._block = np.r_[0, np.cumsum([p.size for p in members] + [self.trans.size])]
+        self.members = members
+        rho = np.zeros(n)
+        self._has_rho = own is not None
+        if own is not None:
+            e = np.asarray(own, dtype=np.float64).reshape(-1)
+            if e.shape != (n,):
+                raise HierlocError(f"ViewMatcher: own errors of shape {e.shape}, expected ({n},)")
+            ok = np.isfinite(e)
+            rho[ok] = np.sqrt(np.maximum(e[ok], 0.0) * D)
+            self._rho_ok = ok
+        else:
+            self._rho_ok = np.zeros(n, dtype=bool)
+        self.rho = rho
+        self.g = G
+        # ||g_s - g_j||^2 as one product: [g_s, ||g_s||^2, 1] . [-2 g_j, 1, ||g_j||^2]
+        Go = G[self._order]
+        self._g_t = np.ascontiguousarray(np.concatenate(
+            [-2.0 * Go.T, np.ones((1, n)), np.einsum("ij,ij->i", Go, Go)[None]], axis=0))
+        # the members' aspect bounds as one product: ||[c_s, r_s] - [c_j, rho_j]||^2 in the
+        # coordinates of j's aspect, [c_j, rho_j] in that aspect's rows of one (R, members)
+        # matrix (R = sum of p_a + 1), zero elsewhere (rho_j and its weight 0 where the own
+        # error is unknown)
+        self.c = [np.asarray(coeffs[a], dtype=np.float64).reshape(p.size, -1)
+                  for a, p in enumerate(members)]
+        # and the whole bound of the members as one product too, [q_s, ||c_s^a||^2 (A),
+        # r_s^a^2 (A), 1] . [-2 [c_j, rho_j], onehot(a_j), w_j onehot(a_j), ||[c_j, rho_j]||^2]
+        # (w_j = 1 where the member's own error is known)
+        self._rows = np.r_[0, np.cumsum(self.dims + 1)].astype(np.int64)
+        nm = int(self._block[A])
+        R = int(self._rows[A])
+        self._rho_w = self._rho_ok[self._order].astype(np.float64)
+        aug = np.zeros((R, nm))
+        for a, p in enumerate(members):
+            lo, hi, r0 = self._block[a], self._block[a + 1], self._rows[a]
+            aug[r0: r0 + self.dims[a], lo:hi] = self.c[a].T
+            aug[r0 + self.dims[a], lo:hi] = rho[p]
+        onehot = np.zeros((A, nm))
+        onehot[self.aspect[self._order[:nm]], np.arange(nm)] = 1.0
+        self._b_t = np.ascontiguousarray(np.concatenate(
+            [-2.0 * aug, onehot, onehot * self._rho_w[:nm], np.einsum("ij,ij->j", aug, aug)[None]],
+            axis=0))
+        self._products = {np.dtype(t): (self._g_t.astype(t), self._b_t.astype(t))
+                          for t in (np.float32, np.float64)}
+        self._gap = np.full(n, np.nan)
+
+    # ------------------------------------------------------------------ projections
+    def projections(self, image) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """At every rotation s of ``image``: the global coefficients (W, P), the coefficients
+        in every aspect (list of (W, p_a)) and the squared residual norms in every aspect
+        (W, A) of ``np.roll(image, s, axis=1)``."""
+        y = np.asarray(image, dtype=np.float64)
+        if y.shape != self.shape:
+            raise HierlocError(f"ViewMatcher: expected an image {self.shape}, got {y.shape}")
+        w = self.shape[1]
+        Y = np.conj(np.fft.rfft(y, axis=-1)).T[:, :, None]                   # (F, H, 1)
+        C = np.fft.irfft(np.matmul(self._spec, Y)[..., 0], n=w, axis=0)     # (W, K)
+        P, A = self.P, self.A
+        g = C[:, :P] - self._gm
+        yy = float(np.einsum("ij,ij->", y, y))
+        e = yy - 2.0 * C[:, P:P + A] + self._mm                              # ||x_s - m_a||^2
+        cs = []
+        for a in range(A):
+            ca = C[:, P + A + self._off[a]: P + A + self._off[a + 1]] - self._um[a]
+            e[:, a] -= np.einsum("ij,ij->i", ca, ca)
+            cs.append(ca)
+        return g, cs, np.maximum(e, 0.0)
+
+    def distances(self, image) -> np.ndarray:
+        """(W, n) the lower bound (class docstring) on ``||roll(image, s) - x_j||`` for every
+        rotation s and training frame j."""
+        out = np.empty((self.shape[1], self.n))
+        out[:, self._order] = np.sqrt(np.maximum(self._squared(self.projections(image)), 0.0))
+        return out
+
+    def _squared(self, parts, rows=None, dtype=np.float64) -> np.ndarray:
+        """(len(rows), n) the squared bounds at the rotations ``rows`` (all by default) from
+        :meth:`projections`' ``parts``, frames in the order ``_order`` (aspect blocks), in
+        ``dtype``; rounding may leave them a little below zero."""
+        g, cs, e = parts
+        if rows is not None:
+            g, cs, e = g[rows], [c[rows] for c in cs], e[rows]
+        one = np.ones((g.shape[0], 1))
+        gt, bt = self._products[np.dtype(dtype)]
+        q = np.concatenate([g, np.einsum("ij,ij->i", g, g)[:, None], one], axis=1)
+        d2 = q.astype(dtype, copy=False) @ gt
+        r = np.sqrt(e)                                                         # (m, A)
+        b = self._block
+        nm = int(b[self.A])
+        if nm:
+            cn = np.stack([np.einsum("ij,ij->i", c, c) for c in cs], axis=1)  # (m, A)
+            q = np.concatenate([np.concatenate([cs[a], r[:, a:a + 1]], axis=1)
+                                for a in range(self.A)] + [cn, e, one], axis=1)
+            np.maximum(d2[:, :nm], q.astype(dtype, copy=False) @ bt, out=d2[:, :nm])
+        lo, hi = nm, b[self.A + 1]
+        if hi > lo and self._has_rho and self.A:
+            phi = r.min(axis=1)
+            t2 = (phi[:, None] - self.rho[self._order[lo:hi]][None, :]) ** 2 * \
+                self._rho_w[lo:hi]
+            np.maximum(d2[:, lo:hi], t2.astype(dtype, copy=False), out=d2[:, lo:hi])
+        return d2
+
+    def member_distances(self, x, a: int) -> np.ndarray:
+        """(n_a,) the lower bounds (class docstring) from the aligned view ``x`` (D,) to the
+        members of aspect ``a``, at this one rotation."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        pos = self.members[a]
+        g = self._V.T @ (x - self._g_mean)
+        d2 = np.sum((self.g[pos] - g) ** 2, axis=1)
+        y = x - self._M[a]
+        c = self._U[a].T @ y
+        r = float(np.sqrt(max(float(y @ y) - float(c @ c), 0.0)))
+        b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (self.rho[pos] - r) ** 2 * self._rho_ok[pos]
+        return np.sqrt(np.maximum(np.maximum(d2, b2), 0.0))
+
+    def gap(self, j: int) -> float:
+        """Half the lower-bound distance from training frame ``j`` to its nearest other
+        training frame (the same bounds between stored frames: the global coefficients; the
+        aspect's coefficients and residual norms for two members of one aspect; the distances
+        to the nearest aspect subspace for two transitional frames)."""
+        j = int(j)
+        if not np.isnan(self._gap[j]):
+            return float(self._gap[j])
+        if self.n < 2:
+            self._gap[j] = np.inf
+            return np.inf
+        d2 = np.sum((self.g - self.g[j]) ** 2, axis=1)
+        a = int(self.aspect[j])
+        rho, ok = self.rho, self._rho_ok
+        if a >= 0:
+            pos = self.members[a]
+            k = int(np.flatnonzero(pos == j)[0])
+            b2 = np.sum((self.c[a] - self.c[a][k]) ** 2, axis=1)
+            b2 = b2 + (rho[pos] - rho[j]) ** 2 * (ok[pos] & ok[j])
+            d2[pos] = np.maximum(d2[pos], b2)
+        elif self._has_rho:
+            t = self.trans
+            d2[t] = np.maximum(d2[t], (rho[t] - rho[j]) ** 2 * (ok[t] & ok[j]))
+        d2[j] = np.inf
+        self._gap[j] = 0.5 * float(np.sqrt(max(float(d2.min()), 0.0)))
+        return float(self._gap[j])
+
+    def match(self, image) -> ViewMatch:
+        """The rotation and training frame of least lower-bound distance (ties: the first
+        rotation, then the aspects in order, transitional frames last).
+
+        All rotations and frames are screened in single precision; the 8 rotations of least
+        screened bound, and their neighbours, are scored again in double precision, and the
+        least of those is the match (the bound of the training view itself is zero,
+        single-precision rounding of the products of norms about ``1e-7 ||g||^2``)."""
+        y = np.asarray(image, dtype=np.float64)
+        parts = self.projections(y)
+        w = self.shape[1]
+        best = self._squared(parts, dtype=np.float32).min(axis=1)               # (W,)
+        k = min(8, w)
+        cand = np.sort(np.argpartition(best, k - 1)[:k])
+        rows = np.unique(np.concatenate([cand - 1, cand, cand + 1]) % w)
+        d2 = self._squared(parts, rows=rows)                                   # exact
+        inc = np.isin(rows, cand)
+        sub = np.where(inc[:, None], d2, np.inf)
+        i, kk = np.unravel_index(int(np.argmin(sub)), sub.shape)
+        s = int(rows[i])
+        j = int(self._order[kk])
+        row = np.empty(self.n)
+        row[self._order] = np.sqrt(np.maximum(d2[i], 0.0))
+        dist = float(row[j])
+        identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
+        off = 0.0
+        if not identical:
+            at = {int(r): float(max(v, 0.0)) for r, v in zip(rows, d2[:, kk], strict=True)}
+            a, b, c = at[(s - 1) % w], at[s], at[(s + 1) % w]
+            den = a - 2.0 * b + c
+            off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
+        return ViewMatch(s, j, dist, self.gap(j), row, off, identical)

@@ -21,7 +21,10 @@ metres.  Here, with a simulator's exact poses:
   first
   frame from which ``run`` frames in a row are right (right aspect and matched frame within
   ``radius`` m); frames away from teleports are those outside ``[t, t + window)`` of every
-  teleport t.
+  teleport t;
+* re-identification (:func:`reidentify`): every training panorama, turned by a random whole
+  number of columns and localized alone, must come back as its own training frame at its own
+  map heading plus the turn.  It needs no ground truth: the map itself is the reference.
 
 Ground truth is used only here, never by the localizer.
 """
@@ -34,7 +37,7 @@ from scipy.spatial import cKDTree
 from hierloc._util import HierlocError
 
 __all__ = ["true_aspects", "aspect_margins", "position_errors", "heading_errors", "score",
-           "kidnap_report", "estimates_arrays"]
+           "kidnap_report", "estimates_arrays", "reidentify", "turned_heading"]
 
 
 def _truth(hmap) -> np.ndarray:
@@ -229,3 +232,81 @@ def kidnap_report(hmap, estimates, test_poses, kidnapped, window: int = 10, run:
         "flags": [int(f) for f in flags],
         "flags_away": [int(f) for f in flags if not near[f]],
     }
+
+
+def turned_heading(heading, k, width: int):
+    """The map heading (rad, wrapped to ``[-pi, pi)``) of a panorama of map heading
+    ``heading`` turned to ``np.roll(image, k, axis=1)``: ``heading - 2 pi k / W``.
+
+    DATASET.md: turning the robot by ``+a`` shifts the content by ``-a W / (2 pi)`` columns, so
+    rolling the columns by ``k`` is the turn ``a = -2 pi k / W``; the query is aligned by the
+    training frame's rotation minus ``k`` (:func:`hierloc.compass.heading_from_shift`), and its
+    heading is the training frame's plus the turn."""
+    a = -2.0 * np.pi * np.asarray(k, dtype=np.float64) / int(width)
+    return np.mod(np.asarray(heading, dtype=np.float64) + a + np.pi, 2 * np.pi) - np.pi
+
+
+def reidentify(hmap, images, methods=("global", "global-robust", "hierarchy", "filter"),
+               rng=0, params=None) -> dict:
+    """Re-identification of the map's own training panoramas by every method.
+
+    ``images`` (n, H, W): the training panoramas the map was built from, in the map's working
+    size and training order (row i is the map's training frame ``hmap.frames[i]``, as they
+    were read, not compass-aligned).  Every image is rolled by ``k_i`` columns, ``k_i`` drawn
+    uniformly from ``0..W-1`` by the seeded generator ``rng`` (the same turns for every
+    method), and localized alone by a fresh :class:`~hierloc.localize.Localizer` per method
+    (``reset()`` before every query, no odometry; the localizers' random streams are children
+    of ``rng``).  A query is re-identified when its ``matched_frame`` is ``hmap.frames[i]``
+    and its heading lies within one column (``2 pi / W``) of :func:`turned_heading` of the
+    frame's map heading ``hmap.headings[i]``.
+
+    Returns ``{method: {"n", "same_frame", "heading_within_column", "both",
+    "heading_error_deg_median"}}`` (shares in [0, 1], the median absolute heading error in
+    degrees).  It is the most basic place-recognition test: a map that cannot find its own
+    training views cannot find anything near them.
+    """
+    from hierloc._util import as_generator, one_blas_thread
+    from hierloc.localize.localizer import Localizer, check_method
+    from hierloc.localize.params import LocalizeParams
+
+    methods = (methods,) if isinstance(methods, str) else tuple(methods)
+    if not methods:
+        raise HierlocError("reidentify: no localization method given")
+    for meth in methods:
+        check_method(meth)
+    if params is not None and not isinstance(params, LocalizeParams):
+        raise HierlocError(f"reidentify: params must be LocalizeParams, got "
+                           f"{type(params).__name__}")
+    imgs = np.asarray(images)
+    shape = tuple(int(v) for v in hmap.image_shape)
+    n = int(np.asarray(hmap.frames).size)
+    if imgs.ndim != 3 or tuple(imgs.shape[1:]) != shape:
+        raise HierlocError(f"reidentify: expected the training panoramas (n, {shape[0]}, "
+                           f"{shape[1]}) of the map, got shape {imgs.shape}")
+    if imgs.shape[0] != n:
+        raise HierlocError(f"reidentify: {imgs.shape[0]} images for the map's {n} training "
+                           "frames")
+    w = shape[1]
+    gen = as_generator(rng)
+    turns = gen.integers(0, w, size=n)
+    children = gen.spawn(len(methods))
+    frames = np.asarray(hmap.frames, dtype=np.int64)
+    expect = turned_heading(np.asarray(hmap.headings, dtype=np.float64), turns, w)
+    out = {}
+    for meth, child in zip(methods, children, strict=True):
+        loc = Localizer(hmap, method=meth, rng=child, params=params)
+        got_f = np.empty(n, dtype=np.int64)
+        got_h = np.empty(n)
+        with one_blas_thread():
+            for i in range(n):
+                loc.reset()
+                est = loc.step(np.roll(imgs[i], int(turns[i]), axis=1))
+                got_f[i], got_h[i] = est.matched_frame, est.heading
+        err = np.abs(np.mod(got_h - expect + np.pi, 2 * np.pi) - np.pi)
+        same = got_f == frames
+        head = err <= 2 * np.pi / w * (1 + 1e-9)
+        out[meth] = {"n": n, "same_frame": float(same.mean()),
+                     "heading_within_column": float(head.mean()),
+                     "both": float((same & head).mean()),
+                     "heading_error_deg_median": float(np.rad2deg(np.median(err)))}
+    return out

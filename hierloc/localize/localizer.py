@@ -33,6 +33,18 @@
     the Bayesian tracker (:mod:`hierloc.localize.tracker`): Jogan et al.'s "probabilistic function
     for the momentary positional estimate" from short-range odometry.
 
+Before any of them, a query is looked up among the map's own training views
+(:meth:`_MapModel.recognize`, ``LocalizeParams.recognize``): every rotation of the query
+against every training frame by lower bounds on the image distance from the projections and
+residuals the map stores (:class:`~hierloc.localize.align.ViewMatcher`).  A view within half the
+gap from a training frame to its nearest other frame is that frame, reported by every method
+at its map heading plus the rotation between the views.  A map's own panorama, turned by any
+whole number of columns, is so found again on a sparse capture or a tour too, where the
+compasses (which score rotations against the eigenspaces and the aspects' means) miss its
+rotation, an aspect of low dimension cannot tell its members apart, and a transitional frame
+is no member of any aspect.  ``hierarchy`` matches a clean view that is not recognized to the
+member of least lower-bound distance at its rotation (``LocalizeParams.plain_match``).
+
 :class:`Localizer` is the API planners use: ``step(image, odometry)`` per frame,
 ``reset()``, and ``run(dataset, ...)`` over a dataset.
 """
@@ -47,8 +59,15 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
-from hierloc.compass import heading_from_shift, refine_shifts, wrap_shift
-from hierloc.localize.align import MatchCompass, QueryAligner, deepest_minima, roll_columns
+from hierloc.compass import heading_from_shift, refine_shifts, shift_from_heading, wrap_shift
+from hierloc.localize.align import (
+    MatchCompass,
+    QueryAligner,
+    ViewMatch,
+    ViewMatcher,
+    deepest_minima,
+    roll_columns,
+)
 from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import (
@@ -59,8 +78,8 @@ from hierloc.subspace.robust_fast import (
     truncated_errors,
 )
 
-__all__ = ["Estimate", "Localizer", "odometry_increments", "check_method", "check_occlusion",
-           "check_fill"]
+__all__ = ["Estimate", "Localizer", "Recognized", "odometry_increments", "check_method",
+           "check_occlusion", "check_fill"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,6 +107,42 @@ class Estimate:
     position: np.ndarray
     kidnapped: bool
     confidence: float
+
+
+@dataclass(frozen=True, eq=False)
+class Recognized:
+    """A query recognized as one of the map's training views (:meth:`_MapModel.recognize`).
+
+    frame : the training frame (position in the map's frame list).
+    aligned : (D,) the query rolled to the training view's alignment (by the compass's
+        rotation when ``by_compass``, else by :attr:`ViewMatch.shift`, ``rotation`` below).
+    shift : the query's compass shift.  For the training image itself (turned by whole
+        columns, :attr:`ViewMatch.identical`) ``rotation + (t_j - round(t_j))`` with ``t_j``
+        the training frame's own shift (its map heading in columns), the training view being
+        ``np.roll(image_j, round(t_j))``: the frame's heading plus the turn, exactly.  For
+        another view the compass's shift (:class:`~hierloc.localize.align.QueryAligner`),
+        which must lie within a column of the frame's heading plus the rotation between the
+        views (``rotation + offset``, :attr:`ViewMatch.offset`; the compass's reference is
+        the global eigenspace of all frames, the frame's heading carries that frame's own
+        compass error), or the view is not recognized.
+    heading : ``heading_from_shift(shift, W)``, the frame's map heading plus the turn.
+    aspect : the frame's aspect; for a transitional frame (between aspects, Štivec et al.
+        Sect. 2.2) that of the nearest non-transitional frame by the view distances.
+    member : the position (frame list) of the nearest member of ``aspect`` by the view
+        distances: the frame itself unless it is transitional.
+    match : the :class:`~hierloc.localize.align.ViewMatch` (distances to every frame).
+    by_compass : the rotation is the compass's (every recognized view but the training image
+        itself).
+    """
+
+    frame: int
+    aspect: int
+    member: int
+    aligned: np.ndarray
+    shift: float
+    heading: float
+    match: ViewMatch
+    by_compass: bool
 
 
 # ---------------------------------------------------------------------------- validation
@@ -232,6 +287,15 @@ class _MapModel:
             self._plain_um = np.einsum("apd,ad->ap", self.a_basis64, self.a_mean64)
             self._plain_mm = np.einsum("ad,ad->a", self.a_mean64, self.a_mean64)
         self.layout = [np.asarray(b.positions, dtype=np.float64) for b in hmap.bottom]
+        # the nearest training view over all rotations (re-identification of the map's own
+        # views, whatever the dimensions of its eigenspaces; LocalizeParams.recognize)
+        self.recognize_views = bool(params.recognize)
+        self.views = ViewMatcher(self.shape, hmap.global_mean, hmap.global_basis,
+                                 self.g_coeffs, [a.mean for a in hmap.aspects],
+                                 [a.basis for a in hmap.aspects], self.a_coeffs,
+                                 self.members_pos, hmap.own_errors)
+        self._train_shift = shift_from_heading(np.asarray(hmap.headings, dtype=np.float64),
+                                               self.shape[1])
         # calibrated likelihood of the robust errors (Štivec et al. Sect. 3.2 errors of the
         # training images in every aspect, computed at build time)
         self.lik = None
@@ -248,6 +312,73 @@ class _MapModel:
                 self.match_level = float(np.quantile(e[nt, self.aof[nt]], params.match_accept))
 
     # ------------------------------------------------------------------ helpers
+    def recognize(self, img: np.ndarray) -> Recognized | None:
+        """The training view the query ``img`` (H, W) is, or None.
+
+        :class:`~hierloc.localize.align.ViewMatcher` finds the rotation and training frame of
+        least lower-bound image distance over all rotations and frames; the view is recognized
+        when that distance is within half the gap from the frame to its nearest other training
+        frame (:attr:`ViewMatch.recognized`) and, unless the view is the training image
+        itself (:attr:`ViewMatch.identical`), the compass's rotation lies within a column of
+        the recognized one.  A training panorama turned by any whole number of columns is
+        recognized as itself, at its training alignment, on any map; a view of a new place,
+        or an occluded one, is not, and the methods localize it as before.  The compass
+        condition, measured on the tour maps (one or two aspects, a global eigenspace of two
+        dimensions) of 9 tune worlds, 24x96: without it, the test views of new places
+        (``hierarchy`` and ``global``) had their heading within 10 degrees for 16% instead of
+        26% (median position error 6.0 instead of 4.8 m), training views with sensor noise
+        (sigma 0.02) were re-identified for 98% instead of 73%: the bounds of such a map are
+        loose, a view of a new place meets some frame at some rotation by chance, and only the
+        image itself is certain without the compass.  The compasses score rotations against models
+        of the images (eigenspaces, means), which on a map of few, unlike views explain no
+        view at any rotation; the stored projections of the views themselves do."""
+        if not self.recognize_views:
+            return None
+        vm = self.views.match(img)
+        if not vm.recognized:
+            return None
+        w = self.shape[1]
+        j = vm.frame
+        t = float(self._train_shift[j])
+        shift = float(wrap_shift(vm.shift + vm.offset + (t - np.round(t)), w))
+        aligned = None
+        if not vm.identical:
+            al, sh, _ = self.aligner.align(img)
+            if abs(wrap_shift(sh - shift, w)) <= 1.0:
+                aligned, shift = al.reshape(-1), float(sh)
+        by_compass = aligned is not None
+        if not (vm.identical or by_compass):
+            # a view that is not the training image itself, at a rotation the compass
+            # contradicts: on a map whose eigenspaces hold little of its images the bounds
+            # are loose, and a view of a new place meets some frame at some rotation by chance
+            return None
+        if aligned is None:
+            aligned = np.roll(img, vm.shift, axis=1).reshape(-1)
+        k = j if self.aof[j] >= 0 else int(self.nontrans[np.argmin(vm.distances[self.nontrans])])
+        return Recognized(j, int(self.aof[k]), k, aligned, shift,
+                          float(heading_from_shift(shift, w)), vm, by_compass)
+
+    def match_member(self, a: int, c: np.ndarray, x: np.ndarray | None, clean: bool,
+                     rng=None, projection=None) -> int:
+        """The member of aspect ``a`` (local index) nearest to the aligned query ``x`` (D,):
+        for a clean view (``clean``) the least lower-bound image distance
+        (:meth:`ViewMatcher.member_distances`: the aspect's coefficients and residual norms and
+        the global coefficients), otherwise the nearest training projection to the
+        coefficients ``c``.  An aspect of dimension 0 has no coefficients to tell its members
+        apart; an occluded view is then matched by its robust coefficients in the global
+        eigenspace (Štivec et al. Sect. 3.2's bottom level, in the one space every frame has
+        coefficients in; ``rng``, ``projection`` for that projection)."""
+        if clean and x is not None:
+            return int(np.argmin(self.views.member_distances(x, a)))
+        if self.dims[a] == 0 and x is not None and self.g_basis.shape[1] > 0 and \
+                self.members_pos[a].size > 1:
+            r = robust_project(x, self.g_stack, rng, projection)
+            pos = self.members_pos[a]
+            k, _ = self.nearest(r.coeffs[0], self.g_coeffs[pos], self.g_sq[pos])
+            return k
+        k, _ = self.nearest(c, self.a_coeffs[a], self.a_sq[a])
+        return k
+
     def match_coeffs(self, a: int, res, x: np.ndarray | None) -> np.ndarray:
         """Coefficients of the aligned query ``x`` (D,) in aspect ``a`` for the nearest
         training projection: the plain projection when it explains ``x`` as well as the
@@ -440,6 +571,9 @@ class Localizer:
         if self.method == "filter":
             return self._tracker.step(img, od)
         m = self.model
+        rec = m.recognize(img)
+        if rec is not None:
+            return self._recognized(rec)
         if self.method == "hierarchy":
             return self._hierarchy(img)
         if self.method == "global":
@@ -505,11 +639,34 @@ class Localizer:
             return results[0].coeffs[0], heading
         return results[k].coeffs[0], float(heading_from_shift(cand[k], w))
 
-    def _global(self, c: np.ndarray, heading: float) -> Estimate:
+    def _recognized(self, rec: Recognized) -> Estimate:
+        """The estimate of a recognized view (:meth:`_MapModel.recognize`): the matched frame
+        is the recognized one and the heading its map heading plus the turn, whatever the
+        method, in the frame's aspect (:attr:`Recognized.aspect`) at the layout position of
+        :attr:`Recognized.member`.  The confidence is the method's: ``hierarchy`` from the
+        plain projection's errors, ``global*`` from the global coefficients' distances."""
+        m = self.model
+        x = rec.aligned
+        self.last_aligned = x
+        if self.method == "hierarchy":
+            res = plain_project(x, m.stack, self.params.projection)
+            return self._hierarchy_estimate(rec.aspect, None, self.result_errors(res),
+                                            rec.heading, frame=rec)
+        c = ((x.astype(np.float32) - m.g_mean) @ m.g_basis).astype(np.float64)
+        return self._global(c, rec.heading, frame=rec)
+
+    def _global(self, c: np.ndarray, heading: float, frame: Recognized | None = None
+                ) -> Estimate:
+        """``global*``'s estimate from the global coefficients ``c``: the nearest training
+        projection and its aspect, or the recognized view ``frame``'s."""
         m = self.model
         k, d = m.nearest(c, m.g_coeffs, m.g_sq)
+        if frame is not None:
+            k = frame.frame
         nt = m.nontrans
         j = k if m.aof[k] >= 0 else int(nt[np.argmin(d[nt])])
+        if frame is not None:
+            j = frame.member
         a = int(m.aof[j])
         other = m.aof != a
         d2 = float(d[other].min()) if other.any() else np.inf
@@ -548,7 +705,8 @@ class Localizer:
 
     def align_and_project(self, img: np.ndarray, predicted=None, window: int = 0, gate=None,
                           gate_margin: float = 0.0, select=None, fuse=None,
-                          subcolumn: bool = False, init=None, compass=None):
+                          subcolumn: bool = False, init=None, compass=None,
+                          fixed: bool = False):
         """Compass, then robust projection into every aspect, jointly over the rotations.
 
         The compass's rotation (:class:`QueryAligner`, with the filter's prediction and gate)
@@ -571,7 +729,8 @@ class Localizer:
         ``init`` (the filter, while tracking): the previous frame's robust coefficients in
         every aspect, one more hypothesis of every rotation's robust projection.
         ``compass``: the compass's ``(aligned, shift, heading)`` for this image and these
-        arguments if the caller already has it.
+        arguments if the caller already has it.  ``fixed``: that rotation is final (a
+        recognized view, :meth:`_MapModel.recognize`): no other rotation competes.
         Returns ``(shift, heading, ProjectionResult, errors)``; the winning rotation of the
         query, as a (D,) vector, is kept in ``last_aligned``.
         """
@@ -588,6 +747,9 @@ class Localizer:
                 shift, heading = float(h), float(heading_from_shift(h, w))
         res, err = self.aspect_errors(x, init)
         cands = [(shift, heading, res, err, x)]
+        if fixed:
+            self.last_aligned = x
+            return shift, heading, res, err
         if select is not None and gate is not None and predicted is not None and \
                 abs(wrap_shift(shift - float(predicted), w)) > gate:
             a2, s2, h2 = m.aligner.align(img, predicted, window, gate, 0.0)
@@ -647,13 +809,15 @@ class Localizer:
                 res = plain_project(x, m.stack, self.params.projection)
                 a = self._least_full_error(res)
                 return self._hierarchy_estimate(a, res.coeffs[a, : m.dims[a]],
-                                                self.result_errors(res), compass[2])
+                                                self.result_errors(res), compass[2], x=x,
+                                                clean=True)
         _, heading, res, err = self.align_and_project(img, compass=compass)
         a = int(np.argmin(err))
-        if self.params.clean_full_error and m.is_clean_anywhere(self.last_aligned):
+        x = self.last_aligned
+        if self.params.clean_full_error and m.is_clean_anywhere(x):
             a = self._least_full_error(res)
-        return self._hierarchy_estimate(a, m.match_coeffs(a, res, self.last_aligned), err,
-                                        heading)
+        return self._hierarchy_estimate(a, m.match_coeffs(a, res, x), err, heading, x=x,
+                                        clean=m.is_clean(a, x))
 
     @staticmethod
     def _least_full_error(res) -> int:
@@ -662,12 +826,21 @@ class Localizer:
         r = res.residual
         return int(np.argmin(np.einsum("ad,ad->a", r, r, dtype=np.float64)))
 
-    def _hierarchy_estimate(self, a: int, c: np.ndarray, err: np.ndarray,
-                            heading: float) -> Estimate:
-        """``hierarchy``'s estimate: aspect ``a``, the nearest training projection to the
-        coefficients ``c`` inside it, the confidence from the errors ``err`` (A,)."""
+    def _hierarchy_estimate(self, a: int, c: np.ndarray | None, err: np.ndarray,
+                            heading: float, frame: Recognized | None = None,
+                            x: np.ndarray | None = None, clean: bool = False) -> Estimate:
+        """``hierarchy``'s estimate: aspect ``a``, the member nearest to the aligned view ``x``
+        (:meth:`_MapModel.match_member`: by the lower-bound image distance for a ``clean``
+        view, else by the coefficients ``c``), the confidence from the errors ``err`` (A,).
+        With a recognized view ``frame``: that training frame, at the layout position of
+        :attr:`Recognized.member`."""
         m = self.model
-        loc, _ = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
+        if frame is None:
+            loc = m.match_member(a, c, x, clean, self.rng, self.params.projection)
+            matched = int(m.map.aspects[a].members[loc])
+        else:
+            loc = int(m.local[frame.member])
+            matched = int(m.map.frames[frame.frame])
         if m.lik is not None:
             ll = m.lik.log_likelihood(err)
             p = np.exp(ll - ll.max())
@@ -675,8 +848,8 @@ class Localizer:
         else:
             s = np.sort(err)
             conf = 1.0 - s[0] / s[1] if s.size > 1 and s[1] > 0 else 1.0
-        return Estimate(a, None, int(m.map.aspects[a].members[loc]), heading,
-                        m.layout[a][loc].copy(), False, float(np.clip(conf, 0.0, 1.0)))
+        return Estimate(a, None, matched, heading, m.layout[a][loc].copy(), False,
+                        float(np.clip(conf, 0.0, 1.0)))
 
     # ------------------------------------------------------------------ a dataset
     def run(self, dataset, occlusion: float = 0.0, fill: str = "const", limit: int | None = None,

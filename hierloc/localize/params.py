@@ -113,7 +113,16 @@ class LocalizeParams:
         maps with consistent final clusters: correct aspect at 0% hierarchy 97.6 / 98.1 / 97.7
         -> 98.6 / 99.2 / 98.0%, filter 97.2 / 97.3 / 97.1 -> 98.3 / 99.2 / 98.5%, frames right
         away from teleports 96.8 / 96.0 / 94.3 -> 97.6 / 98.8 / 97.2%; at 30 and 60% within
-        0.1 points (occluded views fail either level).
+        0.1 points (occluded views fail either level).  ``hierarchy`` matches a clean view to
+        the member of least lower-bound image distance
+        (:meth:`~hierloc.localize.align.ViewMatcher.member_distances`: the plain coefficients
+        and residual norm in the aspect, and the global coefficients, which hold more of the
+        image than a low-dimensional aspect and tell apart the members of an aspect of
+        dimension 0); an occluded view in an aspect of dimension 0 by its robust coefficients
+        in the global eigenspace.  Median position error of ``hierarchy`` at 0% occlusion,
+        seed 0, ``recognize=False``, by the plain coefficients / by the bound: office 0.122 /
+        0.076 m, and on the 24x96 maps of the tune worlds ``indoor-0`` 0.089 / 0.081,
+        ``outdoor-1`` 0.197 / 0.165, ``mixed-2`` 0.168 / 0.131 m, the correct aspect the same.
 
     Filter (``method="filter"``):
     n_particles : particles inside the MAP aspect (default 300).
@@ -317,6 +326,25 @@ class LocalizeParams:
         wrong frames and no report).  A first heading that was right, or that the compass
         left by itself, is not touched.  No effect without a heading gate, or without
         MatchCompass (``match_candidates=0``).
+    recognize : every method first looks for the query among the map's own training views
+        (:meth:`~hierloc.localize.localizer._MapModel.recognize`,
+        :class:`~hierloc.localize.align.ViewMatcher`: all rotations against all training
+        frames by lower bounds on the image distance from the stored projections and
+        residuals; default True).  A view within half the gap from a training frame to its
+        nearest other frame is that frame: it is reported as it, at its map heading plus the
+        rotation between the two views, in its aspect (a transitional frame: the aspect of the
+        nearest labelled frame).  A training panorama turned by any whole number of columns is
+        always recognized as itself, also on maps of few, unlike views (a sparse capture, a
+        tour, a single aspect of dimension 0), where the compasses, which score rotations
+        against models of the images, miss its rotation and a low-dimensional aspect's
+        coefficients cannot tell its members apart.  Re-identification of every training
+        frame, turned by a random number of columns
+        (:func:`hierloc.localize.evaluate.reidentify`: the same frame and the heading within
+        one column), 24x96, the ``indoor-0`` / ``outdoor-1`` / ``mixed-2`` tours: 100% by
+        every method (off: ``global`` 67 / 78 / 54%, ``global-robust`` 17 / 22 / 13%,
+        ``hierarchy`` 67 / 78 / 50%, ``filter`` 67 / 72 / 50%); their sparse captures 100%
+        (off: 81 to 96%).  Off, a map's own views go through the methods as any other view
+        (the tests of the other options use them so).
     """
 
     compass_dim: int = 12
@@ -365,6 +393,7 @@ class LocalizeParams:
     track_coefficients: bool = True
     clean_plain: bool = True
     error_repeats: int = 3
+    recognize: bool = True
 
     def __post_init__(self):
         def bad(msg):
@@ -386,7 +415,8 @@ class LocalizeParams:
             if not is_int(getattr(self, name), lo):
                 bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
         for name in ("align_robust", "kidnap_confirm", "track_coefficients",
-                     "clean_full_error", "temper", "rotation_evidence", "clean_plain"):
+                     "clean_full_error", "temper", "rotation_evidence", "clean_plain",
+                     "recognize"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 bad(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.heading_gate is not None and not (np.isfinite(self.heading_gate)

@@ -253,23 +253,36 @@ def colocated_frames(coeffs: np.ndarray, separation: int = 3,
                      block: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Training frames of other passes that look like every training frame, as CSR arrays
     ``(indptr (n+1,), indices)``: the frames g more than ``separation`` frames away in capture
-    order whose global coefficients lie within the median distance between consecutive
-    frames of frame f's (as alike as one step along the path: the same place on another
-    pass; Štivec et al. Sect. 2.3 closes loops at a far stricter level)."""
+    order whose global coefficients lie within one step of frame f's (the same place on
+    another pass; Štivec et al. Sect. 2.3 closes loops at a far stricter level).  The step is
+    the median distance between consecutive frames, but at most the median over the frames
+    of the distance to their second-nearest frame in appearance: on a dense drive those are
+    the frames before and after and the two agree, while on a sparse capture or a tour
+    consecutive frames may be different places, and one step along the capture order would
+    make most of the map co-located."""
     c = np.asarray(coeffs, dtype=np.float64)
     n = c.shape[0]
     if n < 2:
         return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    step = float(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
     sq = np.einsum("ij,ij->i", c, c)
     idx = np.arange(n)
-    rows, cols = [], []
     if block is None:
         block = max(1, 4_000_000 // n)        # about 32 MB of distances at a time
-    for lo in range(0, n, block):             # blocks of rows: memory O(block n), not O(n^2)
-        hi = min(lo + block, n)
-        d2 = sq[lo:hi, None] + sq[None, :] - 2.0 * (c[lo:hi] @ c.T)
-        near = (d2 <= step * step) & (np.abs(idx[lo:hi, None] - idx[None, :]) > separation)
+
+    def blocks():                             # blocks of rows: memory O(block n), not O(n^2)
+        for lo in range(0, n, block):
+            hi = min(lo + block, n)
+            d2 = sq[lo:hi, None] + sq[None, :] - 2.0 * (c[lo:hi] @ c.T)
+            d2[np.arange(hi - lo), idx[lo:hi]] = np.inf
+            yield lo, hi, d2
+
+    k = min(1, n - 2)                         # the second-nearest (the nearest of 2 frames)
+    second = np.concatenate([np.partition(d2, k, axis=1)[:, k] for _, _, d2 in blocks()])
+    step = float(np.median(np.linalg.norm(np.diff(c, axis=0), axis=1)))
+    step2 = min(step * step, float(np.median(np.maximum(second, 0.0))))
+    rows, cols = [], []
+    for lo, hi, d2 in blocks():
+        near = (d2 <= step2) & (np.abs(idx[lo:hi, None] - idx[None, :]) > separation)
         r, k = np.nonzero(near)
         rows.append(r + lo)
         cols.append(k)
@@ -459,10 +472,21 @@ class Tracker:
 
     # ------------------------------------------------------------------ one frame
     def step(self, img: np.ndarray, od: np.ndarray | None):
+        """One frame: ``img`` (H, W) and the odometry increment ``od`` or None.
+
+        The frame may be one of the map's training views
+        (:meth:`~hierloc.localize.localizer._MapModel.recognize`); a recognized view is
+        reported as that frame (step 5).  Its rotation: the training image itself is projected
+        at the recognized rotation alone (the heading filter fuses it as any other
+        measurement); another recognized view, which the compass agrees with, is aligned as
+        any other, and if the tracker's prediction and gate then put it more than a column
+        from the recognized rotation, the tracker stands and the view is not reported as
+        recognized."""
         from hierloc.localize.localizer import Estimate
 
         m, p = self.m, self.p
         w = m.shape[1]
+        rec = m.recognize(img)
         if od is None and self.n_steps > 0:
             self.owner.warning = NO_ODOMETRY_WARNING
         # 1. heading, with the prediction from the last heading and the odometry turn
@@ -506,9 +530,19 @@ class Tracker:
         fuse = None if hf is None else self._fuse(tracking)
         init = self.prev_coeffs if p.track_coefficients and tracking and restart is None \
             else None
+        # the training image itself: its recognized rotation alone; a recognized view the
+        # compass agrees with is aligned as any other, with the tracker's prediction, gate
+        # and candidates
+        fix = rec is not None and not rec.by_compass
+        compass = None if not fix else (rec.aligned, rec.shift, rec.heading)
         shift, heading, res, tq = self.owner.align_and_project(
             img, predicted, p.heading_window, gate, p.gate_margin, select, fuse,
-            hf is not None and p.heading_filter.subcolumn, init)
+            hf is not None and p.heading_filter.subcolumn, init, compass=compass,
+            fixed=fix)
+        if rec is not None and abs(wrap_shift(shift - rec.shift, w)) > 1.0:
+            # the tracker's own alignment (its prediction and gate) put the view elsewhere:
+            # its heading and belief stand, and the view is not reported as recognized
+            rec = None
         self.prev_coeffs = res.coeffs
         if hf is not None:
             self._commit_heading(tracking, shift)
@@ -565,15 +599,23 @@ class Tracker:
             self.pf.inject(frac, self.rng, frame_weights=fw)
         self.shift, self.heading = shift, heading
         self._restart = self._heading_vote(img, turn, shift)
+        if rec is not None:
+            self._restart = None      # a recognized view's rotation is not outvoted
         self.n_steps += 1
         est = self.pf.estimate()
         post = self.af.posterior
         # 5. what is reported: the particles' frame in the MAP aspect, or where aspects
-        # overlap a co-located frame of another aspect nearer to a clean view
+        # overlap a co-located frame of another aspect nearer to a clean view, or else the
+        # recognized training view; the training image itself is always reported as itself
         rep_a, frame_id, position = a, int(est.frame_id), np.asarray(est.position, float)
-        pick = m.overlap_match(a, int(m.members_pos[a][est.frame]), self.owner.last_aligned,
-                               p.overlap_reach)
-        if pick is not None:
+        pick = None if rec is not None and rec.match.identical else m.overlap_match(
+            a, int(m.members_pos[a][est.frame]), self.owner.last_aligned, p.overlap_reach)
+        if rec is not None and pick is None:
+            # a recognized view is that training frame, in its aspect (a transitional frame:
+            # that of the nearest labelled frame by appearance), at that member's position
+            rep_a, frame_id = rec.aspect, int(m.map.frames[rec.frame])
+            position = m.layout[rep_a][m.local[rec.member]].astype(float)
+        elif pick is not None:
             rep_a, j = pick
             frame_id = int(m.map.frames[j])
             position = m.layout[rep_a][m.local[j]].astype(float)
