@@ -11,8 +11,25 @@ The stages in order, each in its own module:
 4. the force-model layouts (Sec. 2.3, :mod:`hierloc.topology`): top level over aspects,
    then one bottom-level layout per aspect (in parallel), or one flat layout for comparison;
 5. the global eigenspace of all training images with the total dimension of the aspects'
-   eigenspaces (the baseline of Sec. 3.2), and the robust reconstruction errors of every
-   training image in every aspect (the calibration data of the Bayesian layer).
+   eigenspaces (the baseline of Sec. 3.2; at least ``min_global_dim``), and the robust
+   reconstruction errors of every training image in every aspect (the calibration data of
+   the Bayesian layer).
+
+Degenerate maps
+---------------
+:func:`map_warnings` checks a finished map (batch or online) for the ways a map goes wrong
+on data it does not suit, each as one ``"<cause>; <what to try>"`` string the map stores
+(``HierarchicalMap.warnings``) and ``hierloc build`` prints: too few frames (< 10); one
+aspect whose eigenspace leaves most frames unexplained (their median residual above
+``theta1 = 5`` times the images' noise scale); aspect eigenspaces of fewer than 2
+dimensions in total, or a global eigenspace of fewer than 2; more than half the frames in
+transitional fields; a visual compass whose headings a second pass over the reversed
+sequence does not reproduce (:func:`compass_consistency`: more than 20% of the frames off by
+more than ``compass_tolerance_deg``), or, where that check was not run, whose Procedure 1
+did not converge.  Procedure 1's own flag (a sweep that changed no shift) is not evidence
+enough by itself: on captures a metre apart it often cycles between nearby shifts for all
+its sweeps while the headings are right (the sparse capture of indoor-0: median heading
+error 2 degrees, none above 10, Procedure 1 not converged).
 
 Ground truth is never read here.
 """
@@ -35,12 +52,29 @@ from hierloc.subspace.robust_fast import ProjectionParams, inlier_errors, robust
 from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout
 from hierloc.topology import hierarchical_layout as _hier_layout
 
-__all__ = ["BuildParams", "build_map", "motion_headings", "aspect_errors", "own_errors"]
+__all__ = ["BuildParams", "MIN_FRAMES", "build_map", "compass_consistency", "map_warnings",
+           "motion_headings", "aspect_errors", "own_errors"]
+
+MIN_FRAMES = 6            # fewer cannot seed two hypotheses of seed_size = 3 images
+FEW_FRAMES = 10           # below this a map is built, with a warning
+MAX_TRANSITIONAL = 0.5    # more than this fraction of transitional frames: a warning
+MAX_COMPASS_DISAGREEMENT = 0.2   # more than this fraction of frames off: a warning
+SPREAD_FACTOR = 5.0       # theta1: one aspect leaving its frames' residuals above this
 
 
 @dataclass(frozen=True)
 class BuildParams:
-    """Parameters of every stage; the map stores them (``params`` in ``hierloc info``)."""
+    """Parameters of every stage; the map stores them (``params`` in ``hierloc info``).
+
+    min_global_dim : the global eigenspace has the total dimension of the aspects'
+        eigenspaces (Štivec et al. Sect. 3.2), but at least this many (default 2; capped at
+        frames - 1): it is also the reference the localizer aligns queries to, and a map whose
+        aspects are all 0- or 1-dimensional would leave it a single eigenimage.
+    compass_check : run the compass a second time over the reversed sequence and record how
+        often the two disagree (default True; :func:`compass_consistency`).
+    compass_tolerance_deg : a frame whose two headings differ by more than this disagrees
+        (default 10 degrees, about five columns of a 192-column panorama).
+    """
 
     compass: CompassParams = field(default_factory=CompassParams)
     aspects: AspectParams = field(default_factory=AspectParams)
@@ -51,9 +85,116 @@ class BuildParams:
     calibration_frames: int = 400
     flat: bool = False
     flat_time_limit: float = 60.0
+    min_global_dim: int = 2
+    compass_check: bool = True
+    compass_tolerance_deg: float = 10.0
+
+    def __post_init__(self):
+        v = self.min_global_dim
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise HierlocError(f"BuildParams: min_global_dim must be an integer >= 0, got {v!r}")
+        if not isinstance(self.compass_check, bool):
+            raise HierlocError(f"BuildParams: compass_check must be True or False, got "
+                               f"{self.compass_check!r}")
+        t = self.compass_tolerance_deg
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 180:
+            raise HierlocError(f"BuildParams: compass_tolerance_deg must be a number in "
+                               f"(0, 180), got {t!r}")
 
     def to_dict(self) -> dict:
         return params_dict(self)
+
+
+def _align(images, params: CompassParams, rng, odometry):
+    if odometry is None:
+        return align_sequence(images, params, rng)
+    dtheta, travel = odometry_motion(odometry)
+    return align_sequence(images, params, rng, odometry_dtheta=dtheta, travel_azimuth=travel)
+
+
+def compass_consistency(images, headings, odometry, params: CompassParams, rng,
+                        tolerance_deg: float = 10.0) -> dict:
+    """How well a second compass pass over the reversed sequence reproduces ``headings``.
+
+    The compass (Štivec et al. Appendix A) aligns the first frames jointly and then tracks
+    the heading frame by frame, so an error it makes propagates forward.  Run on the frames in
+    reverse order (with the reversed odometry) it starts from the other end; on a sequence it
+    can follow, both passes give the same headings up to one constant rotation, and where it
+    cannot (consecutive frames of different places) they part.  With
+    ``e_i = wrap(h_i - h'_i - c)``, ``c`` the circular mean of ``h - h'``, returns
+    ``compass_disagreement`` (the fraction of frames with ``|e_i| > tolerance_deg``),
+    ``compass_disagreement_deg`` (the median ``|e_i|``, degrees) and
+    ``compass_backward_converged`` (Procedure 1 of the reversed pass).
+    """
+    back = _align(np.asarray(images)[::-1], params, rng,
+                  None if odometry is None else np.asarray(odometry)[::-1])
+    d = wrap_angle(np.asarray(headings, np.float64) - back.headings[::-1])
+    e = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
+    deg = np.degrees(e)
+    return {"compass_disagreement": float(np.mean(deg > tolerance_deg)),
+            "compass_disagreement_deg": float(np.median(deg)),
+            "compass_backward_converged": bool(back.converged)}
+
+
+def _fmt_frac(v: float) -> str:
+    return f"{100.0 * v:.0f}%"
+
+
+def map_warnings(hmap: HierarchicalMap) -> list[str]:
+    """The ways ``hmap`` is degenerate, one ``"<cause>; <what to try>"`` string each (module
+    docstring); empty for a sound map.  Reads only the finished map (its arrays and
+    ``info``), so batch and online maps are checked alike; a check whose inputs a map does not
+    record (e.g. the compass of an online map) is skipped."""
+    out: list[str] = []
+    n = int(hmap.frames.size)
+    info = hmap.info if isinstance(hmap.info, dict) else {}
+    dims = [a.dim for a in hmap.aspects]
+    A = len(dims)
+    if n < FEW_FRAMES:
+        out.append(f"only {n} frames, too few for the method (at least {FEW_FRAMES}: every "
+                   "aspect is an eigenspace fitted to several images); capture more frames of "
+                   "the route")
+    s_ref = info.get("image_noise_sigma2", info.get("noise_sigma2"))
+    own = None if hmap.own_errors is None else np.asarray(hmap.own_errors, np.float64)
+    if A == 1 and own is not None and s_ref and np.isfinite(own).any():
+        spread = float(np.nanmedian(own)) / float(s_ref)
+        if spread > SPREAD_FACTOR:
+            out.append(f"one visual aspect for frames whose median residual in it is "
+                       f"{spread:.0f} times the images' noise scale (the run spans several "
+                       "visually different places that no eigenspace grouped); capture frames "
+                       "closer together (a continuous drive) or more frames per place")
+    total = int(np.sum(dims))
+    gdim = int(np.asarray(hmap.global_basis).shape[1])
+    if total < 2:
+        out.append(f"the aspects' eigenspaces have {total} dimension{'s' * (total != 1)} in "
+                   "total, too few to tell places apart inside an aspect; capture more frames "
+                   "per place, or frames of more places")
+    if gdim < 2:
+        out.append(f"the global eigenspace has {gdim} dimension{'s' * (gdim != 1)} (the "
+                   "baseline and the query compass need at least 2); capture more frames of "
+                   "visually different places")
+    trans = float(np.mean(np.asarray(hmap.aspect_of_frame) < 0)) if n else 0.0
+    if trans > MAX_TRANSITIONAL:
+        out.append(f"{_fmt_frac(trans)} of the frames are in transitional fields (no aspect "
+                   "explains them clearly better than another); capture frames closer "
+                   "together, or the route more than once")
+    conv = info.get("compass_converged")
+    dis = info.get("compass_disagreement")
+    # with the two-pass check, Procedure 1's flag alone is no evidence (module docstring)
+    bad = float(dis) > MAX_COMPASS_DISAGREEMENT if dis is not None else conv is False
+    if bad:
+        why = []
+        if dis is not None:
+            why.append(f"a pass over the reversed sequence disagrees on "
+                       f"{_fmt_frac(float(dis))} of the frames by more than "
+                       f"{float(info.get('compass_tolerance_deg', 10.0)):g} degrees")
+        if conv is False:
+            why.append("Procedure 1 on the first frames did not converge")
+        out.append(f"the visual compass headings are unreliable ({', and '.join(why)}: "
+                   "consecutive frames are probably different places, and the aspects are "
+                   "built on the aligned images); capture a continuous drive, frames a few "
+                   "decimetres apart, or record odometry with the frames")
+    return out
 
 
 def motion_headings(headings: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
@@ -116,11 +257,12 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     params = BuildParams() if params is None else params
     if dataset.images is None or len(dataset) == 0:
         raise HierlocError(f"{dataset.root}: no images to build a map from")
-    if len(dataset) < 10:
+    if len(dataset) < MIN_FRAMES:
         raise HierlocError(f"{dataset.root}: {len(dataset)} frames are too few to build a map "
-                           "(need at least 10)")
+                           f"(need at least {MIN_FRAMES})")
     rng = as_generator(seed)
     r_compass, r_aspects, r_layout, r_calib = rng.spawn(4)
+    (r_check,) = rng.spawn(1)
     images = dataset.images
     n, h, w = images.shape
     timings: dict[str, float] = {}
@@ -138,23 +280,20 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
 
     t_all = time.perf_counter()
     t0 = stage("compass")
-    if dataset.odometry is not None:
-        dtheta, travel = odometry_motion(dataset.odometry)
-        comp = align_sequence(images, params.compass, r_compass, odometry_dtheta=dtheta,
-                              travel_azimuth=travel)
-    else:
-        comp = align_sequence(images, params.compass, r_compass)
+    comp = _align(images, params.compass, r_compass, dataset.odometry)
+    check = {}
+    if params.compass_check:
+        check = compass_consistency(images, comp.headings, dataset.odometry, params.compass,
+                                    r_check, params.compass_tolerance_deg)
     done("compass", t0)
 
     t0 = stage("aspects")
     asp = build_aspects(comp.aligned, params.aspects, r_aspects)
-    if asp.n_aspects == 0:
-        raise HierlocError("no visual aspect emerged from the images")
     done("aspects", t0)
 
     X = comp.aligned.reshape(n, -1)
     t0 = stage("global eigenspace")
-    total_dim = int(min(max(1, int(asp.dims.sum())), n - 1))
+    total_dim = int(min(max(1, int(asp.dims.sum()), params.min_global_dim), n - 1))
     glob = fit_eigenspace(X, dim=total_dim)
     done("global eigenspace", t0)
 
@@ -227,10 +366,13 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
         "layout": "flat" if params.flat else "hierarchical",
         "compass_iterations": int(comp.n_iter_initial), "compass_converged": bool(
             comp.converged),
+        **check, **({"compass_tolerance_deg": float(params.compass_tolerance_deg)}
+                    if check else {}),
+        **_noise_info(asp.mes),
         "eta": float(asp.eta), "n_top_edges": int(len(top_graph.edges)),
         **{k: v for k, v in layout_info.items() if not isinstance(v, float)},
     }
-    return HierarchicalMap(
+    hmap = HierarchicalMap(
         image_shape=(h, w), frames=dataset.index.astype(np.int64),
         headings=np.asarray(comp.headings, np.float64), aspect_of_frame=aof.astype(np.int64),
         aspects=aspects, top_edges=np.asarray(top_edges, np.int64).reshape(-1, 2),
@@ -244,3 +386,20 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
         # kept for figures and evaluation only; nothing above read it
         truth=None if dataset.poses is None else np.asarray(dataset.poses, float),
     )
+    hmap.warnings = map_warnings(hmap)
+    return hmap
+
+
+def _noise_info(mes) -> dict:
+    """The noise scales of the aspects stage for ``info``: ``noise_sigma2`` (the threshold
+    scale), ``noise_source``, ``image_noise_sigma2`` (the rotation change, measured on every
+    image alone, which :func:`map_warnings` compares the frames' residuals with, whatever
+    scale the thresholds used), and for information ``sequence_sigma2`` (the frame-to-frame
+    change) and ``sensor_sigma2`` (the sensor noise)."""
+    st = mes.stats
+    out = {"noise_sigma2": float(mes.sigma2), "noise_source": str(st.get("noise_source", ""))}
+    for key, name in (("sigma2_rotation", "image_noise_sigma2"),
+                      ("sigma2_sequence", "sequence_sigma2"), ("sigma2_sensor", "sensor_sigma2")):
+        if key in st:
+            out[name] = float(st[key])
+    return out

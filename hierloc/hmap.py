@@ -86,6 +86,7 @@ class HierarchicalMap:
     params: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)   # dataset name, split, seed, ...
+    warnings: list = field(default_factory=list)  # "<cause>; <what to try>" per problem
 
     # ------------------------------------------------------------------ queries
     @property
@@ -217,6 +218,7 @@ class HierarchicalMap:
             "params": self.params,
             "timings": self.timings,
             "info": self.info,
+            "warnings": [str(w) for w in self.warnings],
         }
 
     def merged_frames(self) -> np.ndarray:
@@ -266,6 +268,7 @@ class HierarchicalMap:
             "format": FORMAT, "version": FORMAT_VERSION,
             "image_shape": list(self.image_shape), "n_aspects": self.n_aspects,
             "params": self.params, "info": self.info,
+            "warnings": [str(w) for w in self.warnings],
             "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape),
                            "sha256": hashlib.sha256(v.tobytes()).hexdigest()}
                        for k, v in arrays.items()},
@@ -355,6 +358,7 @@ class HierarchicalMap:
             aspect_errors=arrays.get("aspect_errors"), own_errors=arrays.get("own_errors"),
             truth=arrays.get("truth"), params=doc["params"], info=doc["info"],
             timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
+            warnings=_read_warnings(doc),
         )
 
 
@@ -404,6 +408,15 @@ def _check_shapes(path: Path, m: HierarchicalMap) -> None:
             bad(f"aspect {a.id}: bottom positions of shape {bl.positions.shape}")
     if m.top_positions.shape != (m.n_aspects, 2):
         bad(f"top_positions has shape {m.top_positions.shape}")
+
+
+def _read_warnings(doc: dict) -> list[str]:
+    """The build's warnings (``"warnings"``: a list of strings; a model written without them
+    has none)."""
+    w = doc.get("warnings", [])
+    if not isinstance(w, list) or not all(isinstance(v, str) for v in w):
+        raise TypeError("warnings is not a list of strings")
+    return list(w)
 
 
 def timings_path(model: str | Path) -> Path:

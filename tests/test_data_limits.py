@@ -84,15 +84,18 @@ def test_decompression_bomb_refused_by_check_with_little_memory(tmp_path):
     assert (ds / "images" / "0.png").stat().st_size < 2_000_000
     with open(ds / "frames.csv", "w", newline="") as fh:
         csv.writer(fh).writerows([["image"], ["images/0.png"]])
-    code = ("import resource, sys\n"
+    # VmHWM, the peak resident memory of this process image (ru_maxrss would also count
+    # the pages the child shared with pytest before exec)
+    code = ("import sys\n"
             "from hierloc.cli import main\n"
             "rc = main(['check', sys.argv[1]])\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+            "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+            "print(int(hwm[0].split()[1]))\n"
             "sys.exit(rc)\n")
     r = subprocess.run([sys.executable, "-c", code, str(ds)], capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("hierloc: error:")
     assert "30000x30000" in lines[0] and "HIERLOC_MAX_PIXELS" in lines[0]
-    peak_kib = int(r.stdout.split()[-1])          # ru_maxrss is in KiB on Linux
+    peak_kib = int(r.stdout.split()[-1])          # kB
     assert peak_kib < 200 * 1024

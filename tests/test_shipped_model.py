@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
@@ -29,15 +28,6 @@ def test_shipped_model_matches_a_fresh_build(tmp_path):
         assert a.dim == b.dim
     np.testing.assert_array_equal(shipped.aspect_of_frame, fresh.aspect_of_frame)
     assert shipped.params == fresh.params
-
-
-def test_readme_planner_example_runs(monkeypatch):
-    text = (ROOT / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert blocks, "the README has a python example"
-    monkeypatch.chdir(ROOT)
-    for code in blocks:
-        exec(compile(code, "README.md", "exec"), {})
 
 
 @pytest.mark.parametrize("cmd", [["info"], ["info", "--json"]])

@@ -13,7 +13,9 @@ from hierloc.aspects.grow import (
     grow_hypotheses,
     make_workspace,
     multiple_eigenspaces,
+    noise_scale,
 )
+from hierloc.aspects.noise import rotation_change, sensor_noise
 from hierloc.aspects.params import AspectParams
 from hierloc.aspects.select import build_q, maximize_qubo, savings, select_hypotheses
 from hierloc.aspects.transitional import (
@@ -35,8 +37,11 @@ __all__ = [
     "make_workspace",
     "maximize_qubo",
     "multiple_eigenspaces",
+    "noise_scale",
     "relabel_by_first_appearance",
+    "rotation_change",
     "savings",
     "select_hypotheses",
+    "sensor_noise",
     "transitional_fields",
 ]

@@ -71,7 +71,10 @@ def build_aspects(images, params: AspectParams | None = None, rng=None) -> Aspec
                            f"got shape {arr.shape}")
     t0 = time.perf_counter()
     X = arr.reshape(arr.shape[0], -1)
-    mes = multiple_eigenspaces(X, params, rng)
+    mes = multiple_eigenspaces(X, params, rng, shape=arr.shape[1:])
+    if not mes.eigenspaces:
+        raise HierlocError("build_aspects: no eigenspace hypothesis could be grown from the "
+                           f"{arr.shape[0]} images (noise scale sigma^2 = {mes.sigma2:.3g})")
     t1 = time.perf_counter()
     raw, r, eta = transitional_fields(mes.errors)
     aof, old = relabel_by_first_appearance(raw)

@@ -14,7 +14,7 @@ The error of image x in the eigenspace (m, U) is the per-pixel mean squared resi
 * the distance of a newly added image: after the refit its rho must be <= theta1 sigma^2;
 * the reconstruction error of the eigenspace: the members' mean rho must be <= theta2 sigma^2.
 
-``sigma^2`` is estimated from the data (:func:`estimate_noise`), never set per world.
+``sigma^2`` is estimated from the data (:func:`noise_scale`), never set per world.
 
 Growth of one hypothesis (members S, dimension p)
 -------------------------------------------------
@@ -53,6 +53,13 @@ eigenspace left without images is dropped).  Each round lowers or keeps the smoo
 the assignment minimizes, like the k-subspaces iteration it is.  ``assign_knn = 0`` keeps
 the selected eigenspaces and their overlapping members as they are.
 
+Where the frames are not a continuous drive (a sparse capture or a tour: the noise scale is
+not the frame-to-frame change, :func:`noise_scale`) the nearest images are other places,
+and their large errors would outweigh the image itself and pull every image into the one
+eigenspace least bad for all of them.  There (``assign_truncate="auto"``) a neighbour's
+squared error counts at most ``theta1 sigma^2``, the growth's own acceptance threshold: an
+eigenspace that does not encode a neighbour learns nothing from it.
+
 Gram space (default)
 --------------------
 With ``space="gram"`` every step is computed exactly in pixel space from the n x n Gram
@@ -81,6 +88,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
+from hierloc.aspects.noise import rotation_change, sensor_noise
 from hierloc.aspects.params import AspectParams
 from hierloc.aspects.select import savings, select_hypotheses
 from hierloc.subspace import Eigenspace
@@ -94,6 +102,7 @@ __all__ = [
     "grow_hypotheses",
     "make_workspace",
     "multiple_eigenspaces",
+    "noise_scale",
 ]
 
 
@@ -178,13 +187,14 @@ def make_workspace(X: np.ndarray, space: str = "coefficients",
 
 
 def estimate_noise(ws: WorkSpace, mode: str = "sequence") -> float:
-    """Per-pixel noise variance sigma^2 from the data.
+    """Per-pixel noise variance sigma^2 from the distances between the images.
 
     ``"sequence"``: half the median of ||x_{i+1} - x_i||^2 / D over consecutive frames (the
     frame-to-frame change; for i.i.d. noise of variance s^2 on a slowly changing sequence this
     is s^2).  ``"neighbours"``: half the median over images of the squared distance to the
     nearest other image, per pixel.  Floored at 1e-12 of the per-pixel variance of the set
-    (and 1e-30), so identical images do not give zero thresholds.
+    (and 1e-30), so identical images do not give zero thresholds.  The default of the
+    builder, bounded by the images' own statistics, is :func:`noise_scale`.
     """
     n = ws.dist2.shape[0]
     if mode == "sequence":
@@ -198,6 +208,64 @@ def estimate_noise(ws: WorkSpace, mode: str = "sequence") -> float:
     s2 = 0.5 * float(np.median(d)) / ws.D
     var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))  # per-pixel variance of the set
     return max(s2, 1e-12 * var, 1e-30)
+
+
+def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None = None
+                ) -> tuple[float, dict]:
+    """The per-pixel variance sigma^2 that scales every threshold, and the scales behind it.
+
+    ``params.noise_sigma`` given: its square.  ``params.noise`` ``"sequence"`` or
+    ``"neighbours"``: :func:`estimate_noise`.  ``"bounded"`` (default) with the panoramas
+    ``images`` (n, H, W) first asks whether consecutive frames are views of one place: with
+    ``s_seq`` the frame-to-frame change (half the median per-pixel squared distance of
+    consecutive frames) and ``s_all`` the same over all pairs of frames::
+
+        sigma^2 = s_seq   if s_seq <= sequence_fraction * s_all    (a continuous drive)
+                  s_rot   otherwise                                (a sparse capture, a tour)
+
+    with ``s_rot`` the median change of one image under a rotation by ``params.rotation_deg``
+    (:func:`hierloc.aspects.noise.rotation_change`, measured on every image alone).  On a
+    continuous drive consecutive frames differ by a small part of what the run spans, and
+    ``s_seq`` is the scale the thresholds were set for; where consecutive frames are
+    different places ``s_seq`` is the distance between places, about as large as between any
+    two frames, and only ``s_rot`` still measures the change of a small change of viewpoint
+    (of the size of the frame-to-frame change of a dense drive).  Measured ``s_seq / s_all``
+    (true headings, 48 x 192): 0.07 to 0.13 on the dense drives of the named worlds and of
+    indoor-0, indoor-1, outdoor-0 and mixed-0; 0.31 to 0.69 on captures a metre apart (every
+    10th frame of the named worlds, ``sparse`` captures of indoor/outdoor/mixed-0 and -1);
+    0.9 to 1.1 on tours.  Without ``images`` (plain vectors) ``"bounded"`` is ``"sequence"``.
+
+    The sensor noise (:func:`hierloc.aspects.noise.sensor_noise`) is recorded but scales
+    nothing: the thresholds must tolerate the change between neighbouring views, 15 to 20
+    times the sensor noise variance on the simulated drives, and the kernel estimate depends
+    on the working size (resampling smooths the noise: 1.6e-4 at 48 x 192, 6.7e-5 at
+    32 x 128, 5.7e-6 at 64 x 256 on the office run) and counts pixel-scale texture as noise.
+
+    Returns ``(sigma2, stats)``: ``noise_source`` (``"given"``, ``"sequence"``,
+    ``"neighbours"`` or ``"rotation"``) and, with ``images``, ``sigma2_rotation`` and
+    ``sigma2_sensor`` whatever the mode.
+    """
+    st: dict = {}
+    if images is not None:
+        st["sigma2_rotation"] = float(np.median(rotation_change(images, params.rotation_deg)))
+        if images.shape[1] >= 3 and images.shape[2] >= 3:
+            st["sigma2_sensor"] = float(np.median(sensor_noise(images))) ** 2
+    if params.noise_sigma is not None:
+        st["noise_source"] = "given"
+        return float(params.noise_sigma) ** 2, st
+    if params.noise != "bounded":
+        st["noise_source"] = params.noise
+        return estimate_noise(ws, params.noise), st
+    s2 = st["sigma2_sequence"] = estimate_noise(ws, "sequence")
+    st["noise_source"] = "sequence"
+    n = ws.dist2.shape[0]
+    iu = np.triu_indices(n, 1)
+    st["sigma2_pairs"] = 0.5 * float(np.median(ws.dist2[iu])) / ws.D
+    rot = st.get("sigma2_rotation")
+    if rot is not None and s2 > params.sequence_fraction * st["sigma2_pairs"]:
+        var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))
+        s2, st["noise_source"] = max(rot, 1e-12 * var, 1e-30), "rotation"
+    return s2, st
 
 
 # --------------------------------------------------------------------------- hypotheses
@@ -466,12 +534,13 @@ def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
 
 # --------------------------------------------------------------------------- final clusters
 def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.ndarray,
-                        k: int, rounds: int
+                        k: int, rounds: int, cap: float | None = None
                         ) -> tuple[list, np.ndarray, np.ndarray, int, np.ndarray]:
     """Neighbourhood-consistent final clusters (module docstring).
 
     ``g``: the grower (its exact fit / error in the working space), ``models`` and ``dims``:
-    the selected eigenspaces, ``dist2``: (n, n) squared pixel distances, ``k`` neighbours.
+    the selected eigenspaces, ``dist2``: (n, n) squared pixel distances, ``k`` neighbours,
+    ``cap``: largest squared (summed) error a neighbour contributes (None: no cap).
     Returns ``(models, dims, labels (n,) into them, rounds run, (n, A) squared errors of
     every image in the returned models)``.
     """
@@ -485,7 +554,8 @@ def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.nd
     done = 0
     while done < rounds:
         done += 1
-        cost = (E2 + E2[nb].sum(axis=1)) / (k + 1)
+        En = E2 if cap is None else np.minimum(E2, cap)
+        cost = (E2 + En[nb].sum(axis=1)) / (k + 1)
         lab = np.argmin(cost, axis=1)
         used = np.unique(lab)
         lab = np.searchsorted(used, lab)
@@ -528,12 +598,18 @@ class MESResult:
     timings: dict = field(default_factory=dict)
 
 
-def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MESResult:
+def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
+                         shape: tuple[int, int] | None = None) -> MESResult:
     """Recover-and-select multiple eigenspaces of the images ``X`` (n, D).
 
-    The number of eigenspaces emerges from the data (MDL selection).  ``rng`` (seed or
-    Generator) is accepted for the common interface; the algorithm itself is deterministic,
-    so the same input gives the same result bit for bit.
+    The number of eigenspaces emerges from the data (MDL selection).  ``shape`` (H, W) with
+    ``H * W = D`` says that the rows are panoramas, which the default noise scale
+    (:func:`noise_scale`) measures one by one.  When no hypothesis pays for itself (MDL
+    would encode no image: every image is far from every other at the noise scale) the one
+    of largest savings is kept (``stats["selection_fallback"]``), so that there is an
+    eigenspace to assign the images to.  ``rng`` (seed or Generator) is accepted for the
+    common interface; the algorithm itself is deterministic, so the same input gives the
+    same result bit for bit.
     """
     params = AspectParams() if params is None else params
     if not isinstance(params, AspectParams):
@@ -541,22 +617,30 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
                            f"{type(params).__name__}")
     as_generator(rng)
     A = _as_matrix(X)
+    images = None
+    if shape is not None:
+        h, w = (int(v) for v in shape)
+        if h < 1 or w < 1 or h * w != A.shape[1]:
+            raise HierlocError(f"multiple_eigenspaces: shape {tuple(shape)} does not hold "
+                               f"{A.shape[1]} pixels per image")
+        images = A.reshape(A.shape[0], h, w)
     t = {}
     t0 = time.perf_counter()
     ws = make_workspace(A, params.space, params.energy)
     t["workspace"] = time.perf_counter() - t0
-    if params.noise_sigma is not None:
-        sigma2 = float(params.noise_sigma) ** 2
-    else:
-        sigma2 = estimate_noise(ws, params.noise)
+    sigma2, noise_stats = noise_scale(ws, params, images)
     t1 = time.perf_counter()
     n = A.shape[0]
     with one_blas_thread():
         hyps, stats = grow_hypotheses(ws, params, sigma2)
+        stats.update(noise_stats)
         t["grow"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         sel, sel_stats = select_hypotheses(hyps, n, ws.D, sigma2, params)
         stats.update(sel_stats)
+        stats["selection_fallback"] = not sel and bool(hyps)
+        if not sel and hyps:
+            sel = [int(np.argmax([h.savings for h in hyps]))]
         t["select"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         chosen = [hyps[i] for i in sel]
@@ -570,9 +654,14 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None) -> MES
         final = [(h.model, h.members.copy()) for h in chosen]
         E2 = None
         if params.assign_knn > 0 and len(chosen) > 1:
+            truncate = params.assign_truncate == "always" or (
+                params.assign_truncate == "auto"
+                and noise_stats.get("noise_source") == "rotation")
+            cap = params.theta1 * sigma2 * ws.D if truncate else None
+            stats["assign_truncated"] = truncate
             models, _, lab, rounds, E2 = consistent_clusters(
                 g, [h.model for h in chosen], np.array([h.dim for h in chosen]), ws.dist2,
-                params.assign_knn, params.assign_rounds)
+                params.assign_knn, params.assign_rounds, cap)
             final = [(m, np.flatnonzero(lab == j)) for j, m in enumerate(models)]
             stats["assign_rounds"] = rounds
             stats["n_selected"] = len(chosen)

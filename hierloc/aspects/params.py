@@ -4,7 +4,7 @@ Implements the parameter set of the recover-and-select multiple eigenspaces of L
 Bischof & Maver (2002) as summarized in Stivec, Jogan & Leonardis (Štivec et al., Section 2.1),
 and of the transitional fields of Section 2.2.  Every threshold is a multiple of a noise
 variance ``sigma^2`` estimated from the data (never set per world); see
-:func:`hierloc.aspects.grow.estimate_noise`.
+:func:`hierloc.aspects.grow.noise_scale`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from hierloc._util import HierlocError
 __all__ = ["AspectParams"]
 
 _SPACES = ("gram", "coefficients", "pixels")
-_NOISE = ("sequence", "neighbours")
+_NOISE = ("bounded", "sequence", "neighbours")
+_TRUNCATE = ("auto", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -39,11 +40,24 @@ class AspectParams:
 
     Noise scale (all thresholds are multiples of it)
     ------------------------------------------------
-    noise : ``"sequence"`` (default; images in capture order): ``sigma^2`` is half the median
-        per-pixel squared difference of consecutive frames.  ``"neighbours"`` (unordered sets):
-        half the median per-pixel squared distance of every image to its nearest neighbour.
+    noise : ``"bounded"`` (default): the ``"sequence"`` scale while consecutive frames differ
+        by at most ``sequence_fraction`` of what two frames differ by in the median (a
+        continuous drive), else the median change of one panorama under a rotation by
+        ``rotation_deg`` (measured on every image alone, so sparse captures and unordered
+        tours, whose consecutive frames are different places, keep thresholds of the size a
+        dense drive gives; :func:`hierloc.aspects.grow.noise_scale`; plain vectors without a
+        panorama shape get the ``"sequence"`` scale).  ``"sequence"``: half the
+        median per-pixel squared difference of consecutive frames.  ``"neighbours"``: half
+        the median per-pixel squared distance of every image to its nearest neighbour.
     noise_sigma : a known per-pixel noise standard deviation instead of the estimate
         (default None: estimate).
+    rotation_deg : the rotation of ``"bounded"`` (default 1.875 degrees, one column of a
+        192-column panorama: on the simulated office and rooms drives, 0.1 m between frames,
+        the change under it is 1.0 and 0.8 times the frame-to-frame change at 48 x 192).
+    sequence_fraction : consecutive frames count as views of one place while half their median
+        per-pixel squared distance is at most this fraction of the same over all pairs
+        (default 0.2: between the largest fraction of a dense drive measured, 0.13, and the
+        smallest of a capture a metre apart, 0.31; :func:`hierloc.aspects.grow.noise_scale`).
 
     Growing (per-pixel mean squared errors, in units of ``sigma^2``)
     ----------------------------------------------------------------
@@ -77,6 +91,14 @@ class AspectParams:
         92 / 98 / 98% with 6, 96 / 98 / 98% with 12.
     assign_rounds : at most this many rounds (default 30; the seed-0 runs settle in 8 or
         fewer).
+    assign_truncate : ``"auto"`` (default): where the frames are not a continuous drive (the
+        ``"bounded"`` noise scale is the rotation change) a neighbour's squared error counts at
+        most ``theta1 sigma^2``, as an eigenspace that does not encode a neighbour learns
+        nothing from it; ``"always"``, ``"never"``.  The neighbours of a sparse capture are
+        other places, and uncapped they outweigh the image itself (measured with
+        ``build_map`` on every 10th training frame of the seed-0 rooms run, 34 frames in 3
+        rooms: 2 aspects of 70% room purity uncapped, 8 of 88% capped); on a continuous
+        drive they are views of the same place.
 
     MDL selection (Štivec et al. Sect. 2.1; maximize m^T Q m)
     ----------------------------------------------------
@@ -95,8 +117,10 @@ class AspectParams:
 
     space: str = "gram"
     energy: float = 0.99
-    noise: str = "sequence"
+    noise: str = "bounded"
     noise_sigma: float | None = None
+    rotation_deg: float = 1.875
+    sequence_fraction: float = 0.2
     theta1: float = 5.0
     theta2: float = 2.5
     seed_size: int = 3
@@ -108,6 +132,7 @@ class AspectParams:
     raise_margin: float = 0.0
     assign_knn: int = 12
     assign_rounds: int = 30
+    assign_truncate: str = "auto"
     k1: float = 1.0
     k2: float = 0.1
     k3: float = 1.0
@@ -135,10 +160,15 @@ class AspectParams:
         if self.noise_sigma is not None and (not is_num(self.noise_sigma)
                                              or not self.noise_sigma > 0):
             bad("noise_sigma", "None or a number > 0")
-        for name in ("theta1", "theta2", "growth_fraction", "k1", "k2", "k3"):
+        for name in ("theta1", "theta2", "growth_fraction", "k1", "k2", "k3",
+                     "sequence_fraction"):
             v = getattr(self, name)
             if not is_num(v) or not v > 0 or v != v or v == float("inf"):
                 bad(name, "a finite number > 0")
+        if not is_num(self.rotation_deg) or not 0 < self.rotation_deg < 360:
+            bad("rotation_deg", "a number in (0, 360)")
+        if self.assign_truncate not in _TRUNCATE:
+            bad("assign_truncate", f"one of {_TRUNCATE}")
         if self.growth_fraction > 1:
             bad("growth_fraction", "in (0, 1]")
         for name in ("raise_margin",):

@@ -33,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator
+from hierloc.build import map_warnings
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.online.mapper import OnlineMapper
 from hierloc.online.params import OnlineParams
@@ -313,4 +314,5 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
         own_errors=_own_errors(mapper, final).astype(est),
         params={"online": p.to_dict()}, timings=timings, info=info, truth=tru,
     )
+    hm.warnings = map_warnings(hm)   # the batch build's checks of a degenerate map
     return hm, final
