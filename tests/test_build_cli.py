@@ -36,8 +36,8 @@ def test_build_info_json(rooms_run, rooms_map, capsys):
 
 def test_own_errors_are_the_members_plain_errors(rooms_run, rooms_map):
     """The model's own_errors: each member's plain per-pixel error in its aspect's stored
-    eigenspace (recomputed here from the compass-aligned training images), NaN exactly on the
-    transitional frames."""
+    eigenspace (recomputed here from the compass-aligned training images); a transitional frame
+    gets its error in the aspect that explains it best."""
     from hierloc.compass import shift_from_heading
     from hierloc.data import read_dataset
 
@@ -45,18 +45,21 @@ def test_own_errors_are_the_members_plain_errors(rooms_run, rooms_map):
     ds = read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))
     own = hm.own_errors
     assert own.shape == (hm.frames.size,)
-    assert np.array_equal(np.isnan(own), hm.aspect_of_frame < 0)
+    assert np.all(np.isfinite(own))
     w = hm.image_shape[1]
     row = {int(r): i for i, r in enumerate(ds.index)}
+    X = np.stack([np.roll(ds.images[row[int(hm.frames[k])]],
+                          int(round(shift_from_heading(hm.headings[k], w))) % w, axis=1)
+                  .ravel() for k in range(hm.frames.size)]).astype(np.float64)
+    errs = []
     for asp in hm.aspects:
-        pos = np.flatnonzero(hm.aspect_of_frame == asp.id)
-        X = np.stack([np.roll(ds.images[row[int(hm.frames[k])]],
-                              int(round(shift_from_heading(hm.headings[k], w))) % w, axis=1)
-                      .ravel() for k in pos]).astype(np.float64)
         U = asp.basis.astype(np.float64)
         d = X - asp.mean.astype(np.float64)
-        e = ((d - (d @ U) @ U.T) ** 2).mean(axis=1)
-        np.testing.assert_allclose(own[pos], e, rtol=2e-3, atol=1e-7)
+        errs.append(((d - (d @ U) @ U.T) ** 2).mean(axis=1))
+        pos = np.flatnonzero(hm.aspect_of_frame == asp.id)
+        np.testing.assert_allclose(own[pos], errs[-1][pos], rtol=2e-3, atol=1e-7)
+    tr = np.flatnonzero(hm.aspect_of_frame < 0)
+    np.testing.assert_allclose(own[tr], np.min(errs, axis=0)[tr], rtol=2e-3, atol=1e-7)
 
 
 def test_plot(rooms_map, tmp_path, capsys):

@@ -29,13 +29,20 @@ def test_clean_training_views_match_themselves(rooms_train):
 
 
 def test_occluded_view_keeps_the_robust_coefficients(rooms_train):
+    """A clean view (plain error within its aspect's level) gets its plain coefficients for
+    the nearest training projection; the same view half covered keeps the robust ones."""
     hm, ds = rooms_train
-    loc = Localizer(hm, "hierarchy", rng=0)
+    loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(recognize=False))
     m = loc.model
     assert m.plain_level is not None and np.all(np.isfinite(m.plain_level))
-    img = ds.images[10].copy()
-    _, _, res, err = loc.align_and_project(img)
-    a = int(np.argmin(err))
+    for k in range(len(ds.images)):                 # the first clean training view
+        _, _, res, err = loc.align_and_project(ds.images[k])
+        a = int(np.argmin(err))
+        if m.plain(a, loc.last_aligned)[1] <= m.plain_level[a]:
+            break
+    else:
+        pytest.fail("no training view of the map is clean at its own aspect's level")
+    img = ds.images[k].copy()
     clean = m.match_coeffs(a, res, loc.last_aligned)
     U = np.asarray(hm.aspects[a].basis, dtype=np.float64)
     plain = U.T @ (loc.last_aligned - np.asarray(hm.aspects[a].mean, dtype=np.float64))
