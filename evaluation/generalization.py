@@ -348,21 +348,8 @@ def travel_ways(xy, radius: float | None = None) -> tuple[np.ndarray, np.ndarray
     within 90 deg of the motion of the earliest frame within ``radius`` of it (default
     ``max(0.5 m, 3 median steps)``); two-way when frames of both ways lie within ``radius``.
 
-    The definition of ``evaluation/compass_accuracy.py`` (used from there when it has it)."""
-    ca = _load_sibling("compass_accuracy")
-    if hasattr(ca, "travel_ways"):
-        return ca.travel_ways(xy, radius)
-    xy = np.asarray(xy, dtype=np.float64)[:, :2]
-    n = len(xy)
-    if n < 3:
-        return np.ones(n, bool), np.zeros(n, bool)
-    v = np.gradient(xy, axis=0)
-    v /= np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-12)[:, None]
-    step = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
-    r = max(0.5, 3.0 * step) if radius is None else float(radius)
-    near = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, axis=-1) <= r * r
-    forward = np.sum(v * v[np.argmax(near, axis=1)], axis=1) >= 0.0
-    return forward, (near @ forward.astype(float) > 0) & (near @ (~forward).astype(float) > 0)
+    The definition of ``evaluation/compass_accuracy.py``."""
+    return _load_sibling("compass_accuracy").travel_ways(xy, radius)
 
 
 def direction_bias(signed_err_deg, xy) -> float | None:

@@ -262,14 +262,7 @@ def _render_chunk(world: World, poses: np.ndarray, h: int, w: int, cam: Camera) 
         sub = ~is_obj[:, above_rows]
         ea = elev[above_rows]
         if roofed is not None:
-            g = ((ceil_h - cam.height) / np.maximum(np.tan(ea), 1e-6)).astype(np.float32)
-            cx_ = ox[:, None, None] + g[None, :, None] * dx[:, None, :]
-            cy_ = oy[:, None, None] + g[None, :, None] * dy[:, None, :]
-            fx = np.abs(np.mod(cx_ / 2.0, 1.0) - 0.5)
-            fy = np.abs(np.mod(cy_ / 2.0, 1.0) - 0.5)
-            lamp = (fx < 0.12) & (fy < 0.28)
-            fade = np.exp(-g / 8.0)[None, :, None]
-            ceiling = 0.8 + np.where(lamp, 0.18, 0.0) * fade
+            ceiling = _ceiling(ceil_h, cam.height, ea, ox, oy, dx, dy)
             A = len(c.skyline)
             ai = (np.mod(az, 2 * np.pi) / (2 * np.pi) * A).astype(np.int64) % A
             el = ea[None, :, None]
@@ -278,14 +271,7 @@ def _render_chunk(world: World, poses: np.ndarray, h: int, w: int, cam: Camera) 
             sky = np.where(el < c.skyline[ai][:, None, :], c.skyline_grey[ai][:, None, :], sky)
             bg = np.where(roofed[:, above_rows], ceiling, sky)
         elif world.indoor:
-            g = ((ceil_h - cam.height) / np.maximum(np.tan(ea), 1e-6)).astype(np.float32)
-            cx_ = ox[:, None, None] + g[None, :, None] * dx[:, None, :]
-            cy_ = oy[:, None, None] + g[None, :, None] * dy[:, None, :]
-            fx = np.abs(np.mod(cx_ / 2.0, 1.0) - 0.5)
-            fy = np.abs(np.mod(cy_ / 2.0, 1.0) - 0.5)
-            lamp = (fx < 0.12) & (fy < 0.28)
-            fade = np.exp(-g / 8.0)[None, :, None]
-            bg = 0.8 + np.where(lamp, 0.18, 0.0) * fade
+            bg = _ceiling(ceil_h, cam.height, ea, ox, oy, dx, dy)
         else:
             A = len(c.skyline)
             ai = (np.mod(az, 2 * np.pi) / (2 * np.pi) * A).astype(np.int64) % A     # (n, R)
@@ -298,6 +284,20 @@ def _render_chunk(world: World, poses: np.ndarray, h: int, w: int, cam: Camera) 
     out = val.reshape(n, h, w, ss).mean(axis=-1)
     return np.clip(out, 0.0, 1.0).astype(np.float32)
 
+
+
+def _ceiling(ceil_h, cam_h, ea, ox, oy, dx, dy):
+    """Grey of the ceiling (``ceil_h`` m) seen at elevations ``ea`` from positions ``ox, oy``
+    along directions ``dx, dy``: 0.8, with 0.18 brighter lamps in a 2 m grid, fading with
+    distance (8 m)."""
+    g = ((ceil_h - cam_h) / np.maximum(np.tan(ea), 1e-6)).astype(np.float32)
+    cx_ = ox[:, None, None] + g[None, :, None] * dx[:, None, :]
+    cy_ = oy[:, None, None] + g[None, :, None] * dy[:, None, :]
+    fx = np.abs(np.mod(cx_ / 2.0, 1.0) - 0.5)
+    fy = np.abs(np.mod(cy_ / 2.0, 1.0) - 0.5)
+    lamp = (fx < 0.12) & (fy < 0.28)
+    fade = np.exp(-g / 8.0)[None, :, None]
+    return 0.8 + np.where(lamp, 0.18, 0.0) * fade
 
 def render_batch(world: World | str, poses, size=(48, 192), rng=None,
                  camera: Camera | None = None) -> np.ndarray:
