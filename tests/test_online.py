@@ -155,6 +155,98 @@ def test_revisit_recognized_and_learned_into_the_same_aspect():
     assert not {final[k] for k in range(n, 2 * n)} & first
 
 
+def _track(theta, step: float = 0.1) -> np.ndarray:
+    """Odometry (x, y, theta) of a robot driving ``step`` metres per frame along ``theta``."""
+    xy = np.zeros((theta.size, 2))
+    xy[1:] = np.cumsum(step * np.column_stack([np.cos(theta[:-1]), np.sin(theta[:-1])]), axis=0)
+    return np.column_stack([xy, theta])
+
+
+def _turned(views, theta) -> np.ndarray:
+    """The panoramas a robot facing ``theta`` captures of the (heading-0) views ``views``."""
+    w = views.shape[2]
+    return np.stack([np.roll(v, -int(round(th * w / (2 * np.pi))), axis=1)
+                     for v, th in zip(views, theta, strict=True)])
+
+
+def _there_and_back(n_per: int = 30, seed: int = 0, offset: float = 2.0):
+    """Place P driven east (heading 0), place Q on which the robot turns round (heading 0 ->
+    pi), then P again driven west (heading pi: every panorama turned by 180 deg), its views
+    ``offset`` consecutive steps away from the first pass's in a direction of their own (a
+    pass beside the first one, farther than consecutive frames are).  Returns the images and
+    the odometry; frame ``2 n + i`` is back at frame ``n - 1 - i``."""
+    rng = np.random.default_rng(seed)
+    base = smooth_panoramas(5, SHAPE, seed=seed + 3)
+    s = np.linspace(0.0, 1.0, n_per)[:, None, None]
+    p = (1 - s) * base[0] + s * base[1]
+    q = (1 - s) * base[2] + s * base[3]
+    side = base[4] - base[4].mean()
+    side *= offset * np.linalg.norm(p[1] - p[0]) / np.linalg.norm(side)
+    theta = np.concatenate([np.zeros(n_per), np.linspace(0.0, np.pi, n_per),
+                            np.full(n_per, np.pi)])
+    imgs = _turned(np.concatenate([p, q, p[::-1] + side]), theta).astype(np.float32)
+    imgs += rng.normal(0, 0.004, imgs.shape).astype(np.float32)
+    return imgs, _track(theta)
+
+
+def test_revisit_in_the_opposite_direction_beside_the_first_pass():
+    """A return pass turned by 180 deg and farther from the first pass than consecutive frames
+    are is recognized frame by frame, each claim naming the same spot of the first pass."""
+    imgs, odo = _there_and_back()
+    n = imgs.shape[0] // 3
+    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    res = [m.add(img, o, k) for k, (img, o) in enumerate(zip(imgs, odo, strict=True))]
+    claims = np.array([r.revisit_of for r in res])
+    assert np.all(claims[: 2 * n] == -1)
+    back = claims[2 * n:]
+    assert np.mean(back >= 0) >= 0.8
+    ok = back >= 0
+    assert np.all(np.abs(back[ok] - (n - 1 - np.arange(n))[ok]) <= 2)
+    # the compass brought the return pass round: headings differ by pi from the first pass's
+    h = np.asarray(m.headings)
+    turn = np.angle(np.exp(1j * (h[2 * n:] - h[:n][::-1])))
+    assert np.all(np.abs(np.abs(turn) - np.pi) <= np.radians(10))
+
+
+def test_no_revisit_on_a_run_that_never_comes_back():
+    """Four places driven through one after the other, turning between them: no claims."""
+    rng = np.random.default_rng(5)
+    base = smooth_panoramas(8, SHAPE, seed=21)
+    s = np.linspace(0.0, 1.0, 30)[:, None, None]
+    views = np.concatenate([(1 - s) * base[2 * k] + s * base[2 * k + 1] for k in range(4)])
+    theta = np.concatenate([np.full(30, v) for v in (0.0, 0.5 * np.pi, np.pi, 0.5 * np.pi)])
+    imgs = _turned(views, theta).astype(np.float32)
+    imgs += rng.normal(0, 0.004, imgs.shape).astype(np.float32)
+    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    claims = [m.add(img, o, k).revisit_of for k, (img, o) in
+              enumerate(zip(imgs, _track(theta), strict=True))]
+    assert claims == [-1] * len(claims)
+    # the test was run: every frame past the recent window was compared with older ones
+    assert len(m.revisit_score) >= len(claims) - 21
+
+
+def test_reference_point_along_the_track():
+    """The revisit test's reference lies revisit_radius metres back by odometric path length,
+    interpolated between the frames around it; frames back without odometry."""
+    m = OnlineMapper(SHAPE, OnlineParams(revisit_radius=0.35), rng=0)
+    odo = _track(np.zeros(8), step=0.1)
+    out = []
+    for k in range(8):
+        out.append(m._ref_frames(odo[k]))
+        m._prev_odom = odo[k]
+        m.rows.append(k)
+    assert out[0] == (-1, -1, 0.0)
+    assert out[1][:2] == (0, 0) and out[2][:2] == (0, 1)      # the run is not 0.35 m long yet
+    k, k1, a = out[7]                                          # 0.35 m back from 0.7 m
+    assert (k, k1) == (3, 4) and a == pytest.approx(0.5)
+    m2 = OnlineMapper(SHAPE, OnlineParams(revisit_lag=3), rng=0)
+    got = []
+    for k in range(6):
+        got.append(m2._ref_frames(None))
+        m2.rows.append(k)
+    assert [g[0] for g in got] == [-1, 0, 0, 0, 1, 2]
+
+
 def _dataset(imgs, odo):
     """A minimal in-memory dataset of the planted frames."""
 
@@ -249,5 +341,11 @@ def test_same_seed_same_map_and_errors():
         m.add(imgs[0], None, -1)
     with pytest.raises(HierlocError, match="revisit_factor"):
         OnlineParams(revisit_factor=0)
+    with pytest.raises(HierlocError, match="revisit_radius"):
+        OnlineParams(revisit_radius=-0.1)
+    with pytest.raises(HierlocError, match="revisit_lag"):
+        OnlineParams(revisit_lag=0)
+    with pytest.raises(HierlocError, match="revisit_factor_max"):
+        OnlineParams(revisit_factor=2.0, revisit_factor_max=1.5)
     with pytest.raises(HierlocError, match="store_dtype"):
         OnlineParams(store_dtype="int8")

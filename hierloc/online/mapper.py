@@ -17,17 +17,18 @@ on the map of Štivec et al. (Sections 2.1-2.3, Appendix A).  Per frame, in capt
    online mapper cannot smooth backwards).  The first frame of a run that extends a map is
    aligned against the map's global eigenspace over all rotations.
 2. **Localize** (Štivec et al. Sect. 3.2, Jogan et al. Sect. 3.2): the aligned image's
-coefficients in
-   the global eigenspace (``global_dim``) screen the map: the aspects of the ``screen_k``
-   nearest frames, plus the current aspect, are the candidates (at most ``n_candidates``); the
-   image is robust-projected into just these (:func:`hierloc.subspace.robust_fast.
-   robust_project`), so the cost per frame does not grow with the number of aspects.  The
-   *revisit* is the nearest frame in the global coefficient space more than ``revisit_gap``
-   frames older, accepted only when it is at most ``revisit_factor`` times as far as
-   consecutive frames are here (median of the last ``revisit_window`` consecutive distances;
-   the local median was measured better than the run's: outdoor precision 0.953 / recall
-   0.851 against 0.944 / 0.828 at the same factor): Štivec et al. Sect. 2.3, "Loop closing",
-   "significantly more similar than consecutive images", read as "as alike as".
+   coefficients in the global eigenspace (``global_dim``) screen the map: the aspects of the
+   ``screen_k`` nearest frames, plus the current aspect, are the candidates (at most
+   ``n_candidates``); the image is robust-projected into just these
+   (:func:`hierloc.subspace.robust_fast.robust_project`), so the cost per frame does not grow
+   with the number of aspects.  The *revisit* is the nearest frame in the global coefficient
+   space more than ``revisit_gap`` frames older (over the rotations near the compass's),
+   accepted only when it is at most as far as the frames of a pass ``revisit_radius`` metres
+   apart are, here and at the revisited frame, clipped to between ``revisit_factor`` and
+   ``revisit_factor_max`` times the consecutive distance (medians of the last
+   ``revisit_window`` frames; :meth:`OnlineMapper._revisit`): Štivec et al. Sect. 2.3, "Loop
+   closing", "significantly more similar than consecutive images", read as "as alike as
+   nearby images".
 3. **Learn** (Štivec et al. Sect. 2.1; growth measures of the batch method,
    :class:`hierloc.aspects.AspectParams`): a recognized revisit joins the revisited frame's
    aspect when that passes the measures below, or is raised into it (``revisit_priority``);
@@ -216,6 +217,8 @@ class OnlineMapper:
         self.resid2: list[float] = []                   # squared residual off the global space
         self.own_err: list[float] = []                  # plain error in its aspect, as learned
         self.revisit: list[int] = []                    # mapper position of the revisit, -1
+        self.ref_level: list[float] = []                # reference distance of the revisit
+        #                                                 test at the frame (NaN: none)
         self.odometry: list = []
         self.truth: list = []
         self._cs = [0.0]                                # cumulative cos/sin of the motions
@@ -223,7 +226,9 @@ class OnlineMapper:
         self.transitions: dict[tuple[int, int], list] = {}
         self.calib: dict[int, dict[int, float]] = {}    # position -> {aspect: robust error}
         self.seconds: list[float] = []                  # wall time per frame (this session)
-        self.revisit_score: dict[int, tuple] = {}       # position -> (nearest old, ratio)
+        # position -> (nearest old frame, its distance over the consecutive and over the
+        # reference distance of the revisit test)
+        self.revisit_score: dict[int, tuple] = {}
         self.sources: list[dict] = []
         self._diffs: deque = deque(maxlen=p.noise_window)
         self._cons: deque = deque(maxlen=p.noise_window)
@@ -243,6 +248,9 @@ class OnlineMapper:
         self._x_f = 0.0                                 # compass Kalman state (columns)
         self._p_f = 0.0
         self._run_start = len(self.rows)
+        self._travel: deque = deque(maxlen=self.params.revisit_gap + 1)   # (position, metres)
+        self._refs: deque = deque(maxlen=self.params.revisit_window)
+        self._ref_now = math.nan
         self._cur: int | None = None
         self._sc = None
         self._sc_age = 0
@@ -310,6 +318,7 @@ class OnlineMapper:
             self.resid2.append(0.0)
             self.own_err.append(float("nan"))
             self.revisit.append(-1)
+            self.ref_level.append(math.nan)
             self.odometry.append(None if od is None else np.asarray(od[k], float))
             self.truth.append(None if tr is None else np.asarray(tr[k], float))
             self._cs.append(self._cs[-1])
@@ -520,7 +529,7 @@ class OnlineMapper:
         shift = self._compass(img, od)
         t = len(self.rows)
         first_of_run = t == self._run_start
-        rev, shift = self._revisit(img, shift, t)
+        rev, shift = self._revisit(img, shift, t, od)
         heading = float(heading_from_shift(wrap_shift(self._x_f, w), w))
         x = np.roll(img, shift, axis=1).reshape(-1).astype(np.float64)
         # motion heading of the previous frame (now that this one's odometry is known)
@@ -628,6 +637,7 @@ class OnlineMapper:
         self.resid2.append(e2)
         self.own_err.append(A.plain_error(x))
         self.revisit.append(rev_ok)
+        self.ref_level.append(self._ref_now)
         self.odometry.append(od)
         self.truth.append(None if truth is None else np.asarray(truth, float).reshape(-1))
         self._cs.append(self._cs[-1])
@@ -667,35 +677,100 @@ class OnlineMapper:
         return FrameResult(self._cur, rev_row, secs, heading, rev_src, action, tuple(merged))
 
     # ------------------------------------------------------------------ pieces
-    def _revisit(self, img: np.ndarray, shift: int, t: int) -> tuple[int, int]:
+    def _ref_frames(self, od: np.ndarray | None) -> tuple[int, int, float]:
+        """Where a frame ``revisit_radius`` metres back along this run's track is: frames
+        ``(k, k + 1, a)`` with the point at ``(1 - a) k + a (k + 1)`` by odometric path
+        length (``k`` the latest frame at least that far back; ``a = 0`` when ``k + 1`` is
+        this frame), or ``(t - revisit_lag, ., 0)`` without odometry; the run's oldest kept
+        frame (``revisit_gap`` back) when the run is not that long yet; ``k = -1`` on the
+        run's first frame.  Records this frame's path length."""
+        p = self.params
+        trav = self._travel
+        t = len(self.rows)
+        if not trav:
+            trav.append((t, 0.0))
+            return -1, -1, 0.0
+        if od is not None and self._prev_odom is not None:
+            s = trav[-1][1] + float(np.hypot(*(od[:2] - self._prev_odom[:2])))
+            target = s - p.revisit_radius
+            k, a = trav[0][0], 0.0
+            nxt = None
+            for pos, sk in reversed(trav):
+                if sk <= target:
+                    k = pos
+                    if nxt is not None and nxt[1] > sk:
+                        a = min(max((target - sk) / (nxt[1] - sk), 0.0), 1.0)
+                    break
+                nxt = (pos, sk)
+        else:
+            s = trav[-1][1]
+            k, a = trav[max(len(trav) - p.revisit_lag, 0)][0], 0.0
+        trav.append((t, s))
+        return k, min(k + 1, t - 1), a
+
+    def _revisit(self, img: np.ndarray, shift: int, t: int,
+                 od: np.ndarray | None = None) -> tuple[int, int]:
         """The revisited frame (mapper position, -1) and the frame's (corrected) shift.
 
         The image is rotated by every shift within ``revisit_shift_window`` columns of the
         compass's and projected into the global eigenspace; the nearest (rotation, older
-        frame) pair in coefficients is the revisit if it is at most ``revisit_factor`` times
-        as far as consecutive frames are.  Its rotation is a heading measurement against the
-        revisited frame (a loop closure of the compass): fused into the compass state with
-        ``revisit_heading_sigma_deg``.
+        frame ``j``) pair, at distance ``d`` in coefficients plus the excess of that
+        rotation's residual off the space over the best rotation's (what the coefficients of
+        a rotation the space explains badly cannot see), is the revisit if
+
+            d <= clip(min(median_w(d_ref), ref_j), revisit_factor * median_w(d_cons),
+                      revisit_factor_max * median_w(d_cons)),
+
+        ``d_cons`` a frame's distance to the previous frame and ``d_ref`` its distance to the
+        point ``revisit_radius`` metres back along the track (interpolated between the two
+        frames around it, :meth:`_ref_frames`), both at the compass's shift, medians over the
+        last ``revisit_window`` frames; ``ref_j`` is ``median_w(d_ref)`` as it was at frame
+        ``j``.  The reference calibrates the test on the data at hand: a revisit is accepted
+        when it looks as alike as the frames of a pass ``revisit_radius`` apart do, both here
+        and at the revisited place, whatever the frame spacing and however quickly the view
+        changes there (a pass in the opposite direction at a lateral offset is farther than
+        consecutive frames are); the clip keeps it between "as alike as consecutive frames"
+        and a strict cap where the view changes so quickly that frames ``revisit_radius``
+        apart look unrelated.  Štivec et al. Sect. 2.3, "Loop closing": "significantly more
+        similar than consecutive images", read as "as alike as nearby images".  The rotation
+        of the match is a heading measurement against the revisited frame (a loop closure of
+        the compass): fused into the compass state with ``revisit_heading_sigma_deg``.
         """
         p = self.params
         g = self.glob
-        lim = max(self._run_start, t - p.revisit_gap)
-        if g.n_seen_ == 0 or lim <= 0 or not self._cons or g.dim == 0:
+        self._ref_now = math.nan
+        k0, k1, a = self._ref_frames(od)
+        if g.n_seen_ == 0 or g.dim == 0 or k0 < 0:
             return -1, shift
+        lim = max(self._run_start, t - p.revisit_gap)
         w = self.shape[1]
-        r = p.revisit_shift_window
+        r = p.revisit_shift_window if lim > 0 else 0
         offs = np.arange(-r, r + 1)
         shifts = (shift + offs) % w
         cols = (np.arange(w)[None, :] - shifts[:, None]) % w                 # roll by s
         Xs = img[:, cols].transpose(1, 0, 2).reshape(offs.size, -1).astype(np.float64)
         Ys = g.project_many(Xs)                                              # (S, k)
-        d2 = g.sq_distances(Ys, upto=lim)
+        d2 = g.sq_distances(Ys, upto=t)                                      # (S, t)
+        dk = np.sqrt(np.maximum(d2[r, [k0, k1]], 0.0))
+        self._refs.append(float((1.0 - a) * dk[0] + a * dk[1]))
+        ref = max(float(np.median(self._refs)), 1e-300)
+        self._ref_now = ref
+        if lim <= 0 or not self._cons:
+            return -1, shift
+        # a rotation the global eigenspace explains worse than the best one leaves part of
+        # the image off the space, where its coefficients cannot see it: that excess residual
+        # counts towards the distance (the true distance is at least as large)
+        Xc = Xs - g.mean_
+        e2 = np.einsum("ij,ij->i", Xc, Xc) - np.einsum("ij,ij->i", Ys, Ys)
+        d2 = d2[:, :lim] + (e2 - e2.min())[:, None]
         si, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
         dist = math.sqrt(max(float(d2[si, j]), 0.0))
-        local = list(self._cons)[-p.revisit_window:]
-        ratio = dist / max(float(np.median(local)), 1e-300)
-        self.revisit_score[t] = (int(j), ratio)
-        if ratio > p.revisit_factor:
+        cons = max(float(np.median(list(self._cons)[-p.revisit_window:])), 1e-300)
+        ref_j = self.ref_level[j]
+        both = ref if not ref_j < ref else ref_j          # NaN (a loaded map's frame): ref
+        thr = min(max(both, p.revisit_factor * cons), p.revisit_factor_max * cons)
+        self.revisit_score[t] = (int(j), dist / cons, dist / thr)
+        if dist > thr:
             return -1, shift
         if p.revisit_heading_sigma_deg is not None:
             col_per_rad = w / (2.0 * np.pi)

@@ -52,13 +52,27 @@ class OnlineParams:
         growth tests always use the plain reconstruction error (as the batch growth).
     revisit_gap : a frame may be recognized as an earlier frame only if that one is more than
         this many frames older (the recent window; default 60).
-    revisit_factor : ... and only if it is at most this many times as far (global
-        coefficients) as consecutive frames are (default 1.5) ...
-    revisit_window : ... measured as the median distance of the last this many consecutive
-        pairs (default 10).
+    revisit_radius : ... and only if it is about as far (global coefficients) as the frames of
+        a pass this many metres apart are, here and at the revisited frame: the distance of a
+        frame to the point this far back along the track by odometric path length
+        (interpolated between the frames around it), median of the last ``revisit_window``
+        frames (default 0.35 m: a pass in the opposite direction or 0.2-0.45 m to the side
+        is farther than consecutive frames at 0.1-0.2 m spacing are; chosen on the tune worlds
+        indoor/outdoor/mixed-0..2) ...
+    revisit_lag : ... that point is this many frames back when there is no odometry
+        (default 3) ...
+    revisit_factor, revisit_factor_max : ... that reference clipped to between these many
+        times the consecutive distance (defaults 1.25 and 2.5: the floor accepts a match as
+        alike as consecutive frames where the view hardly changes over ``revisit_radius``, the
+        cap keeps the test strict where the view changes so quickly that frames that far
+        apart look unrelated) ...
+    revisit_window : ... all medians of the last this many frames (default 10).
     revisit_shift_window : the revisit is searched over the rotations within this many columns
         of the compass's shift (default 8, 15 degrees at W = 192: the compass drifts between
-        visits), and ...
+        visits; on the tune worlds indoor/outdoor/mixed-0..3 the rotation aligning each
+        missed revisit with its true earlier frame lay inside it, and a search over all
+        rotations matched more wrong places: indoor-0 precision 0.92 instead of 0.96 at the
+        same acceptance), and ...
     revisit_heading_sigma_deg : ... its rotation, a heading measurement against the revisited
         frame, is fused into the compass with this standard deviation (degrees; default 1.0;
         None: not used).
@@ -98,7 +112,10 @@ class OnlineParams:
     n_candidates: int = 3
     robust: bool = True
     revisit_gap: int = 60
-    revisit_factor: float = 1.5
+    revisit_radius: float = 0.35
+    revisit_lag: int = 3
+    revisit_factor: float = 1.25
+    revisit_factor_max: float = 2.5
     revisit_window: int = 10
     revisit_priority: bool = True
     revisit_shift_window: int = 8
@@ -125,7 +142,7 @@ class OnlineParams:
         for name, lo in (("global_dim", 1), ("compass_dim", 1), ("compass_refresh", 1),
                          ("stored_global_dim", 1),
                          ("guard_dim", 0), ("screen_k", 1), ("n_candidates", 1),
-                         ("revisit_gap", 1), ("revisit_window", 1),
+                         ("revisit_gap", 1), ("revisit_window", 1), ("revisit_lag", 1),
                          ("revisit_shift_window", 0),
                          ("noise_window", 2), ("merge_every", 1),
                          ("relayout_every", 0), ("calibration_every", 1),
@@ -133,11 +150,16 @@ class OnlineParams:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 bad(name, f"an integer >= {lo}")
+        if is_positive_number(self.revisit_factor) and \
+                is_positive_number(self.revisit_factor_max) and \
+                self.revisit_factor_max < self.revisit_factor:
+            bad("revisit_factor_max", f">= revisit_factor ({self.revisit_factor})")
         if self.compass_dim > self.global_dim:
             bad("compass_dim", f"<= global_dim ({self.global_dim})")
         if self.stored_global_dim > self.global_dim:
             bad("stored_global_dim", f"<= global_dim ({self.global_dim})")
-        for name in ("revisit_factor", "revisit_theta_scale"):
+        for name in ("revisit_factor", "revisit_factor_max", "revisit_radius",
+                     "revisit_theta_scale"):
             if not is_positive_number(getattr(self, name)):
                 bad(name, "a finite number > 0")
         v = self.revisit_heading_sigma_deg
