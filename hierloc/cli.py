@@ -261,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
         "localizes the frames of the same or another run.  Every command has --help with its "
         "arguments and an example.  On bad input a command prints one line 'hierloc: error: "
         "...', exits with status 2 and writes nothing."),
-        epilog=("a first session:\n"
+        epilog=("a first run:\n"
                 "  hierloc simulate office office-run\n"
                 "  hierloc build office-run -o office.hmap\n"
                 "  hierloc localize office.hmap office-run -o office-loc.csv\n"

@@ -225,7 +225,7 @@ class OnlineMapper:
         self._sn = [0.0]
         self.transitions: dict[tuple[int, int], list] = {}
         self.calib: dict[int, dict[int, float]] = {}    # position -> {aspect: robust error}
-        self.seconds: list[float] = []                  # wall time per frame (this session)
+        self.seconds: list[float] = []                  # wall time per frame (this mapper)
         # position -> (nearest old frame, its distance over the consecutive and over the
         # reference distance of the revisit test)
         self.revisit_score: dict[int, tuple] = {}
