@@ -42,7 +42,7 @@ few unordered panoramas per room without odometry) the run is simulated into
 and on every capture **re-identification**: every training panorama, turned by a seeded
 random number of columns and localized alone by each method (a fresh localizer state per
 query), must return the same training frame with the heading within one column
-(:func:`reidentify`).
+(:func:`hierloc.localize.evaluate.reidentify`).
 
 Every world-capture is one task; its ``result.json`` is written as soon as it is done and a
 rerun skips the tasks whose result exists (resumable; a result computed with other settings
@@ -99,6 +99,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hierloc._util import HierlocError, as_generator, parse_size, write_json_atomic  # noqa: E402
+from hierloc.localize.evaluate import reidentify  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 FAMILIES = ("indoor", "outdoor", "mixed")
@@ -331,16 +332,10 @@ def _load_sibling(name: str):
     return mod
 
 
-def _wrap(a):
-    return np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
-
-
 def signed_heading_errors_deg(headings, true_theta) -> np.ndarray:
-    """Signed heading errors (degrees) ``wrap(h - theta - c)``, ``c`` the circular mean of
-    ``h - theta`` (the compass's reference is free)."""
-    d = _wrap(np.asarray(headings) - np.asarray(true_theta))
-    c = np.angle(np.mean(np.exp(1j * d)))
-    return np.degrees(_wrap(d - c))
+    """Signed heading errors (degrees) after removing the compass's free reference offset:
+    ``evaluation/compass_accuracy.py``'s definition."""
+    return _load_sibling("compass_accuracy").signed_errors_deg(headings, true_theta)
 
 
 def travel_ways(xy, radius: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -406,54 +401,6 @@ def nearest_training_distance(hmap, poses) -> np.ndarray:
     from scipy.spatial import cKDTree
 
     return cKDTree(np.asarray(hmap.truth)[:, :2]).query(np.asarray(poses)[:, :2])[0]
-
-
-def reidentify_fallback(hmap, images, methods=METHODS, rng=0, params=None) -> dict:
-    """Re-identification of the training frames (the measurement of the module docstring).
-
-    Image ``i`` rolled by ``s_i`` columns (``s_i`` uniform in ``[0, W)``, seeded) is the robot
-    turned by ``a_i = -2 pi s_i / W`` (a turn by ``+a`` shifts the content by ``-a W / 2 pi``
-    columns); its expected heading is the map's heading of frame ``i`` plus ``a_i``.  Each
-    method localizes every query alone (``reset`` before each, no odometry); right: the
-    matched frame is frame ``i`` and ``|wrap(heading - expected)| <= 2 pi / W``."""
-    from hierloc.localize import Localizer
-
-    images = np.asarray(images)
-    n, _, w = images.shape
-    if n != len(hmap.frames):
-        raise HierlocError(f"reidentify: {n} images for a map of {len(hmap.frames)} frames")
-    gen = as_generator(rng)
-    shifts = gen.integers(0, w, size=n)
-    expect = np.asarray(hmap.headings, dtype=np.float64) - 2 * np.pi * shifts / w
-    seed = int(gen.integers(0, 2**31))
-    out = {}
-    for method in methods:
-        loc = Localizer(hmap, method, rng=seed, params=params)
-        same = np.zeros(n, dtype=bool)
-        herr = np.zeros(n)
-        for i in range(n):
-            loc.reset()
-            est = loc.step(np.roll(images[i], shifts[i], axis=1))
-            same[i] = int(est.matched_frame) == int(hmap.frames[i])
-            herr[i] = abs(float(_wrap(est.heading - expect[i])))
-        within = herr <= 2 * np.pi / w + 1e-9
-        out[method] = {"n": int(n), "same_frame": float(same.mean()),
-                       "heading_within_column": float(within.mean()),
-                       "both": float((same & within).mean()),
-                       "heading_error_deg_median": float(np.degrees(np.median(herr)))}
-    return out
-
-
-def reidentify(hmap, images, methods=METHODS, rng=0, params=None) -> tuple[dict, str]:
-    """``hierloc.localize.evaluate.reidentify`` when the package has it, else
-    :func:`reidentify_fallback`; returns (result, which one ran)."""
-    from hierloc.localize import evaluate as le
-
-    fn = getattr(le, "reidentify", None)
-    if fn is None:
-        return reidentify_fallback(hmap, images, methods, rng, params), "fallback"
-    kw = {"params": params} if "params" in inspect.signature(fn).parameters else {}
-    return fn(hmap, images, methods, rng, **kw), "hierloc.localize.evaluate.reidentify"
 
 
 # ---------------------------------------------------------------------------- one world
@@ -666,10 +613,10 @@ def run_world(task: Task) -> dict:
                 res["n_test"] = int(len(test))
                 res.update(measure_dense(task, hmap, train, test, params, out, clock))
             with clock("reidentify"):
-                reid, which = reidentify(hmap, train.images, METHODS, _seed_of(task, 4),
-                                         params["localize"])
+                reid = reidentify(hmap, train.images, METHODS, _seed_of(task, 4),
+                                  params["localize"])
             res["reidentification"] = reid
-            res["reidentification_by"] = which
+            res["reidentification_by"] = "hierloc.localize.evaluate.reidentify"
         except Exception as exc:   # recorded, so one bad world does not stop the others
             res["error"] = f"{type(exc).__name__}: {exc}"
             res["traceback"] = traceback.format_exc(limit=8)
