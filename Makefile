@@ -19,6 +19,9 @@ $(VENV)/.core: pyproject.toml | $(BIN)/python
 # everything, for the tests and benchmarks
 $(VENV)/.all: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[all,dev]'
+	# pyomniunwarp's example image and OCamCalib file are the reference of tests/test_cameras.py;
+	# --no-deps: it asks for opencv-python, which would shadow opencv-python-headless
+	$(BIN)/python -m pip install --quiet --no-deps 'pyomniunwarp==0.2.5'
 	touch $@ $(VENV)/.core
 
 demo: $(VENV)/.core

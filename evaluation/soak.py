@@ -632,7 +632,7 @@ def main(argv=None) -> int:
     try:
         params = SoakParams(frames=args.frames, seed=args.seed, every=args.every,
                             noise=args.noise)
-        from hierloc.sim.world import get_world
+        from hierloc.sim import get_world
 
         get_world(args.world)
         if args.model is not None and not Path(args.model).is_file():

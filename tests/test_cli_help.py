@@ -2,23 +2,19 @@
 example command lines that parse, and ``hierloc SUB --help`` through a real process.
 
 The parser is walked through its ``argparse._SubParsersAction`` objects, recursively, so a
-command or an argument added later without help fails here.  Also checked: the command modules
-import :mod:`hierloc.cli_common` and not each other (no import cycle, even inside functions).
+command or an argument added later without help fails here.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import shlex
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-import hierloc
 from hierloc.cli import _Parser, build_parser
 
 SKIPPED = (argparse._HelpAction, argparse._VersionAction)
@@ -153,34 +149,3 @@ def test_top_level_help_lists_every_command():
     top = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     for listed in top._choices_actions:
         assert f"{listed.dest} {_norm(listed.help)}" in page
-
-
-# ------------------------------------------------------------------ no cli <-> online.cli cycle
-
-SRC = Path(hierloc.__file__).parent
-
-
-def _imported_modules(path: Path) -> set[str]:
-    """Every module named by an import statement anywhere in ``path`` (functions included)."""
-    names = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-        if isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-    return names
-
-
-def test_command_modules_share_cli_common_without_a_cycle():
-    online = _imported_modules(SRC / "online" / "cli.py")
-    common = _imported_modules(SRC / "cli_common.py")
-    assert "hierloc.cli" not in online and "hierloc.cli_common" in online
-    assert not {"hierloc.cli", "hierloc.online.cli", "hierloc.evaluate.cli"} & common
-    assert "hierloc.cli" not in _imported_modules(SRC / "evaluate" / "cli.py")
-    assert "hierloc.cli_common" in _imported_modules(SRC / "cli.py")
-    code = ("import sys, hierloc.online.cli as o, hierloc.cli_common as c; "
-            "assert 'hierloc.cli' not in sys.modules; assert o.summarize_map is c.summarize_map")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr

@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from hierloc._util import HierlocError
-from hierloc.cli_args import float_above as _float
-from hierloc.cli_args import int_at_least as _int
+from hierloc.cli.args import float_above as _float
+from hierloc.cli.args import int_at_least as _int
 
 __all__ = ["register", "register_demo", "cmd_occlusion", "cmd_kidnapped", "cmd_layout",
            "cmd_homing", "cmd_demo"]

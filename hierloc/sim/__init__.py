@@ -20,6 +20,7 @@ numbers, report on others), or your own
     run = simulate("mixed--2", capture="tour")            # a few panoramas per region
 """
 
+from hierloc.sim.catalog import get_world, world_names
 from hierloc.sim.families import FAMILIES, family_world, parse_world_name
 from hierloc.sim.paths import (
     CAPTURES,
@@ -50,8 +51,6 @@ from hierloc.sim.world import (
     Polygon,
     Wall,
     World,
-    get_world,
-    world_names,
 )
 
 __all__ = [

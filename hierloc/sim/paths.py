@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator
+from hierloc.sim.catalog import get_world
 from hierloc.sim.render import Catadioptric, render_batch, render_catadioptric_batch
-from hierloc.sim.world import World, get_world
+from hierloc.sim.world import World
 
 __all__ = ["CAPTURES", "OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle", "simulate",
            "route_poses", "tour_positions", "dead_reckon", "wrap_angle"]

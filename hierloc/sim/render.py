@@ -35,7 +35,8 @@ import cv2
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator
-from hierloc.sim.world import Camera, World, get_world
+from hierloc.sim.catalog import get_world
+from hierloc.sim.world import Camera, World
 
 __all__ = [
     "LAYERS",

@@ -13,7 +13,7 @@ import os
 import textwrap
 from pathlib import Path
 
-from hierloc._util import HierlocError, check_replaceable
+from hierloc._util import HierlocError, check_replaceable, parse_size
 
 __all__ = ["HelpFormatter", "int_at_least", "float_above", "check_outputs"]
 
@@ -134,3 +134,11 @@ def check_outputs(args: argparse.Namespace) -> None:
             raise HierlocError(f"{flag}: {v} is also the {seen[out]} output (each output needs "
                                "its own path)")
         seen[out] = flag
+
+
+def size_arg(text: str) -> tuple[int, int]:
+    """argparse type of ``--size HxW``: :func:`hierloc._util.parse_size` with its message."""
+    try:
+        return parse_size(text, "--size")
+    except HierlocError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--size: ")) from None

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from hierloc._util import HierlocError, atomic_file
-from hierloc.cli_common import load_map, summarize_map
+from hierloc.cli.common import load_map, summarize_map
 from hierloc.data import read_dataset
 from hierloc.online.build import build_online, extend_map
 from hierloc.online.params import OnlineParams
@@ -63,7 +63,7 @@ def _save(hmap, output: Path, trace_rows, trace: Path | None) -> None:
 
 
 def cmd_build_online(args) -> int:
-    """``hierloc build --online``: the body called from :mod:`hierloc.cli`."""
+    """``hierloc build --online``: the body called from :mod:`hierloc.cli.mapping`."""
     trace = getattr(args, "trace", None)
     _check_outputs(args.output, trace)
     if getattr(args, "flat", False):

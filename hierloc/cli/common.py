@@ -1,8 +1,8 @@
 """Pieces shared by the ``hierloc`` command bodies: model loading and the one-screen summaries.
 
-Used by :mod:`hierloc.cli` (``check``, ``build``, ``info``, ``plot``, ``check-loops``) and by
-:mod:`hierloc.online.cli` (``build --online``, ``extend``); it imports neither, so the command
-modules import it at the top without an import cycle.  Not a method of the papers: the summaries
+Used by the command modules of :mod:`hierloc.cli` (``check``, ``build``, ``info``, ``plot``,
+``check-loops``, ``build --online``, ``extend``); it imports none of them.
+Not a method of the papers: the summaries
 report what the map of Štivec et al. (Sect. 2) holds.
 """
 

@@ -1,0 +1,100 @@
+"""``hierloc check-loops``: the map's loop closures checked in a gtsam pose graph
+(Štivec et al., Sect. 2.3)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hierloc._util import HierlocError
+from hierloc.cli.args import int_at_least
+from hierloc.cli.common import load_map as _load_map
+
+__all__ = ["register"]
+
+
+def cmd_check_loops(args) -> int:
+    import importlib.util
+    import json
+
+    from hierloc.data import read_dataset
+    from hierloc.loops import check_map_loops
+
+    m = _load_map(args.model)
+    if importlib.util.find_spec("gtsam") is None:
+        raise HierlocError("the pose-graph check needs gtsam: pip install hierloc[posegraph]")
+    ds = read_dataset(args.dataset, load_images=False)
+    rep = check_map_loops(m, ds, inject_false=args.inject_false, seed=args.seed)
+    doc = rep.document
+    if args.output is not None:
+        from hierloc._util import atomic_dir
+        from hierloc.loops import plot_layout_comparison
+
+        with atomic_dir(args.output, "loop check") as tmp:
+            (tmp / "report.json").write_text(json.dumps(doc, indent=1) + "\n")
+            plot_layout_comparison(m, rep, tmp / "posegraph.png")
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        s = doc["summary"]
+        acc = sum(c["accepted"] for c in doc["closures"])
+        print(f"closures     {len(doc['closures'])} checked, {acc} accepted")
+        by = {}
+        for c in doc["closures"]:
+            t = by.setdefault(c["source"], [0, 0])
+            t[0] += 1
+            t[1] += c["accepted"]
+        for k, (n, a) in by.items():
+            print(f"  {k:12s} {a}/{n} accepted")
+        lay = s["layout"]["mean_rmse_m"]
+        if lay is not None:
+            print(f"layout       force-model layouts vs optimized trajectory: RMSE {lay:.3f} m "
+                  "(mean over aspects, after similarity alignment)")
+        gt = s.get("ground_truth")
+        if gt:
+            def pct(v):
+                return "n/a" if v is None else f"{100 * v:.1f}%"
+
+            print(f"ground truth true closures accepted {pct(gt['true_accepted_rate'])} "
+                  f"(of {gt['true_candidates']}), injected rejected "
+                  f"{pct(gt['injected_rejected_rate'])} (of {gt['injected']}), precision "
+                  f"{pct(gt['precision'])}")
+        if args.output is not None:
+            print(f"wrote {args.output}/report.json and posegraph.png")
+    return 0
+
+
+# ---------------------------------------------------------------------------- parser
+
+
+def register(sub) -> None:
+    """Add the loop-check sub-commands to the sub-command action ``sub``."""
+    c = sub.add_parser(
+        "check-loops", help="check the map's loop closures in a gtsam pose graph",
+        description=(
+            "Check the loop closures of a map (Štivec et al., Sect. 2.3: the node pairs the "
+            "force model merged, and the revisits that share an aspect) in a gtsam pose graph "
+            "of the dataset's odometry and the compass headings: each closure is accepted or "
+            "rejected, and the force-model layouts are compared with the optimized trajectory "
+            "(RMSE in metres after a similarity alignment).  With ground truth it also reports "
+            "how many true closures (within 0.5 m) were accepted and injected false ones "
+            "rejected.  Needs gtsam (pip install hierloc[posegraph]) and a dataset with "
+            "odometry."),
+        epilog=("examples:\n"
+                "  hierloc check-loops office.hmap office-run\n"
+                "  hierloc check-loops office.hmap office-run --inject-false 20 -o loops"))
+    c.add_argument("model", type=Path, help="model file (.hmap) whose closures are checked")
+    c.add_argument("dataset", type=Path,
+                   help="the dataset the model was built from (its odometry is used)")
+    c.add_argument("--inject-false", type=int_at_least("--inject-false", 0), default=0,
+                   metavar="N",
+                   help="add N false closures to measure how well they are rejected (default "
+                        "%(default)s)")
+    c.add_argument("--seed", type=int_at_least("--seed", 0), default=0,
+                   help="seed of the injected false closures; an integer >= 0 (default "
+                        "%(default)s)")
+    c.add_argument("--json", action="store_true",
+                   help="print the whole JSON document instead of the summary")
+    c.add_argument("-o", "--output", type=Path, default=None, metavar="FOLDER",
+                   help="also write report.json and posegraph.png into this folder (default: "
+                        "write nothing)")
+    c.set_defaults(func=cmd_check_loops)
