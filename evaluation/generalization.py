@@ -75,7 +75,7 @@ Run::
     .venv/bin/python evaluation/generalization.py --worlds tune --quick --workers 2 --out DIR
     .venv/bin/python evaluation/generalization.py --worlds report --workers 2 --out DIR
         [--families indoor,outdoor,mixed] [--captures dense,sparse,tour] [--numbers 0,1]
-        [--seed 0] [--dask ADDR] [--set localize.heading_filter=false] [--world-names office]
+        [--seed 0] [--dask ADDR] [--set localize.filter.heading.kalman=false] [--world-names office]
 """
 
 from __future__ import annotations
@@ -99,6 +99,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hierloc._util import HierlocError, as_generator, parse_size, write_json_atomic  # noqa: E402
+from hierloc.evaluate.perturb import occlusion  # noqa: E402
 from hierloc.localize.evaluate import reidentify  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -149,7 +150,7 @@ class Task:
     out: str              # OUT/worlds/<world>/<capture>
     seed: int = 0
     protocol: Protocol = FULL
-    sets: tuple = ()      # ("localize.heading_filter=false", ...)
+    sets: tuple = ()      # ("localize.filter.heading.kalman=false", ...)
     params: tuple = ()    # (("localize", LocalizeParams(...)), ...): bases for ``sets``
 
     @property
@@ -290,11 +291,11 @@ def _replace_path(obj, path: list[str], text: str, what: str):
 
 
 def parse_sets(sets, base: dict | None = None) -> dict:
-    """``["localize.heading_filter=false", "build.aspects.assign_knn=5"]`` -> parameter
+    """``["localize.filter.heading.kalman=false", "build.aspects.assign.knn=5"]`` -> parameter
     objects ``{"build": BuildParams, "localize": LocalizeParams, "online": OnlineParams}``
     with those fields replaced (the value parsed as the field's type; ``none`` / ``false``
     switch off an optional group).  ``base``: the objects to start from (default: the
-    defaults), e.g. ``{"localize": LocalizeParams(n_particles=100)}``."""
+    defaults), e.g. ``{"localize": LocalizeParams(filter=FilterParams(n_particles=100))}``."""
     from hierloc.build import BuildParams
     from hierloc.localize import LocalizeParams
     from hierloc.online import OnlineParams
@@ -532,7 +533,7 @@ def measure_dense(task: Task, hmap, train, test, params: dict, out: Path,
                 sd = _seed_of(task, 2, mi, oi)
                 t1 = time.perf_counter()
                 est = Localizer(hmap, method, rng=sd, params=params["localize"]).run(
-                    ts, occlusion=occ, fill="const", rng=sd + 1)
+                    ts, perturb=occlusion(occ, "const", sd + 1))
                 dt = time.perf_counter() - t1
                 s = score(hmap, est, ts.poses)
                 d[f"occ{int(round(100 * occ))}"] = {
@@ -556,8 +557,7 @@ def measure_dense(task: Task, hmap, train, test, params: dict, out: Path,
         write_run(krun, out / "kidnap_data")
         kds = read_dataset(out / "kidnap_data", size=tuple(hmap.image_shape), split="test")
         sd = _seed_of(task, 3)
-        est = Localizer(hmap, "filter", rng=sd, params=params["localize"]).run(kds,
-                                                                                rng=sd + 1)
+        est = Localizer(hmap, "filter", rng=sd, params=params["localize"]).run(kds)
         rep = kidnap_report(hmap, est, kds.poses, kds.kidnapped)
     rec = rep["recovery_frames"]
     ok = [r is not None and r < 10 for r in rec]
@@ -1047,8 +1047,8 @@ def main(argv=None) -> int:
                     help="at most N test frames (default: all; --quick: 150)")
     ap.add_argument("--set", action="append", default=[], dest="sets",
                     metavar="GROUP.FIELD=VALUE",
-                    help="override a parameter, e.g. localize.heading_filter=false or "
-                         "build.aspects.assign_knn=5 (repeatable)")
+                    help="override a parameter, e.g. localize.filter.heading.kalman=false or "
+                         "build.aspects.assign.knn=5 (repeatable)")
     ap.add_argument("--world-names", default=None,
                     help="debugging: named worlds (e.g. office,rooms) instead of the families")
     ap.add_argument("--no-progress", action="store_true")

@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from hierloc.data import read_dataset
+from hierloc.evaluate.perturb import occlusion as occlusion_of
 from hierloc.hmap import HierarchicalMap
 from hierloc.localize import METHODS, Localizer, kidnap_report, score
 
@@ -43,7 +44,7 @@ def evaluate(map_path, data_path, methods, occlusions, limit=None, fill="const",
             for sd in range(seed, seed + repeats):
                 loc = Localizer(hmap, method, rng=sd)
                 t0 = time.perf_counter()
-                est = loc.run(ds, occlusion=occ, fill=fill, limit=limit, rng=sd + 1)
+                est = loc.run(ds, limit=limit, perturb=occlusion_of(occ, fill, sd + 1))
                 dt = time.perf_counter() - t0
                 s = score(hmap, est, ds.poses[: len(est)])
                 s.update(method=method, occlusion=occ, seed=sd, seconds=dt, fps=len(est) / dt)
@@ -71,7 +72,7 @@ def kidnapped(map_path, data_path, seed=0, occlusion=0.0):
     hmap = HierarchicalMap.load(map_path)
     ds = read_dataset(data_path, size=tuple(hmap.image_shape), split="test")
     loc = Localizer(hmap, "filter", rng=seed)
-    est = loc.run(ds, occlusion=occlusion, rng=seed + 1)
+    est = loc.run(ds, perturb=occlusion_of(occlusion, "const", seed + 1))
     rep = kidnap_report(hmap, est, ds.poses, ds.kidnapped)
     rep["score"] = score(hmap, est, ds.poses)
     print(f"kidnap  teleports {rep['n_teleports']}  recovery frames {rep['recovery_frames']}"

@@ -18,7 +18,10 @@ from hierloc.bayes import HeadingParams
 from hierloc.localize import LocalizeParams
 
 ROOT = Path(__file__).resolve().parents[1] / "evaluation" / "ablations"
-FOLDERS = sorted(p for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith("__"))
+FOLDERS = sorted(p for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith("__")
+                 and p.name != "removed")
+#: options measured and then removed (one code path left): their record, no run.py
+REMOVED = sorted(p for p in (ROOT / "removed").iterdir() if p.is_dir())
 
 
 def _common():
@@ -35,9 +38,20 @@ def test_the_required_folders_exist():
     names = {p.name for p in FOLDERS}
     required = {"error_repeats", "clean_plain", "track_coefficients", "heading_vote",
                 "heading_filter", "kidnap_confirm", "global_templates", "occluded_outlier",
-                "particle_hop", "off_path", "direction_floor", "rotation_evidence",
-                "overlap_reach", "clean_full_error", "plain_match", "temper", "assign_knn"}
+                "particle_hop", "off_path", "direction_floor",
+                "overlap_reach", "clean_full_error", "plain_match", "assign_knn"}
     assert required <= names
+    assert {"filter_error", "kidnap_test", "rotation_evidence", "temper"} <= \
+        {p.name for p in REMOVED}
+
+
+@pytest.mark.parametrize("folder", REMOVED, ids=lambda p: p.name)
+def test_removed_options_keep_their_record_and_are_gone_from_the_parameters(folder):
+    text = (folder / "README.md").read_text()
+    assert "## Question" in text and "## Table" in text
+    assert not (folder / "run.py").exists()
+    with pytest.raises(HierlocError, match="no field"):
+        common.get_path(LocalizeParams(), folder.name)
 
 
 @pytest.mark.parametrize("folder", FOLDERS, ids=lambda p: p.name)
@@ -65,19 +79,19 @@ def test_every_run_py_helps():
 
 def test_dotted_options_replace_nested_fields():
     p = LocalizeParams()
-    q = common.replace_path(p, "kidnap.threshold", 0.3)
-    assert q.kidnap.threshold == 0.3 and q.kidnap.patience == p.kidnap.patience
-    assert p.kidnap.threshold == 0.1                       # the original is untouched
-    assert common.get_path(q, "kidnap.threshold") == 0.3
-    r = common.replace_path(p, "heading_filter", None)
-    assert r.heading_filter is None and p.heading_filter == HeadingParams()
+    q = common.replace_path(p, "filter.kidnap.level", 0.3)
+    assert q.filter.kidnap.level == 0.3 and q.filter.kidnap.window == p.filter.kidnap.window
+    assert p.filter.kidnap.level == 0.5                    # the original is untouched
+    assert common.get_path(q, "filter.kidnap.level") == 0.3
+    r = common.replace_path(p, "filter.heading.kalman", None)
+    assert r.filter.heading.kalman is None and p.filter.heading.kalman == HeadingParams()
     assert common.replace_path(p, "projection.final_refits", 2).projection.final_refits == 2
     with pytest.raises(HierlocError, match="no field 'nope'"):
-        common.get_path(p, "motion.nope")
+        common.get_path(p, "filter.motion.nope")
     with pytest.raises(HierlocError, match="not a parameter set"):
-        common.get_path(r, "heading_filter.gate")
-    with pytest.raises(HierlocError, match="LocalizeParams"):     # validation still runs
-        common.replace_path(p, "error_repeats", 0)
+        common.get_path(r, "filter.heading.kalman.gate")
+    with pytest.raises(HierlocError, match="FilterParams"):       # validation still runs
+        common.replace_path(p, "filter.error_repeats", 0)
 
 
 def test_report_worlds_are_refused():
@@ -114,11 +128,11 @@ def test_paired_differences_and_table():
 
 def test_bad_grid_is_refused_before_any_work(tmp_path):
     with pytest.raises(HierlocError, match="--levels"):
-        common.run_ablation("error_repeats", (1, 3), levels=(1.5,), cache=tmp_path)
+        common.run_ablation("filter.error_repeats", (1, 3), levels=(1.5,), cache=tmp_path)
     with pytest.raises(HierlocError, match="--methods"):
-        common.run_ablation("error_repeats", (1, 3), methods=("nope",), cache=tmp_path)
+        common.run_ablation("filter.error_repeats", (1, 3), methods=("nope",), cache=tmp_path)
     with pytest.raises(HierlocError, match="report world"):
-        common.run_ablation("error_repeats", (1, 3), worlds=("indoor-101",), cache=tmp_path)
-    with pytest.raises(HierlocError, match="LocalizeParams"):
-        common.run_ablation("error_repeats", (0, 3), cache=tmp_path)
+        common.run_ablation("filter.error_repeats", (1, 3), worlds=("indoor-101",), cache=tmp_path)
+    with pytest.raises(HierlocError, match="FilterParams"):
+        common.run_ablation("filter.error_repeats", (0, 3), cache=tmp_path)
     assert not any(tmp_path.iterdir())

@@ -133,27 +133,29 @@ def test_world_sets_are_kept_apart(gen):
 
 
 def test_set_overrides(gen):
-    p = gen.parse_sets(["localize.heading_filter=false", "localize.n_particles=50",
-                        "build.aspects.assign_knn=3", "localize.kidnap_level=0.25"])
-    assert p["localize"].heading_filter is None
-    assert p["localize"].n_particles == 50
-    assert p["localize"].kidnap_level == 0.25
-    assert p["build"].aspects.assign_knn == 3
+    p = gen.parse_sets(["localize.filter.heading.kalman=false", "localize.filter.n_particles=50",
+                        "build.aspects.assign.knn=3", "localize.filter.kidnap.level=0.25"])
+    assert p["localize"].filter.heading.kalman is None
+    assert p["localize"].filter.n_particles == 50
+    assert p["localize"].filter.kidnap.level == 0.25
+    assert p["build"].aspects.assign.knn == 3
     with pytest.raises(HierlocError, match="no field 'nonsense'"):
         gen.parse_sets(["localize.nonsense=1"])
     with pytest.raises(HierlocError, match="expected an integer"):
-        gen.parse_sets(["localize.n_particles=many"])
+        gen.parse_sets(["localize.filter.n_particles=many"])
     with pytest.raises(HierlocError, match="GROUP.FIELD=VALUE"):
-        gen.parse_sets(["localize.n_particles"])
+        gen.parse_sets(["localize.filter.n_particles"])
     # parameter objects as the base, the strings on top; both key the stored results
     from hierloc.localize import LocalizeParams
+    from hierloc.localize.params import FilterParams, TeleportParams
 
     tasks = gen.make_tasks(Path("/x"), world_names=["office"], captures=["dense"],
-                           sets=["localize.n_particles=50"],
-                           params={"localize": LocalizeParams(kidnap_level=0.3)})
+                           sets=["localize.filter.n_particles=50"],
+                           params={"localize": LocalizeParams(
+                               filter=FilterParams(kidnap=TeleportParams(level=0.3)))})
     p = tasks[0].parameters()
-    assert p["localize"].kidnap_level == 0.3 and p["localize"].n_particles == 50
-    assert tasks[0].settings()["params"]["localize"]["kidnap_level"] == 0.3
+    assert p["localize"].filter.kidnap.level == 0.3 and p["localize"].filter.n_particles == 50
+    assert tasks[0].settings()["params"]["localize"]["filter"]["kidnap"]["level"] == 0.3
     with pytest.raises(HierlocError, match="expected one of build"):
         gen.parse_sets([], {"localize": object()})
 

@@ -214,8 +214,8 @@ CASES = [
       ds_edit(lambda d: _set_field(d, 0, "t", "-inf"))),
     C("empty_pose_field", "check {ds}", (CSV, r"row 5 .*column 'y' is not a number: ''"),
       ds_edit(lambda d: _set_field(d, 5, "y", ""))),
-    C("partial_pose_columns", "check {ds}", (CSV, r"lacks \['theta'\]"),
-      ds_edit(lambda d: _drop_column(d, "theta"))),
+    C("partial_pose_columns", "check {ds}", (CSV, r"lacks \['y'\]"),
+      ds_edit(lambda d: _drop_column(d, "y"))),
     C("duplicate_image_row", "check {ds}", (CSV, r"row 7 \(line 9\): image .*000003\.png is "
                                                  r"already row 3"),
       ds_edit(lambda d: _set_field(d, 7, "image", "images/000003.png"))),

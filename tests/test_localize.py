@@ -10,6 +10,7 @@ import pytest
 from hierloc._util import HierlocError
 from hierloc.build import aspect_errors, own_errors
 from hierloc.data.dataset import Dataset
+from hierloc.evaluate.perturb import Occlusion
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.localize import (
     LocalizeParams,
@@ -23,6 +24,8 @@ from hierloc.localize import (
     true_aspects,
     write_localize_csv,
 )
+from hierloc.localize.params import AlignParams, FilterParams, HeadingTrackParams, TeleportParams
+from hierloc.localize.projector import QueryProjector
 from hierloc.localize.tracker import NO_ODOMETRY_WARNING
 from hierloc.sim import occlude
 from hierloc.subspace import fit_eigenspace
@@ -263,7 +266,7 @@ def test_robust_beats_plain_under_occlusion(planted):
     ds = _dataset(imgs, poses)
     res = {}
     for m in ("global", "global-robust", "hierarchy"):
-        est = Localizer(hmap, m, rng=0).run(ds, occlusion=0.45, fill="noise", rng=4)
+        est = Localizer(hmap, m, rng=0).run(ds, perturb=Occlusion(0.45, "noise", 4))
         res[m] = score(hmap, est, poses)
     assert res["hierarchy"]["correct_aspect_rate"] >= 0.9
     assert res["global-robust"]["median_position_error"] < \
@@ -277,9 +280,9 @@ def test_same_seed_same_result(planted):
     imgs, _, _, poses = _queries(pl, n=12)
     ds = _dataset(imgs, poses)
     loc = Localizer(hmap, "filter", rng=7)
-    a = loc.run(ds, occlusion=0.2, rng=1)
-    b = loc.run(ds, occlusion=0.2, rng=1)
-    c = Localizer(hmap, "filter", rng=7).run(ds, occlusion=0.2, rng=1)
+    a = loc.run(ds, perturb=Occlusion(0.2, rng=1))
+    b = loc.run(ds, perturb=Occlusion(0.2, rng=1))
+    c = Localizer(hmap, "filter", rng=7).run(ds, perturb=Occlusion(0.2, rng=1))
     for x, y, z in zip(a, b, c, strict=True):
         assert x.matched_frame == y.matched_frame == z.matched_frame
         assert np.array_equal(x.aspect_posterior, y.aspect_posterior)
@@ -340,7 +343,7 @@ def _slow_row(tr, params, a, w, near, d, od, x=None):
     for i in range(w.size):
         f = mem[near[i]]
         fwd = 0.5 * (1 + np.cos(direction - tr.path_dir[f]))
-        fl = params.direction_floor
+        fl = params.filter.direction_floor
         fwd = float(np.clip(fwd, fl, 1 - fl)) if np.isfinite(fwd) else 0.5
         # the particle's own place on the path: past its nearest frame along the path's
         # direction there, in metres, at most two median steps
@@ -384,9 +387,8 @@ def test_filter_prediction_matches_slow_loop(planted):
                 for j in range(A):
                     prior[i] += prev[j] * T[j, i]
             lik = tr.m.lik
-            ll = lik.tempered_log_likelihood(tr.last_errors, loc.params.occluded_outlier,
-                                             loc.params.relocalize_surprise) \
-                if loc.params.temper else lik.log_likelihood(tr.last_errors)
+            ll = lik.tempered_log_likelihood(tr.last_errors, loc.params.filter.occluded_outlier,
+                                             loc.params.filter.relocalize_surprise)
             post = prior * np.exp(ll - ll.max())
             post /= post.sum()
             # the default kidnap test never flattens the belief: it is the plain prediction
@@ -419,7 +421,8 @@ def test_filter_kidnapping_flag_and_recovery(planted):
     # the next frame, by the flagged window's posterior given that frame
     flags = [k for k, e in enumerate(est) if e.kidnapped]
     assert len(flags) == 1 and 21 <= flags[0] <= 23, flags
-    tr = Localizer(hmap, "filter", rng=0, params=LocalizeParams(kidnap_confirm=False))
+    tr = Localizer(hmap, "filter", rng=0,
+                   params=LocalizeParams(filter=FilterParams(kidnap=TeleportParams(confirm=False))))
     flags0 = [k for k, e in enumerate(tr.run(ds)) if e.kidnapped]
     assert flags0 == [flags[0] - 1]
     # a run without teleports raises no flag
@@ -481,17 +484,19 @@ def test_bad_input(planted):
     ds = _dataset(imgs, poses)
     for occ in (-0.1, 1.0, 1.5, "a"):
         with pytest.raises(HierlocError, match="occlusion"):
-            loc.run(ds, occlusion=occ)
+            Occlusion(occ)
     with pytest.raises(HierlocError, match="fill"):
-        loc.run(ds, occlusion=0.2, fill="zeros")
+        Occlusion(0.2, fill="zeros")
+    with pytest.raises(HierlocError, match="perturb"):
+        loc.run(ds, perturb=0.2)
     with pytest.raises(HierlocError, match="limit"):
         loc.run(ds, limit=0)
-    with pytest.raises(HierlocError, match="LocalizeParams"):
-        LocalizeParams(compass_dim=0)
+    with pytest.raises(HierlocError, match="AlignParams.compass_dim"):
+        LocalizeParams(align=AlignParams(compass_dim=0))
     with pytest.raises(HierlocError):
-        LocalizeParams(outlier=1.0)
-    with pytest.raises(HierlocError, match="heading_filter"):
-        LocalizeParams(heading_filter={"noise_var": 4.0})
+        LocalizeParams(filter=FilterParams(outlier=1.0))
+    with pytest.raises(HierlocError, match="kalman"):
+        HeadingTrackParams(kalman={'noise_var': 4.0})
     no_cal = HierarchicalMap(**{**hmap.__dict__, "aspect_errors": None})
     with pytest.raises(HierlocError, match="aspect_errors"):
         Localizer(no_cal, "filter")
@@ -584,7 +589,7 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     one of them.  Under structured occlusion the headings are right more often each way, and
     each choice is the one its rule makes, computed here the slow way."""
     from hierloc.compass import heading_from_shift
-    from hierloc.localize.localizer import global_templates
+    from hierloc.localize.model import global_templates
     from hierloc.subspace.robust_fast import robust_project
 
     pl, hmap = planted
@@ -594,7 +599,7 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     right = {}
     for k, t in ((0, 0), (4, 0), (4, 128)):
         loc = Localizer(hmap, "global-robust", rng=0,
-                        params=LocalizeParams(global_candidates=k, global_templates=t))
+                        params=LocalizeParams(align=AlignParams(global_candidates=k, global_templates=t)))
         h = np.array([loc.step(im).heading for im in occluded])
         right[k, t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
     assert right[4, 128] >= right[4, 0] + 0.2 and right[4, 0] >= right[0, 0]
@@ -607,7 +612,8 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     # the deepest minima of the trimmed score, projected with the localizer's stream in order
     picked = []
     for im in occluded[:12]:
-        loc = Localizer(hmap, "global-robust", rng=3, params=LocalizeParams(global_templates=0))
+        loc = Localizer(hmap, "global-robust", rng=3,
+                        params=LocalizeParams(align=AlignParams(global_templates=0)))
         c, heading = loc._global_robust(im)
         m = loc.model
         _, shift, _ = m.aligner.align(im)
@@ -635,8 +641,8 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     # directly; the heading within half a column of it; the coefficients those of the
     # robust projection there
     loc = Localizer(hmap, "global-robust", rng=3)
-    tmpl = global_templates(loc.model, loc.params.global_templates)
-    mc = loc._global_matcher
+    tmpl = global_templates(loc.model, loc.params.align.global_templates)
+    mc = loc.projector.global_matcher
     for im in occluded[:6]:
         count = np.array([[np.sum(mc._bins(np.roll(im, s, axis=1)[mc._rows])
                                   == mc._bins(t[mc._rows])) for s in range(w)] for t in tmpl])
@@ -649,16 +655,16 @@ def test_global_robust_rotation_by_least_robust_error(planted):
                            np.random.default_rng(4), loc.params.projection)
         assert np.allclose(c, r.coeffs[0])
     with pytest.raises(HierlocError, match="global_candidates"):
-        LocalizeParams(global_candidates=-1)
+        LocalizeParams(align=AlignParams(global_candidates=-1))
     with pytest.raises(HierlocError, match="global_templates"):
-        LocalizeParams(global_templates=1.5)
+        LocalizeParams(align=AlignParams(global_templates=1.5))
 
 
 def test_global_templates_are_global_reconstructions_of_spread_training_frames(planted):
     """``global-robust``'s MatchCompass templates are ``mean + V g_j`` of training frames at
     regular steps of capture order (first and last included), at most one per frame; none
     with ``global_templates=0`` (or without MatchCompass candidates)."""
-    from hierloc.localize.localizer import global_templates
+    from hierloc.localize.model import global_templates
 
     _, hmap = planted
     loc = Localizer(hmap, "global-robust", rng=0)
@@ -673,13 +679,14 @@ def test_global_templates_are_global_reconstructions_of_spread_training_frames(p
         ref = mean + V @ np.asarray(hmap.global_coeffs, dtype=np.float64)[j]
         assert np.allclose(row.reshape(-1), ref, atol=1e-5)
     assert global_templates(m, 10 * n).shape[0] == n
-    assert loc._global_matcher is not None and loc._global_matcher.shape == SHAPE
+    assert loc.projector.global_matcher is not None and loc.projector.global_matcher.shape == SHAPE
     assert Localizer(hmap, "global-robust", rng=0,
-                     params=LocalizeParams(global_templates=0))._global_matcher is None
-    assert Localizer(hmap, "hierarchy", rng=0)._global_matcher is not None
-    assert Localizer(hmap, "filter", rng=0)._global_matcher is None
+                     params=LocalizeParams(align=AlignParams(global_templates=0))).projector.global_matcher is None
+    assert Localizer(hmap, "hierarchy", rng=0).projector.global_matcher is not None
+    assert Localizer(hmap, "filter", rng=0).projector.global_matcher is None
 
 
+@pytest.mark.ablation("global_templates")
 def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
     """``hierarchy`` also tries the rotation of most compatible pixels against a global
     template for a view its compass's rotation does not explain like a training frame: under
@@ -691,10 +698,12 @@ def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
     occluded = [occlude(im, 0.6, occ_rng, "const")[0] for im in imgs]
     right = {}
     for t in (0, 128):
-        loc = Localizer(hmap, "hierarchy", rng=0, params=LocalizeParams(global_templates=t))
+        loc = Localizer(hmap, "hierarchy", rng=0,
+                        params=LocalizeParams(align=AlignParams(global_templates=t)))
         h = np.array([loc.step(im).heading for im in occluded])
         right[t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
-        loc = Localizer(hmap, "hierarchy", rng=1, params=LocalizeParams(global_templates=t))
+        loc = Localizer(hmap, "hierarchy", rng=1,
+                        params=LocalizeParams(align=AlignParams(global_templates=t)))
         clean = [loc.step(im) for im in imgs[:10]]
         if t == 0:
             ref = clean
@@ -707,15 +716,16 @@ def test_hierarchy_global_template_candidate_helps_occluded_headings(planted):
     assert all(m.is_clean_anywhere(m.aligner.align(v)[0].reshape(-1)) for v in views)
     for v in views:
         loc.step(v)
-    assert "_global_matcher" not in vars(loc)
+    assert "global_matcher" not in vars(loc.projector)
     for im in occluded[:5]:
         loc.step(im)
-    assert vars(loc).get("_global_matcher") is not None
+    assert vars(loc.projector).get("global_matcher") is not None
     assert right[128] - right[0] > 0.04          # 38 of 40 right against 36
     for a, b in zip(ref, clean, strict=True):
         assert (a.aspect, a.matched_frame, a.heading) == (b.aspect, b.matched_frame, b.heading)
 
 
+@pytest.mark.ablation("heading_filter")
 def test_filter_heading_filter_steadies_occluded_headings(planted):
     """The heading filter (Kalman filter of the compass shift with the odometry turns) on an
     occluded run with exact odometry: the median heading error falls to less than half of the
@@ -726,10 +736,10 @@ def test_filter_heading_filter_steadies_occluded_headings(planted):
     ds = _dataset(imgs, poses)
     w = SHAPE[1]
     med, big = {}, {}
-    for name, hf in (("off", None), ("on", LocalizeParams().heading_filter)):
-        prm = LocalizeParams(heading_filter=hf)
+    for name, hf in (("off", None), ("on", HeadingTrackParams().kalman)):
+        prm = LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(kalman=hf)))
         for occ in (0.0, 0.5):
-            est = Localizer(hmap, "filter", rng=0, params=prm).run(ds, occlusion=occ, rng=2)
+            est = Localizer(hmap, "filter", rng=0, params=prm).run(ds, perturb=Occlusion(occ, rng=2))
             h = np.array([e.heading for e in est])
             err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)
             med[name, occ], big[name, occ] = np.median(err), np.mean(err > 2)
@@ -738,6 +748,7 @@ def test_filter_heading_filter_steadies_occluded_headings(planted):
     assert med["on", 0.0] < 0.1
 
 
+@pytest.mark.ablation("heading_vote")
 def test_filter_heading_vote_repairs_a_first_heading_half_a_turn_off(planted):
     """The startup heading vote (``LocalizeParams.heading_vote``): the first view is shown
     half a turn rotated (the compass gives it a heading 180 degrees off) and the gate is made
@@ -753,7 +764,7 @@ def test_filter_heading_vote_repairs_a_first_heading_half_a_turn_off(planted):
     ds = _dataset(q, poses)
     out = {}
     for vote in (0, 6):
-        prm = LocalizeParams(heading_vote=vote, gate_margin=0.0, match_outside_gate=0.0)
+        prm = LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(vote=vote, gate_margin=0.0, match_outside_gate=0.0)))
         est = Localizer(hmap, "filter", rng=0, params=prm).run(ds)
         h = np.array([e.heading for e in est])
         err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)
@@ -763,10 +774,10 @@ def test_filter_heading_vote_repairs_a_first_heading_half_a_turn_off(planted):
     assert np.all(err > w / 4) and wrong.sum() >= 10
     err, wrong, flags = out[6]
     assert np.all(err[3:] < 1.0) and not wrong.any() and not any(flags)
-    with pytest.raises(HierlocError, match="heading_vote"):
-        LocalizeParams(heading_vote=-1)
+    with pytest.raises(HierlocError, match="HeadingTrackParams.vote"):
+        LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(vote=-1)))
     with pytest.raises(HierlocError, match="track_coefficients"):
-        LocalizeParams(track_coefficients=1)
+        LocalizeParams(filter=FilterParams(track_coefficients=1))
 
 
 def test_filter_tracks_the_coefficients_while_tracking(planted, monkeypatch):
@@ -777,16 +788,18 @@ def test_filter_tracks_the_coefficients_while_tracking(planted, monkeypatch):
     pl, hmap = planted
     imgs, _, _, poses = _queries(pl, n=8, seed=43)
     seen = []
-    orig = Localizer.aspect_errors
+    orig = QueryProjector.aspect_errors
+    loc = None
 
     def spy(self, x, init=None):
-        seen.append((self._tracker.n_steps, None if init is None else init.copy()))
+        seen.append((loc._tracker.n_steps, None if init is None else init.copy()))
         return orig(self, x, init)
 
-    monkeypatch.setattr(Localizer, "aspect_errors", spy)
+    monkeypatch.setattr(QueryProjector, "aspect_errors", spy)
     for on, odo in ((True, True), (False, True), (True, False)):
         seen.clear()
-        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(track_coefficients=on))
+        loc = Localizer(hmap, "filter", rng=0,
+                        params=LocalizeParams(filter=FilterParams(track_coefficients=on)))
         ends = []
         orig_step = loc._tracker.__class__.step
 
@@ -796,7 +809,7 @@ def test_filter_tracks_the_coefficients_while_tracking(planted, monkeypatch):
             return est
 
         monkeypatch.setattr(loc._tracker.__class__, "step", step)
-        loc.run(_dataset(imgs, poses, odometry=odo), occlusion=0.4, rng=1)
+        loc.run(_dataset(imgs, poses, odometry=odo), perturb=Occlusion(0.4, rng=1))
         monkeypatch.setattr(loc._tracker.__class__, "step", orig_step)
         assert seen
         for k, init in seen:

@@ -14,6 +14,7 @@ import pytest
 from hierloc._util import HierlocError
 from hierloc.data.dataset import Dataset
 from hierloc.localize import LocalizeParams, Localizer, position_errors, true_aspects
+from hierloc.localize.params import FilterParams
 from tests.test_localize import SHAPE, _smooth, planted_map
 
 STEP = 0.1      # metres between the frames of one pass
@@ -79,7 +80,7 @@ def test_filter_reports_the_nearer_pass(corridor):
     got = {}
     for reach in (2.0, 0.0):
         loc = Localizer(hmap, "filter", rng=0,
-                        params=LocalizeParams(overlap_reach=reach, recognize=reach > 0))
+                        params=LocalizeParams(recognize=reach > 0, filter=FilterParams(overlap_reach=reach)))
         est = loc.run(ds)
         got[reach] = (np.mean([e.aspect for e in est] == truth),
                       np.mean(position_errors(hmap, est, poses)), est)
@@ -135,4 +136,4 @@ def test_occluded_view_keeps_the_filter_frame(corridor):
 def test_overlap_reach_is_checked():
     for bad in (-1.0, float("nan"), float("inf"), "x", True, None):
         with pytest.raises(HierlocError, match="overlap_reach"):
-            LocalizeParams(overlap_reach=bad)
+            LocalizeParams(filter=FilterParams(overlap_reach=bad))

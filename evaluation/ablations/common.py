@@ -4,7 +4,8 @@
 dataset folder cached under ``--cache DIR``), builds its map once per set of build parameters
 (``hierloc.build.build_map(..., seed=0)``, cached there too), and localizes the test split with
 every value of the option, everything else at its default, on the same seeds: for seed ``s``
-``Localizer(hmap, method, rng=s, params=...).run(ds, occlusion=level, rng=s + 1)``, scored by
+``Localizer(hmap, method, rng=s, params=...).run(ds, perturb=occlusion(level, "const",
+s + 1))``, scored by
 :func:`hierloc.localize.score`, as ``evaluation/localize_accuracy.py`` does.  The same seeds for
 every value make the comparison *paired*: the table gives, per world, method, occlusion level
 and value, the mean correct-aspect rate over the seeds with its standard error, and the mean
@@ -14,7 +15,7 @@ error of that mean, which is much smaller than the spread of the rates themselve
 Options are dotted paths.  ``"error_repeats"``, ``"heading_filter"`` (values such as ``None``),
 ``"kidnap.threshold"``, ``"projection.scale_quantile"`` and ``"motion.length_sigma"`` name
 fields of :class:`hierloc.localize.LocalizeParams` and of the dataclasses it holds (replaced
-with :func:`dataclasses.replace` at every level).  ``"build.aspects.assign_knn"`` names a
+with :func:`dataclasses.replace` at every level).  ``"build.aspects.assign.knn"`` names a
 field of :class:`hierloc.build.BuildParams`: every value then builds its own map, and the
 table gains, per world and value, the share of cross-pass pairs (training frames within
 0.25 m, more than 30 frames apart in capture order, both non-transitional) that share an
@@ -305,6 +306,7 @@ def run_ablation(option: str, values, *, methods=("filter",), levels=(0.3, 0.6),
 def _run(option, path, target, variants, default, methods, levels, worlds, seeds, limit, every,
          kidnaps, build_overrides, localize_overrides, out, cache, quiet) -> dict:
     from hierloc.data import read_dataset
+    from hierloc.evaluate.perturb import occlusion
     from hierloc.hmap import HierarchicalMap
     from hierloc.localize import Localizer, kidnap_report, score
 
@@ -332,7 +334,7 @@ def _run(option, path, target, variants, default, methods, levels, worlds, seeds
                     for sd in seeds:
                         loc = Localizer(hmap, method, rng=sd, params=lp)
                         t0 = time.perf_counter()
-                        est = loc.run(ds, occlusion=level, limit=limit, rng=sd + 1)
+                        est = loc.run(ds, limit=limit, perturb=occlusion(level, "const", sd + 1))
                         dt = time.perf_counter() - t0
                         s = score(hmap, est, ds.poses[: len(est)])
                         rec = {"world": world, "method": method, "level": level,

@@ -11,13 +11,13 @@ reconstruction error, the position by the nearest training projection):
 * :mod:`.heading`: a Kalman filter of the compass shift with the odometry turns, and the
   vote over all rotations that gives the first frames their heading;
 * :mod:`.kidnap`: the posterior of a recent teleport under the aspect filter's own model
-  (:class:`KidnapPosterior`), and augmented-MCL kidnap detection and recovery fractions;
+  (:class:`KidnapPosterior`);
 * :mod:`.resample`: correct, seeded resamplers and log-weight arithmetic.
 """
 
 from hierloc.bayes.aspect_filter import AspectFilter, ErrorLikelihood, TransitionModel
 from hierloc.bayes.heading import HeadingFilter, HeadingParams, HeadingVote
-from hierloc.bayes.kidnap import KidnapDetector, KidnapParams, KidnapPosterior
+from hierloc.bayes.kidnap import KidnapPosterior
 from hierloc.bayes.particles import (
     NO_NOISE,
     AppearanceLikelihood,
@@ -50,8 +50,6 @@ __all__ = [
     "HeadingFilter",
     "HeadingParams",
     "HeadingVote",
-    "KidnapDetector",
-    "KidnapParams",
     "KidnapPosterior",
     "MotionNoise",
     "ParticleEstimate",

@@ -434,7 +434,8 @@ class ErrorLikelihood:
 
         Near 1: the frame is explained worse by its best aspect than almost any training image
         was by its own, i.e. the best aspect's likelihood is implausible (heavy occlusion, an
-        unmapped place).  Feed ``surprise > level`` to :class:`hierloc.bayes.KidnapDetector`.
+        unmapped place).  The filter uses it to keep such frames from relocalizing the particles
+        and to give them a larger outlier probability (``FilterParams.relocalize_surprise``).
         """
         e = self._check_errors(errors)
         if e.ndim != 1:
@@ -468,8 +469,7 @@ class AspectFilter:
 
     NaN likelihoods raise HierlocError.
 
-    After an update, ``last_log_evidence`` is ``log sum_a prior_a L_a`` (the normalizer; feed
-    it to :class:`~hierloc.bayes.KidnapDetector` with :class:`ErrorLikelihood` likelihoods) and
+    After an update, ``last_log_evidence`` is ``log sum_a prior_a L_a`` (the normalizer) and
     ``last_log_evidence_ratio`` is that minus ``max_a log L_a`` (<= 0: how much worse the
     predicted belief explains the frame than the best aspect would; 0 for an uninformative
     frame), a signal that ignores frames that say nothing.

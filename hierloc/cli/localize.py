@@ -7,17 +7,23 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from hierloc.cli.args import int_at_least
 
 __all__ = ["register"]
 
 
 def cmd_localize(args) -> int:
+    from hierloc.evaluate.perturb import occlusion
     from hierloc.localize.io import format_summary, localize_dataset
 
+    # the localizer and the occlusion draw from separate streams of one seed
+    s_occ = np.random.SeedSequence(int(args.seed)).spawn(2)[1]
+    perturb = occlusion(args.occlusion, args.occlusion_fill, np.random.default_rng(s_occ))
     res = localize_dataset(args.model, args.dataset, args.method, split=args.split,
-                           occlusion=args.occlusion, fill=args.occlusion_fill, seed=args.seed,
-                           limit=args.limit, output=args.output, progress=sys.stderr.isatty())
+                           seed=args.seed, limit=args.limit, output=args.output,
+                           progress=sys.stderr.isatty(), perturb=perturb)
     print(format_summary(res, args.method))
     return 0
 

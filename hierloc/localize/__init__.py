@@ -8,7 +8,8 @@ that aspect) and ``filter`` (discrete Bayes filter over aspects + particle filte
 aspect + kidnap detection, :mod:`.tracker`).  Queries are first aligned to the map's reference
 heading by the visual compass (:mod:`.align`); a query that is one of the map's own training
 views is recognized as it by every method (:class:`~hierloc.localize.align.ViewMatcher`,
-``LocalizeParams.recognize``).  :mod:`.evaluate` scores results against ground truth and
+``LocalizeParams.recognize``).  Parameters are grouped by stage (:mod:`.params`).
+:mod:`.evaluate` scores results against ground truth and
 re-identifies the training views (:func:`~hierloc.localize.evaluate.reidentify`), :mod:`.io`
 writes them.
 
@@ -19,6 +20,7 @@ writes them.
 """
 
 from hierloc.localize.align import QueryAligner, ViewMatch, ViewMatcher
+from hierloc.localize.estimate import Estimate, Recognized, check_method, odometry_increments
 from hierloc.localize.evaluate import (
     aspect_margins,
     heading_errors,
@@ -30,23 +32,27 @@ from hierloc.localize.evaluate import (
     turned_heading,
 )
 from hierloc.localize.io import format_summary, localize_dataset, write_localize_csv
-from hierloc.localize.localizer import (
-    Estimate,
-    Localizer,
-    Recognized,
-    check_fill,
-    check_method,
-    check_occlusion,
-    odometry_increments,
+from hierloc.localize.localizer import Localizer
+from hierloc.localize.params import (
+    METHODS,
+    AlignParams,
+    FilterParams,
+    HeadingTrackParams,
+    HierarchyParams,
+    LocalizeParams,
+    TeleportParams,
 )
-from hierloc.localize.params import FILLS, METHODS, LocalizeParams
 from hierloc.subspace.robust_fast import ProjectionParams, robust_project, truncated_errors
 
 __all__ = [
-    "FILLS",
     "METHODS",
+    "AlignParams",
     "Estimate",
+    "FilterParams",
+    "HeadingTrackParams",
+    "HierarchyParams",
     "LocalizeParams",
+    "TeleportParams",
     "Localizer",
     "ProjectionParams",
     "QueryAligner",
@@ -54,9 +60,7 @@ __all__ = [
     "ViewMatch",
     "ViewMatcher",
     "aspect_margins",
-    "check_fill",
     "check_method",
-    "check_occlusion",
     "format_summary",
     "heading_errors",
     "kidnap_report",

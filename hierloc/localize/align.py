@@ -18,15 +18,12 @@ costs the same at every rotation (as in :func:`hierloc.compass.align_to` with
 slower).  The winner's neighbours are scored too and a parabola through the three gives the
 sub-column shift.
 
-Heavy occlusion (60%) defeats both steps: the plain FFT residual is dominated by the occluders and
-the trimmed refits start from that corrupted plain fit (measured on the office test run, const
-fill: the true rotation among the 6 FFT candidates for 33% of the frames, the trimmed score over
-ALL rotations right for 23%).  :class:`MatchCompass` adds candidates that do not go through a
-least-squares fit at all: for every rotation and every aspect mean image the number of pixels
-whose grey level matches (the ``K1 |C|`` term of the MDL savings of Jogan et al. Sect. 3.2 with the
-aspect mean as the model), counted for all W rotations at once by FFT cross-correlation of
-grey-level indicator images; an occluded pixel simply does not count.  Its best rotation was
-right for 46-50% of the same frames, one of its 4 best local maxima for 64-67%.
+Heavy occlusion defeats both steps: the plain FFT residual is dominated by the occluders and the
+trimmed refits start from that corrupted plain fit.  :class:`MatchCompass` adds candidates that
+do not go through a least-squares fit at all: for every rotation and every aspect mean image the
+number of pixels whose grey level matches (the ``K1 |C|`` term of the MDL savings of Jogan et al.
+Sect. 3.2 with the aspect mean as the model), counted for all W rotations at once by FFT
+cross-correlation of grey-level indicator images; an occluded pixel simply does not count.
 
 Both steps score rotations against models of the map's images (its eigenspaces, its aspect
 means), never against the training views themselves, and on a map learned from few, unlike

@@ -10,7 +10,10 @@ metres.  Here, with a simulator's exact poses:
   frame;
 * the heading error compares the reported heading with the map heading of the nearest training
   frame plus the true heading difference between the two (so the map's own compass reference,
-  which starts at the first training frame, cancels);
+  which starts at the first training frame, cancels).  It needs ``theta`` in both the test
+  poses and the map's truth: with a position-only ground truth (``x, y``, DATASET.md) the
+  summaries say ``heading_measured: False`` and carry no heading figure
+  (:func:`hierloc.data.dataset.has_heading`);
 * how sharp that ground truth is: the *aspect margin* of a test pose is how much farther the
   nearest training frame of any other aspect lies than the nearest training frame
   (:func:`aspect_margins`).  Aspects may overlap in space (two passes of one place learned as
@@ -35,22 +38,27 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hierloc._util import HierlocError
+from hierloc.angles import wrap_angle
+from hierloc.data.dataset import has_heading
 
 __all__ = ["true_aspects", "aspect_margins", "position_errors", "heading_errors", "score",
-           "kidnap_report", "estimates_arrays", "reidentify", "turned_heading"]
+           "kidnap_report", "estimates_arrays", "reidentify", "turned_heading",
+           "heading_measurable"]
 
 
 def _truth(hmap) -> np.ndarray:
     if hmap.truth is None:
         raise HierlocError("the map has no ground truth (truth) of its training frames; "
-                           "evaluation needs a dataset with x, y, theta")
+                           "evaluation needs a dataset with ground truth x, y (theta "
+                           "optional)")
     return np.asarray(hmap.truth, dtype=np.float64)
 
 
 def _poses(poses, n: int | None = None) -> np.ndarray:
     p = np.asarray(poses, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] < 2:
-        raise HierlocError(f"test poses: expected (n, 3) x, y, theta, got shape {p.shape}")
+        raise HierlocError(f"test poses: expected (n, 3) x, y, theta or (n, 2) x, y, got "
+                           f"shape {p.shape}")
     if n is not None and p.shape[0] < n:
         raise HierlocError(f"test poses: {p.shape[0]} poses for {n} estimates")
     return p
@@ -134,13 +142,23 @@ def heading_errors(hmap, estimates, poses) -> np.ndarray:
     the true heading difference (module docstring)."""
     ea = estimates_arrays(estimates)
     p = _poses(poses, len(estimates))[: len(estimates)]
-    if p.shape[1] < 3:
-        raise HierlocError("test poses: heading errors need theta")
+    if not has_heading(p):
+        raise HierlocError("test poses: heading errors need theta (the ground truth is "
+                           "position only)")
     truth = _truth(hmap)
+    if not has_heading(truth):
+        raise HierlocError("the map's ground truth has no theta (built from a position-only "
+                           "dataset): heading errors need it")
     j = _nearest_training(hmap, p, False)
     expect = np.asarray(hmap.headings)[j] + (p[:, 2] - truth[j, 2])
-    d = np.mod(ea["heading"] - expect + np.pi, 2 * np.pi) - np.pi
+    d = wrap_angle(ea["heading"] - expect)
     return np.abs(d)
+
+
+def heading_measurable(hmap, poses) -> bool:
+    """Heading errors can be measured: the test ``poses`` and the map's truth both have a
+    finite ``theta`` (:func:`hierloc.data.dataset.has_heading`)."""
+    return has_heading(poses) and has_heading(getattr(hmap, "truth", None))
 
 
 def score(hmap, estimates, test_poses, radius: float = 0.5, ambiguity: float = 0.1) -> dict:
@@ -148,8 +166,10 @@ def score(hmap, estimates, test_poses, radius: float = 0.5, ambiguity: float = 0
 
     Keys: n, correct_aspect_rate, median_position_error, mean_position_error,
     p90_position_error, within_radius_rate (matched frame within ``radius`` m),
-    correct_rate (right aspect and within radius), median_heading_error_deg,
-    heading_within_10deg_rate, n_kidnap_flags; and, with ``ambiguity`` (m):
+    correct_rate (right aspect and within radius), heading_measured (the test poses and the
+    map's truth have theta, :func:`heading_measurable`) and, only then,
+    median_heading_error_deg and heading_within_10deg_rate; n_kidnap_flags; and, with
+    ``ambiguity`` (m):
     ambiguous_rate (share of poses whose :func:`aspect_margins` is below it),
     correct_aspect_rate_clear (the correct aspect rate over the other poses; NaN if none),
     wrong_within_ambiguity (share of the wrong-aspect frames whose reported aspect has a
@@ -187,7 +207,8 @@ def score(hmap, estimates, test_poses, radius: float = 0.5, ambiguity: float = 0
         "correct_rate": float((ok_a & (pe <= radius)).mean()),
         "n_kidnap_flags": int(ea["kidnapped"].sum()),
     }
-    if p.shape[1] >= 3:
+    out["heading_measured"] = heading_measurable(hmap, p)
+    if out["heading_measured"]:
         he = np.rad2deg(heading_errors(hmap, estimates, p))
         out["median_heading_error_deg"] = float(np.median(he))
         out["heading_within_10deg_rate"] = float((he <= 10.0).mean())
@@ -243,7 +264,7 @@ def turned_heading(heading, k, width: int):
     training frame's rotation minus ``k`` (:func:`hierloc.compass.heading_from_shift`), and its
     heading is the training frame's plus the turn."""
     a = -2.0 * np.pi * np.asarray(k, dtype=np.float64) / int(width)
-    return np.mod(np.asarray(heading, dtype=np.float64) + a + np.pi, 2 * np.pi) - np.pi
+    return wrap_angle(np.asarray(heading, dtype=np.float64) + a)
 
 
 def reidentify(hmap, images, methods=("global", "global-robust", "hierarchy", "filter"),
@@ -266,7 +287,8 @@ def reidentify(hmap, images, methods=("global", "global-robust", "hierarchy", "f
     training views cannot find anything near them.
     """
     from hierloc._util import as_generator, one_blas_thread
-    from hierloc.localize.localizer import Localizer, check_method
+    from hierloc.localize.estimate import check_method
+    from hierloc.localize.localizer import Localizer
     from hierloc.localize.params import LocalizeParams
 
     methods = (methods,) if isinstance(methods, str) else tuple(methods)
@@ -302,7 +324,7 @@ def reidentify(hmap, images, methods=("global", "global-robust", "hierarchy", "f
                 loc.reset()
                 est = loc.step(np.roll(imgs[i], int(turns[i]), axis=1))
                 got_f[i], got_h[i] = est.matched_frame, est.heading
-        err = np.abs(np.mod(got_h - expect + np.pi, 2 * np.pi) - np.pi)
+        err = np.abs(wrap_angle(got_h - expect))
         same = got_f == frames
         head = err <= 2 * np.pi / w * (1 + 1e-9)
         out[meth] = {"n": n, "same_frame": float(same.mean()),

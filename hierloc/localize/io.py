@@ -10,7 +10,9 @@ map's reference frame; the filter adds ``aspect_posterior`` (posterior probabili
 reported aspect) and ``kidnapped`` (0/1).
 
 ``localize_dataset`` does what the command line needs: load the map and the dataset's split,
-localize, score against ground truth when the dataset has poses, write the CSV.
+localize, score against ground truth when the dataset has poses, write the CSV.  The CSV
+holds no ground truth and no error column, so a position-only ground truth (``x, y`` without
+``theta``) changes nothing in it; the summary then says the heading was not measured.
 """
 
 from __future__ import annotations
@@ -21,12 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, atomic_file
-from hierloc.localize.localizer import (
-    Localizer,
-    check_fill,
-    check_method,
-    check_occlusion,
-)
+from hierloc.data.dataset import HEADING_NOT_MEASURED
+from hierloc.localize.estimate import check_method
+from hierloc.localize.localizer import Localizer
 from hierloc.localize.params import LocalizeParams
 
 __all__ = ["write_localize_csv", "localize_dataset", "format_summary", "CSV_COLUMNS"]
@@ -63,31 +62,28 @@ def write_localize_csv(path, dataset_rows, estimates, method: str) -> Path:
 
 
 def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
-                     split: str | None = "test", occlusion: float = 0.0, fill: str = "const",
-                     seed: int = 0, limit: int | None = None, output=None,
-                     progress: bool = False, params: LocalizeParams | None = None) -> dict:
+                     split: str | None = "test", seed: int = 0, limit: int | None = None,
+                     output=None, progress: bool = False,
+                     params: LocalizeParams | None = None, perturb=None) -> dict:
     """Localize a dataset's frames in a model file; the ``hierloc localize`` command.
 
     Returns ``{"estimates", "rows", "score" (None without ground truth or map truth),
-    "warning", "output"}``.  ``seed`` seeds both the localizer and the occlusion (separate
-    streams).
+    "warning", "output"}``.  ``seed`` seeds the localizer.  ``perturb``: None, or a function
+    ``(frame index, image) -> image`` applied to every query (:meth:`Localizer.run`; the
+    command line's ``--occlusion`` is :class:`hierloc.evaluate.perturb.Occlusion`).
     """
     from hierloc.data import read_dataset
     from hierloc.hmap import HierarchicalMap
     from hierloc.localize.evaluate import kidnap_report, score
 
     method = check_method(method)
-    occlusion = check_occlusion(occlusion)
-    fill = check_fill(fill)
     hmap = HierarchicalMap.load(model_path)
     ds = read_dataset(dataset_path, size=tuple(hmap.image_shape), split=split,
                       progress=progress)
     hmap.check_dataset(ds)
-    ss = np.random.SeedSequence(int(seed))
-    s_loc, s_occ = ss.spawn(2)
+    s_loc = np.random.SeedSequence(int(seed)).spawn(2)[0]
     loc = Localizer(hmap, method, rng=np.random.default_rng(s_loc), params=params)
-    est = loc.run(ds, occlusion=occlusion, fill=fill, limit=limit, progress=progress,
-                  rng=np.random.default_rng(s_occ))
+    est = loc.run(ds, limit=limit, progress=progress, perturb=perturb)
     rows = np.asarray(ds.index[: len(est)], dtype=np.int64)
     summary = None
     if ds.poses is not None and hmap.truth is not None:
@@ -117,6 +113,8 @@ def format_summary(result: dict, method: str) -> str:
                      f"{100 * s['within_radius_rate']:.1f}% within 0.5 m")
         if "median_heading_error_deg" in s:
             lines.append(f"heading      median error {s['median_heading_error_deg']:.2f} deg")
+        elif not s.get("heading_measured", True):
+            lines.append(f"heading      {HEADING_NOT_MEASURED.split(': ', 1)[1]}")
         if "kidnap" in s:
             k = s["kidnap"]
             lines.append(f"kidnapping   {k['n_teleports']} teleports, recovery frames "

@@ -4,28 +4,27 @@ Jogan et al., Sections 2 and 3.2: "short range readings from the odometry ... he
 a probabilistic function for the momentary positional estimate" (left there as future work);
 Štivec et al., Section 3.2: the top level by the robust reconstruction errors in the aspects'
 eigenspaces, the bottom level by the nearest training projection inside the aspect.  This
-module joins the tested pieces of :mod:`hierloc.bayes`:
+module joins the tested pieces of :mod:`hierloc.bayes`; its parameters are
+:class:`~hierloc.localize.params.FilterParams`.  Per frame:
 
 1. heading: the compass alignment of :mod:`hierloc.localize.align`, with the shift predicted
    from the last heading and the odometry turn always among the re-scored rotations, and (while
-   tracking) a gate that refuses a compass jump of more than ``heading_gate`` columns; the
-   rotations of :class:`~hierloc.localize.align.MatchCompass` inside the gate compete
-   (:meth:`Localizer.align_and_project`), while tracking by their evidence under the predicted
-   aspect belief, ``log sum_a p'_a exp(-e_a / T)`` (``LocalizeParams.rotation_evidence``; the
+   tracking) a gate that refuses a compass jump of more than ``heading.gate`` columns; the
+   rotations of :class:`~hierloc.localize.align.MatchCompass` compete
+   (:meth:`~hierloc.localize.projector.QueryProjector.align_and_project`), while tracking by
+   their evidence under the predicted aspect belief, ``log sum_a p'_a exp(-e_a / T)`` (the
    prediction of step 2 is made first), otherwise by their least robust aspect error.  While
    tracking, the compass shift is Kalman-filtered with the odometry turns
-   (:class:`~hierloc.bayes.HeadingFilter`, ``LocalizeParams.heading_filter``): the gate and
-   window are centred on the filter's prediction, and a compass shift the filter takes is
-   replaced, as the first candidate, by the filtered shift, the view rotated there by a
-   fraction of a column too.  Under heavy occlusion the compass's shift alone is off by one
-   to two columns per frame (office, 60%: mean square 2.9 columns^2), and the aspect errors
-   at that rotation mislead the filter.  The first frames also vote over all rotations
-   (:class:`~hierloc.bayes.HeadingVote`, ``LocalizeParams.heading_vote``); a first heading the
-   vote clearly outvotes restarts the filter at the vote's rotation.  While tracking, every
-   robust projection of the frame also starts one hypothesis per aspect from the previous
-   frame's coefficients (``LocalizeParams.track_coefficients``), and a view that is not clean
-   is projected three times at every rotation, its errors the mean of the three
-   (``LocalizeParams.error_repeats``);
+   (:class:`~hierloc.bayes.HeadingFilter`, ``heading.kalman``): the gate and window are
+   centred on the filter's prediction, and a compass shift the filter takes is replaced, as
+   the first candidate, by the filtered shift, the view rotated there by a fraction of a column
+   too: under heavy occlusion the compass's shift alone is off by one to two columns per frame.
+   The first frames also vote over all rotations (:class:`~hierloc.bayes.HeadingVote`,
+   ``heading.vote``); a first heading the vote clearly outvotes restarts the filter at the
+   vote's rotation.  While tracking, every robust projection of the frame also starts one
+   hypothesis per aspect from the previous frame's coefficients (``track_coefficients``), and
+   a view that is not clean is projected ``error_repeats`` times at every rotation, its errors
+   the mean;
 2. top level: :class:`~hierloc.bayes.AspectFilter` with a
    :class:`~hierloc.bayes.TransitionModel` over the top-level graph (adjacency = the map's top
    edges; aspect extent = training odometry path length inside the aspect per visit), predicted
@@ -34,27 +33,19 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    at path length ``s_k = s_f + o_k`` of the training path, s_f that of its nearest training
    frame f and o_k its offset from f along the path's direction of motion at f, in metres
    (:func:`path_offsets`; a particle that has driven past the last frame of its aspect lies
-   beyond it, not at it); the robot moving d metres along the training path forwards or
-   backwards (shares from the robot's direction of travel against the path's,
-   :func:`forward_share`) lands in the aspect of the training frame at path length
-   ``s_k +- d`` (a
-   transitional frame: half in the aspect before it on the path, half in the one after, so
-   the row leaves an aspect across its transitional field instead of one frame late); that
-   row is
+   beyond it, not at it, so that the particles at the end of an aspect can leave it); the
+   robot moving d metres along the training path forwards or backwards (shares from the
+   robot's direction of travel against the path's, :func:`forward_share`) lands in the aspect
+   of the training frame at path length ``s_k +- d`` (a transitional frame: half in the aspect
+   before it on the path, half in the one after); that row is
    ``(1 - mix) sum_k q_k p_k + mix W_row(d)`` (``mix`` = 0.2 of the floor-free graph walk W
    kept for leaving the path), plus the floor like every other row.  The plain graph model
    leaves the aspect at a constant rate wherever the robot is, so it lags one or two frames at
-   every aspect boundary; this removes the lag.  With the nearest frame's path length alone
-   (``s_f``) the particles at the end of an aspect could never leave it by the row: their
-   nearest frame stays the aspect's last one, however far they have driven (office at 60%
-   occlusion, correct aspect, means of 24 seeds: 94.3% with ``s_f``, 94.9% with ``s_k``;
-   ``evaluation/README.md``, "The filter at aspect boundaries").  Offsets are clipped to two
-   median training steps.  The update uses
-   :class:`~hierloc.bayes.ErrorLikelihood` calibrated on the map's ``aspect_errors`` of the
-   training frames and their aspect labels.  The per-query errors are the truncated quadratic
-   with a common threshold (:mod:`hierloc.localize.localizer`); for a frame that fits its
-   aspect everywhere (the training frames) it equals the inlier mean squared error of
-   ``aspect_errors``, so the calibration is in the same units;
+   every aspect boundary; this removes the lag.  Offsets are clipped to two median training
+   steps.  The update uses the tempered
+   :meth:`~hierloc.bayes.ErrorLikelihood.tempered_log_likelihood` calibrated on the map's
+   ``aspect_errors`` (inlier mean squared errors of the training frames in every aspect) and
+   the frames' aspect labels, of the query's inlier errors;
 3. bottom level: :class:`~hierloc.bayes.ParticleFilter` in the MAP aspect's bottom-level
    layout; odometry steps rotated into the map frame with the compass heading, converted with
    the layout scale (metres per layout unit: median over the aspect's layout edges of training
@@ -64,35 +55,31 @@ module joins the tested pieces of :mod:`hierloc.bayes`:
    particles hop to co-located frames of the aspect (``particle_hop``: two passes through a
    place the layout did not merge); systematic resampling at low ESS; reseeded from the aspect's
    training frames (weighted by the frame's appearance likelihood) when the MAP aspect changes;
-4. kidnapping (``LocalizeParams.kidnap_test``): by default
+4. kidnapping (``kidnap``, :class:`~hierloc.localize.params.TeleportParams`):
    :class:`~hierloc.bayes.KidnapPosterior`, the posterior probability that the robot reached
    its aspect through the transition floor (the filter's model of a teleport) within the last
-   ``kidnap_window`` frames, run on the same transition matrix and likelihood as the aspect
-   filter; a flag when it first exceeds ``kidnap_level``.  The aspect belief is not flattened
+   ``kidnap.window`` frames, run on the same transition matrix and likelihood as the aspect
+   filter; a flag when it first exceeds ``kidnap.level``.  The aspect belief is not flattened
    (it already is the posterior of the model with teleports); fresh particles are injected
    only when the flag comes without a new MAP aspect; the compass gate opens for
-   ``gate_release`` frames (a teleported robot may face anywhere).  Inside the aspect the
-   particles carry their own relocalization mixture (``relocalize``: a uniform arrival over
-   the aspect's frames, redrawn where the view matches when it becomes more probable than the
-   particles, on frames explained like training images only), which repairs a particle cloud
-   that drifted off a distorted layout and a teleport within the aspect without calling it a
-   kidnapping.  ``kidnap_test="augmented"``: the former :class:`~hierloc.bayes.KidnapDetector`
-   on the summed evidence of both levels, flatten + inject on a flag.  Optionally every frame
-   also injects ``inject_fraction`` of the particles around the frames the view matches (off
-   by default, see :class:`~hierloc.localize.LocalizeParams`).
-
-5. report (``LocalizeParams.overlap_reach``): aspects overlap in space (a place passed more
-   than once, its passes often learned as different aspects, and the boundaries between
-   consecutive aspects), and the particles hold frames of the MAP aspect only.  For a clean
-   view the reported aspect and matched frame are those of the training frame nearest to the
-   query in the map's global eigenspace (one space for all aspects, so the distances compare
-   across them) among the frames co-located with the particles' frame
-   (:meth:`~hierloc.localize.localizer._MapModel.overlap_match`); the aspect belief and the
+   ``heading.gate_release`` frames (a teleported robot may face anywhere).  Inside the aspect
+   the particles carry their own relocalization mixture (``relocalize``: a uniform arrival
+   over the aspect's frames, redrawn where the view matches when it becomes more probable than
+   the particles, on frames explained like training images only), which repairs a particle
+   cloud that drifted off a distorted layout and a teleport within the aspect without calling
+   it a kidnapping;
+5. report (``overlap_reach``): aspects overlap in space (a place passed more than once, its
+   passes often learned as different aspects, and the boundaries between consecutive aspects),
+   and the particles hold frames of the MAP aspect only.  For a clean view the reported aspect
+   and matched frame are those of the training frame nearest to the query in the map's global
+   eigenspace (one space for all aspects, so the distances compare across them) among the
+   frames co-located with the particles' frame
+   (:meth:`~hierloc.localize.model.MapModel.overlap_match`); the aspect belief and the
    particles stay as they are.  Occluded views keep the particles' frame.
 
 Without odometry the tracker runs on appearance alone: the transition uses the model's default
-step, the particles only diffuse (by the median training step), and ``Localizer.warning``
-says so.
+step, the particles only diffuse (by the median training step), and ``Tracker.warning`` (and
+with it ``Localizer.warning``) says so.
 """
 
 from __future__ import annotations
@@ -105,7 +92,6 @@ from hierloc.bayes import (
     AspectFilter,
     HeadingFilter,
     HeadingVote,
-    KidnapDetector,
     KidnapPosterior,
     ParticleFilter,
     ParticleParams,
@@ -113,7 +99,8 @@ from hierloc.bayes import (
 )
 from hierloc.bayes.resample import log_sum_exp
 from hierloc.compass import turn_columns, wrap_shift
-from hierloc.localize.params import LocalizeParams
+from hierloc.localize.estimate import Estimate, odometry_increments
+from hierloc.localize.params import FilterParams
 
 __all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "NO_ODOMETRY_WARNING"]
 
@@ -211,8 +198,6 @@ def path_directions(odometry: np.ndarray | None, headings: np.ndarray) -> np.nda
     out = np.full(h.size, np.nan)
     if odometry is None or h.size < 2:
         return out
-    from hierloc.localize.localizer import odometry_increments
-
     inc = odometry_increments(odometry)
     step = np.r_[inc[1:], inc[-1:]]            # the step out of frame f (into it, last frame)
     body = np.arctan2(step[:, 1], step[:, 0])
@@ -325,11 +310,12 @@ def labelled_sides(aspect_of_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 class Tracker:
     """State of the combined filter for one :class:`~hierloc.localize.Localizer`."""
 
-    def __init__(self, model, params: LocalizeParams, rng, owner):
+    def __init__(self, model, params: FilterParams, rng, projector):
         self.m = model
         self.p = params
         self.rng = rng
-        self.owner = owner
+        self.projector = projector
+        self.warning: str | None = None
         A = model.A
         adj = np.zeros((A, A), dtype=bool)
         te = np.asarray(model.map.top_edges, dtype=np.int64).reshape(-1, 2)
@@ -352,38 +338,37 @@ class Tracker:
         self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles,
                                                 hop_rate=params.particle_hop,
                                                 off_path=params.off_path))
-        self.detector = KidnapDetector(params.kidnap)
-        self.kidnap = KidnapPosterior(A, window=params.kidnap_window, level=params.kidnap_level,
-                                      confirm=params.kidnap_confirm)
+        self.kidnap = KidnapPosterior(A, window=params.kidnap.window, level=params.kidnap.level,
+                                      confirm=params.kidnap.confirm)
         self.kidnap_posterior = 0.0
         self.diffuse = replace(params.motion, position_sigma=max(params.motion.position_sigma,
                                                                  self.median_step))
-        self.heading_filter = None if params.heading_filter is None else \
-            HeadingFilter(int(model.shape[1]), params.heading_filter)
+        self.heading_filter = None if params.heading.kalman is None else \
+            HeadingFilter(int(model.shape[1]), params.heading.kalman)
         self._measured = (0.0, 0.0, None)     # the compass's (shift, variance, filtered)
         self.aspect: int | None = None
         self.shift: float | None = None
         self.heading: float | None = None
         self.since_flag = 10 ** 9
         self.n_steps = 0
-        self.vote = HeadingVote(int(model.shape[1])) if params.heading_vote > 0 and \
+        self.vote = HeadingVote(int(model.shape[1])) if params.heading.vote > 0 and \
             model.matcher is not None else None
         self.prev_coeffs = None
         self._restart = None
 
     def _heading_vote(self, img, turn: float, shift) -> float | None:
-        """Add the frame to the startup heading vote (its first ``heading_vote`` frames;
+        """Add the frame to the startup heading vote (its first ``heading.vote`` frames;
         :class:`~hierloc.bayes.HeadingVote`).  Returns the vote's rotation where, from the
         second frame on, it lies outside the heading gate of the frame's committed ``shift``
         and outvotes it by more than any one frame could; else None."""
         v = self.vote
-        if v is None or v.frames >= self.p.heading_vote or self.p.heading_gate is None:
+        if v is None or v.frames >= self.p.heading.vote or self.p.heading.gate is None:
             return None
         v.add(self.m.matcher.best_scores(img), turn)
         if v.frames < 2:
             return None
         best = v.best()
-        far = abs(wrap_shift(best - float(shift), self.m.shape[1])) > self.p.heading_gate
+        far = abs(wrap_shift(best - float(shift), self.m.shape[1])) > self.p.heading.gate
         return best if far and v.decisive(shift) else None
 
     def _path_row(self, dist, od=None):
@@ -420,12 +405,12 @@ class Tracker:
         return a, (1.0 - self.mix) * row / max(row.sum(), 1e-300) + self.mix * base
 
     def _fuse(self, tracking: bool):
-        """The ``fuse`` hook of :meth:`Localizer.align_and_project` for this frame: the
+        """The ``fuse`` hook of :meth:`QueryProjector.align_and_project` for this frame: the
         compass's shift z and its variance r (clean view or not) go to the heading filter
         without committing; the view is then projected at the shift the filter would give
         (while tracking; None if it would refuse z) or at z itself (otherwise).  The
         measurement is kept in ``self._measured`` for :meth:`_commit_heading`."""
-        hf, hp = self.heading_filter, self.p.heading_filter
+        hf, hp = self.heading_filter, self.p.heading.kalman
 
         def fuse(z, x):
             r = hp.clean_var if self.m.is_clean_anywhere(x) else hp.noise_var
@@ -448,9 +433,6 @@ class Tracker:
     def transition_base(self, dist):
         return TransitionModel.matrix(self.transition, dist)
 
-    def _filter_errors(self, res, tq):
-        return res.inlier_errors if self.p.filter_error == "inlier" else tq
-
     def _rotation_evidence(self):
         """Score of a candidate rotation of the query: ``log sum_a p'_a exp(-e_a / T)`` with the
         predicted belief ``p'`` and the errors ``e`` of that rotation in every aspect, at one
@@ -462,7 +444,7 @@ class Tracker:
         temp = []
 
         def score(res, tq):
-            e = self._filter_errors(res, tq)
+            e = res.inlier_errors
             if not temp:
                 temp.append(self.m.lik.frame_temperature(e))
             with np.errstate(invalid="ignore"):
@@ -475,27 +457,26 @@ class Tracker:
         """One frame: ``img`` (H, W) and the odometry increment ``od`` or None.
 
         The frame may be one of the map's training views
-        (:meth:`~hierloc.localize.localizer._MapModel.recognize`); a recognized view is
+        (:meth:`~hierloc.localize.model.MapModel.recognize`); a recognized view is
         reported as that frame (step 5).  Its rotation: the training image itself is projected
         at the recognized rotation alone (the heading filter fuses it as any other
         measurement); another recognized view, which the compass agrees with, is aligned as
         any other, and if the tracker's prediction and gate then put it more than a column
         from the recognized rotation, the tracker stands and the view is not reported as
         recognized."""
-        from hierloc.localize.localizer import Estimate
-
         m, p = self.m, self.p
+        hp = p.heading
         w = m.shape[1]
         rec = m.recognize(img)
         if od is None and self.n_steps > 0:
-            self.owner.warning = NO_ODOMETRY_WARNING
+            self.warning = NO_ODOMETRY_WARNING
         # 1. heading, with the prediction from the last heading and the odometry turn
         predicted = None
         gate = None
         # tracking: odometry, and no kidnap flagged lately (without odometry the turn is
         # unknown; after a flag the robot may face anywhere)
         tracking = self.shift is not None and od is not None and \
-            self.since_flag > p.gate_release
+            self.since_flag > hp.gate_release
         hf = self.heading_filter
         turn = 0.0 if od is None else float(od[2])
         turned = turn_columns(turn, w)
@@ -504,7 +485,7 @@ class Tracker:
             if hf is not None and tracking and hf.ready:
                 predicted = hf.predict(turn)
             if tracking:
-                gate = p.heading_gate
+                gate = hp.gate
         restart = self._restart
         self._restart = None
         if restart is not None:
@@ -516,17 +497,14 @@ class Tracker:
             self.aspect = None
             predicted = float(wrap_shift(restart + turned, w))
             if hf is not None:
-                hf.reset(predicted, p.heading_filter.noise_var)
+                hf.reset(predicted, hp.kalman.noise_var)
         # 2. top level: the prediction first, so that the rotations can compete by their
         # evidence under the predicted belief
         dist = None if od is None else float(np.hypot(od[0], od[1]))
         self.transition.set_row(*self._path_row(dist, od))
-        posterior_test = p.kidnap_test == "posterior"
-        if posterior_test:
-            t_mat = self.transition.matrix(dist)
+        t_mat = self.transition.matrix(dist)
         self.af.predict(dist)
-        select = self._rotation_evidence() if p.rotation_evidence and gate is not None \
-            else None
+        select = self._rotation_evidence() if gate is not None else None
         fuse = None if hf is None else self._fuse(tracking)
         init = self.prev_coeffs if p.track_coefficients and tracking and restart is None \
             else None
@@ -535,10 +513,9 @@ class Tracker:
         # and candidates
         fix = rec is not None and not rec.by_compass
         compass = None if not fix else (rec.aligned, rec.shift, rec.heading)
-        shift, heading, res, tq = self.owner.align_and_project(
-            img, predicted, p.heading_window, gate, p.gate_margin, select, fuse,
-            hf is not None and p.heading_filter.subcolumn, init, compass=compass,
-            fixed=fix)
+        shift, heading, res, _ = self.projector.align_and_project(
+            img, predicted, hp.window, gate, hp.gate_margin, select, fuse,
+            hf is not None and hp.kalman.subcolumn, init, compass=compass, fixed=fix)
         if rec is not None and abs(wrap_shift(shift - rec.shift, w)) > 1.0:
             # the tracker's own alignment (its prediction and gate) put the view elsewhere:
             # its heading and belief stand, and the view is not reported as recognized
@@ -546,19 +523,16 @@ class Tracker:
         self.prev_coeffs = res.coeffs
         if hf is not None:
             self._commit_heading(tracking, shift)
-        err = self._filter_errors(res, tq)
+        err = res.inlier_errors
         self.last_errors = err
-        ll = m.lik.tempered_log_likelihood(err, p.occluded_outlier, p.relocalize_surprise) \
-            if p.temper else m.lik.log_likelihood(err)
+        ll = m.lik.tempered_log_likelihood(err, p.occluded_outlier, p.relocalize_surprise)
         self.af.update(ll)
-        ev = float(self.af.last_log_evidence_ratio)
         a = self.af.map_estimate
         # 3. bottom level inside the MAP aspect
-        c = m.match_coeffs(a, res, self.owner.last_aligned)
+        c = m.match_coeffs(a, res, self.projector.last_aligned)
         _, d_app = m.nearest(c, m.a_coeffs[a], m.a_sq[a])
         fll = self.appearance[a].log_likelihood(d_app)
         fw = np.exp(fll - fll.max())
-        ev_p = 0.0
         reseeded = a != self.aspect
         # only a frame explained like the training images the appearance likelihood was
         # calibrated on (not a heavily occluded one) may relocalize the particles
@@ -573,30 +547,17 @@ class Tracker:
                 self.pf.predict(od, self.heading, self.scales[a], p.motion, self.rng)
             else:
                 self.pf.predict(np.zeros(3), heading, self.scales[a], self.diffuse, self.rng)
-            ev_p = float(self.pf.update(d_app, self.rng,
-                                        arrival=p.relocalize if plausible else 0.0,
-                                        arrival_level=p.relocalize_level))
-        # 4. kidnapping
-        if posterior_test:
-            # the posterior of a recent arrival through the transition floor (KidnapPosterior);
-            # the belief already is the posterior of that model, so nothing is flattened
-            flag, frac = self.kidnap.step(t_mat, self.transition.kidnap_prior, ll)
-            self.kidnap_posterior = frac
-            reported = self.kidnap.confirmed
-            if flag and not reseeded:
-                self.pf.inject(frac, self.rng, frame_weights=fw)
-        else:
-            evidence = ev + ev_p if np.isfinite(ev + ev_p) else -1e3
-            implausible = bool(p.implausible is not None and m.lik.surprise(err) > p.implausible)
-            flag, frac = self.detector.step(evidence, implausible)
-            reported = flag
-            if flag:
-                self.af.flatten(frac)
-        self.since_flag = 0 if flag else self.since_flag + 1
-        frac = 0.0 if posterior_test else frac
-        frac = max(frac, p.inject_fraction)
-        if frac > 0:
+            self.pf.update(d_app, self.rng, arrival=p.relocalize if plausible else 0.0,
+                           arrival_level=p.relocalize_level)
+        # 4. kidnapping: the posterior of a recent arrival through the transition floor
+        # (KidnapPosterior); the belief already is the posterior of that model, so nothing is
+        # flattened
+        flag, frac = self.kidnap.step(t_mat, self.transition.kidnap_prior, ll)
+        self.kidnap_posterior = frac
+        reported = self.kidnap.confirmed
+        if flag and not reseeded:
             self.pf.inject(frac, self.rng, frame_weights=fw)
+        self.since_flag = 0 if flag else self.since_flag + 1
         self.shift, self.heading = shift, heading
         self._restart = self._heading_vote(img, turn, shift)
         if rec is not None:
@@ -609,7 +570,7 @@ class Tracker:
         # recognized training view; the training image itself is always reported as itself
         rep_a, frame_id, position = a, int(est.frame_id), np.asarray(est.position, float)
         pick = None if rec is not None and rec.match.identical else m.overlap_match(
-            a, int(m.members_pos[a][est.frame]), self.owner.last_aligned, p.overlap_reach)
+            a, int(m.members_pos[a][est.frame]), self.projector.last_aligned, p.overlap_reach)
         if rec is not None and pick is None:
             # a recognized view is that training frame, in its aspect (a transitional frame:
             # that of the nearest labelled frame by appearance), at that member's position

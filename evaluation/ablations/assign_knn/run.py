@@ -1,4 +1,4 @@
-"""Ablation of AspectParams.assign_knn: final clusters off (0), 6, 9 and 12 neighbours.
+"""Ablation of AspectParams.assign.knn: final clusters off (0), 6, 9 and 12 neighbours.
 
     python evaluation/ablations/assign_knn/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("hierarchy",), levels=(0.0,), seeds=1)
-    run_ablation("build.aspects.assign_knn", (0, 6, 9, 12), **args)
+    run_ablation("build.aspects.assign.knn", (0, 6, 9, 12), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.clean_full_error: a clean view's aspect by the full error.
+"""Ablation of LocalizeParams.hierarchy.clean_full_error: a clean view's aspect by the full error.
 
     python evaluation/ablations/clean_full_error/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -17,10 +17,10 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("hierarchy",), levels=(0.0, 0.3), seeds=1)
-    run_ablation("clean_full_error", (False, True), **args)
-    run_ablation("clean_full_error", (False, True),
+    run_ablation("hierarchy.clean_full_error", (False, True), **args)
+    run_ablation("hierarchy.clean_full_error", (False, True),
                  **{**args, "localize_overrides": {**(args["localize_overrides"] or {}),
-                                                   **{"clean_plain": False}}})
+                                                   **{"hierarchy.clean_plain": False}}})
     return 0
 
 

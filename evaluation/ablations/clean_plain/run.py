@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.clean_plain: a clean view localized by plain projection.
+"""Ablation of LocalizeParams.hierarchy.clean_plain: a clean view localized by plain projection.
 
     python evaluation/ablations/clean_plain/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("hierarchy",), levels=(0.0, 0.3))
-    run_ablation("clean_plain", (False, True), **args)
+    run_ablation("hierarchy.clean_plain", (False, True), **args)
     return 0
 
 

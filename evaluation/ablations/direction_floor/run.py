@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.direction_floor: the direction of travel in the transition
+"""Ablation of LocalizeParams.filter.direction_floor: the direction of travel in the transition
 row (0.05) or half each way (0.5).
 
     python evaluation/ablations/direction_floor/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("direction_floor", (0.5, 0.05), **args)
+    run_ablation("filter.direction_floor", (0.5, 0.05), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.error_repeats: 1 against 3 averaged robust projections.
+"""Ablation of LocalizeParams.filter.error_repeats: 1 against 3 averaged robust projections.
 
     python evaluation/ablations/error_repeats/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("error_repeats", (1, 3), **args)
+    run_ablation("filter.error_repeats", (1, 3), **args)
     return 0
 
 

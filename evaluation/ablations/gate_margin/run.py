@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.gate_margin (0, 0.65) and of the heading gate itself.
+"""Ablation of LocalizeParams.filter.heading.gate_margin (0, 0.65) and of the heading gate itself.
 
     python evaluation/ablations/gate_margin/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -17,8 +17,8 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.45, 0.6))
-    run_ablation("gate_margin", (0.0, 0.65), **args)
-    run_ablation("heading_gate", (None, 6.0), **args)
+    run_ablation("filter.heading.gate_margin", (0.0, 0.65), **args)
+    run_ablation("filter.heading.gate", (None, 6.0), **args)
     return 0
 
 

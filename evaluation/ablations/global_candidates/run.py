@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.global_candidates: the compass alone (0) or with 4 minima.
+"""Ablation of LocalizeParams.align.global_candidates: the compass alone (0) or with 4 minima.
 
     python evaluation/ablations/global_candidates/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -16,8 +16,8 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("global-robust",), levels=(0.3, 0.45, 0.6), seeds=1,
-                      every=2, overrides={"global_templates": 0})
-    run_ablation("global_candidates", (0, 4), **args)
+                      every=2, overrides={"align.global_templates": 0})
+    run_ablation("align.global_candidates", (0, 4), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.global_templates: 0, 16, 64 and 128 global templates.
+"""Ablation of LocalizeParams.align.global_templates: 0, 16, 64 and 128 global templates.
 
     python evaluation/ablations/global_templates/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -17,7 +17,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("global-robust", "hierarchy"),
                       levels=(0.3, 0.45, 0.6), seeds=1)
-    run_ablation("global_templates", (0, 16, 64, 128), **args)
+    run_ablation("align.global_templates", (0, 16, 64, 128), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.heading_filter: the Kalman-filtered compass shift or None.
+"""Ablation of LocalizeParams.filter.heading.kalman: the Kalman-filtered compass shift or None.
 
     python evaluation/ablations/heading_filter/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -18,7 +18,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("heading_filter", (None, HeadingParams()), **args)
+    run_ablation("filter.heading.kalman", (None, HeadingParams()), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.heading_vote: the startup heading vote off (0) and on (6).
+"""Ablation of LocalizeParams.filter.heading.vote: the startup heading vote off (0) and on (6).
 
     python evaluation/ablations/heading_vote/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("heading_vote", (0, 6), **args)
+    run_ablation("filter.heading.vote", (0, 6), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.kidnap_confirm: a kidnapping reported at once or one frame
+"""Ablation of LocalizeParams.filter.kidnap.confirm: a kidnapping reported at once or one frame
 later.
 
     python evaluation/ablations/kidnap_confirm/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -18,7 +18,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.45, 0.6))
-    run_ablation("kidnap_confirm", (False, True), **args)
+    run_ablation("filter.kidnap.confirm", (False, True), **args)
     return 0
 
 

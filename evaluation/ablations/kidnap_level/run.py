@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.kidnap_level: 0.5 or 0.99.
+"""Ablation of LocalizeParams.filter.kidnap.level: 0.5 or 0.99.
 
     python evaluation/ablations/kidnap_level/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.6,))
-    run_ablation("kidnap_level", (0.5, 0.99), **args)
+    run_ablation("filter.kidnap.level", (0.5, 0.99), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.kidnap_window: 1, 3 and 5 frames.
+"""Ablation of LocalizeParams.filter.kidnap.window: 1, 3 and 5 frames.
 
     python evaluation/ablations/kidnap_window/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -14,7 +14,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.0,), kidnaps=4)
-    run_ablation("kidnap_window", (1, 3, 5), **args)
+    run_ablation("filter.kidnap.window", (1, 3, 5), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.match_outside_gate: 0 (hard gate), 0.6 and 1 (no gate).
+"""Ablation of LocalizeParams.filter.heading.match_outside_gate: 0 (hard gate), 0.6 and 1 (no gate).
 
     python evaluation/ablations/match_outside_gate/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.6,))
-    run_ablation("match_outside_gate", (0.0, 0.6, 1.0), **args)
+    run_ablation("filter.heading.match_outside_gate", (0.0, 0.6, 1.0), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.motion: the particles' motion noise, default and tighter.
+"""Ablation of LocalizeParams.filter.motion: the particles' motion noise, default and tighter.
 
     python evaluation/ablations/motion_noise/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -17,7 +17,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.6,))
-    run_ablation("motion", (MotionNoise(), MotionNoise(length_sigma=0.05),
+    run_ablation("filter.motion", (MotionNoise(), MotionNoise(length_sigma=0.05),
                             MotionNoise(position_sigma=0.01),
                             MotionNoise(length_sigma=0.05, position_sigma=0.01)), **args)
     return 0

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.n_particles: 150 to 1000 particles.
+"""Ablation of LocalizeParams.filter.n_particles: 150 to 1000 particles.
 
     python evaluation/ablations/n_particles/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.6,))
-    run_ablation("n_particles", (150, 220, 300, 500, 600, 1000), **args)
+    run_ablation("filter.n_particles", (150, 220, 300, 500, 600, 1000), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.occluded_outlier: the outlier floor 0.2 of occluded frames
+"""Ablation of LocalizeParams.filter.occluded_outlier: the outlier floor 0.2 of occluded frames
 or None.
 
     python evaluation/ablations/occluded_outlier/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("occluded_outlier", (None, 0.2), **args)
+    run_ablation("filter.occluded_outlier", (None, 0.2), **args)
     return 0
 
 

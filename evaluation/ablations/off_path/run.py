@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.off_path: the particles' off-path penalty (2 spacings) or None.
+"""Ablation of LocalizeParams.filter.off_path: the particles' off-path penalty (2 spacings) or None.
 
     python evaluation/ablations/off_path/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("off_path", (None, 2.0), **args)
+    run_ablation("filter.off_path", (None, 2.0), **args)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.overlap_reach: the overlap report off (0), 1 and 2.
+"""Ablation of LocalizeParams.filter.overlap_reach: the overlap report off (0), 1 and 2.
 
     python evaluation/ablations/overlap_reach/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.0,), seeds=1)
-    run_ablation("overlap_reach", (0.0, 1.0, 2.0), **args)
+    run_ablation("filter.overlap_reach", (0.0, 1.0, 2.0), **args)
     return 0
 
 

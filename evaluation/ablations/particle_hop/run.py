@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.particle_hop: particles hop to co-located frames (0.1) or not.
+"""Ablation of LocalizeParams.filter.particle_hop: particles hop to co-located frames (0.1) or not.
 
     python evaluation/ablations/particle_hop/run.py [--worlds ...] [--seeds N] [--levels ...]
 
@@ -15,7 +15,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("particle_hop", (0.0, 0.1), **args)
+    run_ablation("filter.particle_hop", (0.0, 0.1), **args)
     return 0
 
 

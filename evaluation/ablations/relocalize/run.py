@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.relocalize: the particles' relocalization mixture off (0) or
+"""Ablation of LocalizeParams.filter.relocalize: the particles' relocalization mixture off (0) or
 1e-3.
 
     python evaluation/ablations/relocalize/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.0,))
-    run_ablation("relocalize", (0.0, 1e-3), **args)
+    run_ablation("filter.relocalize", (0.0, 1e-3), **args)
     return 0
 
 

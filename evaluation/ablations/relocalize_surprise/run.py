@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.relocalize_surprise: relocalization on every frame (1) or on
+"""Ablation of LocalizeParams.filter.relocalize_surprise: relocalization on every frame (1) or on
 frames explained like 99% of the training images.
 
     python evaluation/ablations/relocalize_surprise/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.6,))
-    run_ablation("relocalize_surprise", (1.0, 0.99), **args)
+    run_ablation("filter.relocalize_surprise", (1.0, 0.99), **args)
     return 0
 
 

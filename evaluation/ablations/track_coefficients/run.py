@@ -1,4 +1,4 @@
-"""Ablation of LocalizeParams.track_coefficients: the previous frame's coefficients as a
+"""Ablation of LocalizeParams.filter.track_coefficients: the previous frame's coefficients as a
 hypothesis.
 
     python evaluation/ablations/track_coefficients/run.py [--worlds ...] [--seeds N] [--levels ...]
@@ -16,7 +16,7 @@ from common import guard, parse_args, run_ablation  # noqa: E402
 
 def main(argv=None) -> int:
     args = parse_args(argv, __doc__, methods=("filter",), levels=(0.3, 0.6))
-    run_ablation("track_coefficients", (False, True), **args)
+    run_ablation("filter.track_coefficients", (False, True), **args)
     return 0
 
 

@@ -1,15 +1,19 @@
-"""Tests of the occlusion-robust pieces of hierloc.localize (MatchCompass, joint rotation and
-aspect choice, common-pixel-set errors, tempered likelihood, sustained kidnap drops)."""
+"""The query alignment under occlusion: hierloc.localize.align.MatchCompass against brute force,
+the joint choice of rotation and aspect of QueryProjector.align_and_project (gate, evidence),
+the common-pixel-set errors and the tempered likelihood."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.bayes import ErrorLikelihood, KidnapDetector, KidnapParams
+from hierloc.bayes import ErrorLikelihood
 from hierloc.localize import LocalizeParams, Localizer
 from hierloc.localize.align import MatchCompass
+from hierloc.localize.params import AlignParams, FilterParams, HeadingTrackParams
 from hierloc.subspace.robust_fast import common_inlier_errors, truncated_errors
 from tests.test_localize import SHAPE, _build_planted, _queries
 
@@ -139,23 +143,7 @@ def test_tempered_likelihood_is_scale_invariant_above_training_level():
     assert np.all(np.isfinite(lik.tempered_log_likelihood(np.full(3, np.inf))))
 
 
-def test_kidnap_patience_needs_sustained_drop():
-    one = KidnapDetector(KidnapParams(threshold=0.1, patience=1))
-    three = KidnapDetector(KidnapParams(threshold=0.1, patience=3))
-    # alpha_fast 0.5: the ratio halves per frame of much lower evidence, < 0.1 at the 4th
-    stream = [0.0] * 30 + [-8.0] * 4 + [0.0] * 30 + [-8.0] * 8
-    f1 = [one.step(e)[0] for e in stream]
-    f3 = [three.step(e)[0] for e in stream]
-    assert f1[30:40] == [False] * 3 + [True] + [False] * 6     # a dip of four frames
-    assert not any(f3[30:40])
-    assert any(f3[64:72])                              # a sustained drop still flags
-    first1 = 64 + f1[64:].index(True)
-    first3 = 64 + f3[64:].index(True)
-    assert first1 == 67 and first3 == first1 + 2
-    with pytest.raises(HierlocError):
-        KidnapParams(patience=0)
-
-
+@pytest.mark.ablation("match_candidates")
 def test_hierarchy_with_match_candidates_beats_compass_alone_under_occlusion(planted):
     pl, hmap = planted
     imgs, asp, shifts, _ = _queries(pl, n=30, seed=11)
@@ -163,7 +151,8 @@ def test_hierarchy_with_match_candidates_beats_compass_alone_under_occlusion(pla
     occ = np.stack([_occlude_const(im, rng, 0.55) for im in imgs])
     res = {}
     for n in (0, 3):
-        loc = Localizer(hmap, "hierarchy", rng=0, params=LocalizeParams(match_candidates=n))
+        loc = Localizer(hmap, "hierarchy", rng=0,
+                        params=LocalizeParams(align=AlignParams(match_candidates=n)))
         est = [loc.step(im) for im in occ]
         w = SHAPE[1]
         got = np.array([e.heading for e in est]) * w / (2 * np.pi)
@@ -175,30 +164,30 @@ def test_hierarchy_with_match_candidates_beats_compass_alone_under_occlusion(pla
 
 
 def test_new_params_validated():
-    for bad in (dict(match_candidates=-1), dict(match_bins=1), dict(aspect_error="x"),
-                dict(temper="yes")):
-        with pytest.raises(HierlocError):
-            LocalizeParams(**bad)
+    for bad in (dict(match_candidates=-1), dict(match_bins=1), dict(match_accept=1.5)):
+        with pytest.raises(HierlocError, match="AlignParams." + next(iter(bad))):
+            AlignParams(**bad)
 
 
+@pytest.mark.ablation("match_outside_gate")
 def test_a_clearly_better_rotation_outside_the_gate_frees_a_wrong_prediction(planted):
     pl, hmap = planted
     imgs, _, shifts, _ = _queries(pl, n=12, seed=21)
     w = SHAPE[1]
     found = {}
     for need in (0.0, 0.6):
-        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(match_outside_gate=need))
+        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(match_outside_gate=need))))
         ok = []
         for im, s in zip(imgs, shifts, strict=True):
             wrong = (float(s) + w / 2) % w                  # the prediction is half a turn off
-            shift, *_ = loc.align_and_project(im, predicted=wrong, window=2, gate=6.0,
+            shift, *_ = loc.projector.align_and_project(im, predicted=wrong, window=2, gate=6.0,
                                               gate_margin=0.0)
             ok.append(abs((shift - s + w / 2) % w - w / 2) <= 1.5)
         found[need] = np.mean(ok)
     assert found[0.0] <= 0.2            # a hard gate keeps the wrong heading
     assert found[0.6] >= 0.8            # the true rotation is clearly better: it wins
     with pytest.raises(HierlocError):
-        LocalizeParams(match_outside_gate=1.5)
+        LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(match_outside_gate=1.5)))
 
 
 def test_rotations_compete_by_the_given_evidence(planted):
@@ -221,7 +210,7 @@ def test_rotations_compete_by_the_given_evidence(planted):
             seen.append((float(np.min(err)), err))
             return -float(np.min(err))
 
-        shift, _, _, err = loc.align_and_project(im, wrong, 2, 6.0, 0.65, select=least_error)
+        shift, _, _, err = loc.projector.align_and_project(im, wrong, 2, 6.0, 0.65, select=least_error)
         # the true rotation is far better than anything half a turn away and wins; the best
         # rotation inside the gate was scored too
         assert near(shift, s) and len(seen) >= 2
@@ -234,7 +223,7 @@ def test_rotations_compete_by_the_given_evidence(planted):
             last.append(err)
             return float(len(last))
 
-        shift2, _, _, err2 = loc.align_and_project(im, wrong, 2, 6.0, 0.65, select=later)
+        shift2, _, _, err2 = loc.projector.align_and_project(im, wrong, 2, 6.0, 0.65, select=later)
         assert np.array_equal(err2, last[-1]) and not near(shift2, s)
 
 
@@ -251,10 +240,9 @@ def test_rotation_evidence_is_the_predicted_belief_times_the_fit(planted):
     lik = tr.m.lik
     rng = np.random.default_rng(0)
     errs = [rng.uniform(0.5, 30.0, p.size) * np.median(lik.own_errors) for _ in range(4)]
-    tr._filter_errors = lambda res, tq: tq          # score the given errors directly
     score = tr._rotation_evidence()
     t0 = lik.frame_temperature(errs[0])
     for e in errs:
         want = np.log(np.sum(p * np.exp(-e / t0)))
-        assert score(None, e) == pytest.approx(want, rel=1e-9, abs=1e-9)
-    assert score(None, np.full(p.size, np.inf)) == -np.inf
+        assert score(SimpleNamespace(inlier_errors=e), None) == pytest.approx(want, rel=1e-9, abs=1e-9)
+    assert score(SimpleNamespace(inlier_errors=np.full(p.size, np.inf)), None) == -np.inf

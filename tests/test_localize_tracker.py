@@ -1,6 +1,6 @@
-"""The pieces of the filter added for heavy occlusion: the direction of travel along the training
+"""hierloc.localize.tracker, the filter's pieces: the direction of travel along the training
 path, the frames of other passes through a place, particles that follow them, the off-path
-penalty, the outlier floor of occluded frames and the rotations competing by evidence."""
+penalty, the outlier floor of occluded frames, and FilterParams' validation."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from hierloc._util import HierlocError
 from hierloc.bayes import ErrorLikelihood, ParticleFilter, ParticleParams
 from hierloc.bayes.particles import NO_NOISE
 from hierloc.localize import LocalizeParams
+from hierloc.localize.params import FilterParams
 from hierloc.localize.tracker import (
     aspect_hops,
     colocated_frames,
@@ -187,8 +188,7 @@ def test_params_validate_the_new_options():
                      ({"direction_floor": -0.1}, "direction_floor"),
                      ({"occluded_outlier": 1.0}, "occluded_outlier"),
                      ({"particle_hop": -0.1}, "particle_hop"),
-                     ({"off_path": 0.0}, "off_path"),
-                     ({"rotation_evidence": "yes"}, "rotation_evidence")):
-        with pytest.raises(HierlocError, match=word):
-            LocalizeParams(**kw)
-    LocalizeParams(occluded_outlier=None, off_path=None, direction_floor=0.5)
+                     ({"off_path": 0.0}, "off_path")):
+        with pytest.raises(HierlocError, match="FilterParams." + word):
+            FilterParams(**kw)
+    LocalizeParams(filter=FilterParams(occluded_outlier=None, off_path=None, direction_floor=0.5))

@@ -1,5 +1,6 @@
-"""The nearest training projection of clean views by plain projection (LocalizeParams.plain_match,
-Štivec et al. Sect. 3.2) and of occluded views by the robust coefficients."""
+"""hierloc.localize.model.MapModel and hierarchy's use of it: the nearest training projection
+of clean views by plain projection (LocalizeParams.plain_match, Štivec et al. Sect. 3.2), of
+occluded views by the robust coefficients, and the clean-view levels."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import pytest
 
 from hierloc._util import HierlocError
 from hierloc.localize import LocalizeParams, Localizer
+from hierloc.localize.params import HierarchyParams
 
 
 def test_clean_training_views_match_themselves(rooms_train):
@@ -36,7 +38,7 @@ def test_occluded_view_keeps_the_robust_coefficients(rooms_train):
     m = loc.model
     assert m.plain_level is not None and np.all(np.isfinite(m.plain_level))
     for k in range(len(ds.images)):                 # the first clean training view
-        _, _, res, err = loc.align_and_project(ds.images[k])
+        _, _, res, err = loc.projector.align_and_project(ds.images[k])
         a = int(np.argmin(err))
         if m.plain(a, loc.last_aligned)[1] <= m.plain_level[a]:
             break
@@ -48,14 +50,14 @@ def test_occluded_view_keeps_the_robust_coefficients(rooms_train):
     plain = U.T @ (loc.last_aligned - np.asarray(hm.aspects[a].mean, dtype=np.float64))
     np.testing.assert_allclose(clean, plain)
     img[:, : img.shape[1] // 2] = 0.9                    # half the panorama one grey level
-    _, _, res, err = loc.align_and_project(img)
+    _, _, res, err = loc.projector.align_and_project(img)
     a = int(np.argmin(err))
     got = m.match_coeffs(a, res, loc.last_aligned)
     np.testing.assert_array_equal(got, res.coeffs[a, : m.dims[a]])
 
 
 def test_plain_errors_of_all_aspects_at_once(rooms_train):
-    """_MapModel.plain_errors (all aspects in one batch) against each aspect's residual after
+    """MapModel.plain_errors (all aspects in one batch) against each aspect's residual after
     a least-squares fit in its own basis, and against the per-aspect plain()."""
     hm, ds = rooms_train
     m = Localizer(hm, "hierarchy", rng=0).model
@@ -132,10 +134,9 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
     the robust projection of every view, clean_plain=False)."""
     hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(clean_plain=False, recognize=False))
+                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_plain=False)))
     ref = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(clean_full_error=False, clean_plain=False,
-                                          recognize=False))
+                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_full_error=False, clean_plain=False)))
     m = loc.model
     n_clean = 0
     for k in range(0, len(ds.images), 7):
@@ -145,7 +146,7 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
             e = loc.step(img)
             x = loc.last_aligned
             loc.rng.bit_generator.state = rng_state      # the same robust hypotheses again
-            _, _, res, err = loc.align_and_project(img)
+            _, _, res, err = loc.projector.align_and_project(img)
             full = np.einsum("ad,ad->a", res.residual, res.residual, dtype=np.float64)
             clean = m.is_clean_anywhere(x)
             n_clean += clean
@@ -154,7 +155,7 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
             assert ref.step(img).aspect == int(np.argmin(err))
     assert n_clean >= 5
     with pytest.raises(HierlocError, match="clean_full_error"):
-        LocalizeParams(clean_full_error=1)
+        LocalizeParams(hierarchy=HierarchyParams(clean_full_error=1))
 
 
 def test_plain_project_is_the_least_squares_fit(rooms_train):
@@ -189,7 +190,7 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
     hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(recognize=False))
     ref = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(clean_plain=False, recognize=False))
+                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_plain=False)))
     m = loc.model
     n_clean = n_occ = 0
     for k in range(0, len(ds.images), 5):
@@ -215,4 +216,4 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
                     (e_ref.aspect, e_ref.matched_frame, e_ref.heading, e_ref.confidence)
     assert n_clean >= 0.5 * len(range(0, len(ds.images), 5)) and n_occ >= n_clean
     with pytest.raises(HierlocError, match="clean_plain"):
-        LocalizeParams(clean_plain="yes")
+        LocalizeParams(hierarchy=HierarchyParams(clean_plain='yes'))
