@@ -46,7 +46,9 @@ from dataclasses import fields
 
 import numpy as np
 
-from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
+from hierloc._util import params_dict
+from hierloc.angles import wrap_angle
+from hierloc.compass import CompassParams, CompassTrackingParams, align_sequence, odometry_motion
 
 WORLDS = ("office", "outdoor", "campus")
 VARIANTS = ("paper_eq_A1", "default_no_odometry", "default_with_odometry")
@@ -135,8 +137,10 @@ def training_run(name: str, seed: int = 0, there_and_back: bool = False,
 
 
 def _parse_sets(items) -> dict:
-    """``name=value`` overrides of CompassParams (values parsed as JSON, else strings)."""
-    known = {f.name for f in fields(CompassParams)}
+    """``name=value`` overrides of CompassParams (values parsed as JSON, else strings); the
+    tracking fields as ``tracking.name``."""
+    known = {f.name for f in fields(CompassParams) if f.name != "tracking"}
+    known |= {f"tracking.{f.name}" for f in fields(CompassTrackingParams)}
     out = {}
     for item in items or ():
         key, _, val = item.partition("=")
@@ -167,13 +171,21 @@ def _plot(path, name, curves, forward) -> None:
     save_figure(fig, path)
 
 
+def _params(overrides: dict) -> CompassParams:
+    """CompassParams with the ``_parse_sets`` overrides (``tracking.name`` into ``tracking``)."""
+    top = {k: v for k, v in overrides.items() if not k.startswith("tracking.")}
+    tr = {k.partition(".")[2]: v for k, v in overrides.items() if k.startswith("tracking.")}
+    return CompassParams(**top, tracking=CompassTrackingParams(**tr))
+
+
 def run(quick: bool = False, seed: int = 0, worlds=WORLDS, there_and_back: bool = False,
         spacing: float | None = None, variants=VARIANTS, overrides: dict | None = None,
         plot_dir=None, limit: int | None = None, capture: str = "dense") -> dict:
     """Align each world's training run; returns a JSON-ready dict of heading errors."""
-    params = CompassParams(**(overrides or {}))
+    params = _params(overrides or {})
     table = {
-        "paper_eq_A1": (CompassParams(weighting="uniform", motion_prior=False), False),
+        "paper_eq_A1": (CompassParams(weighting="uniform",
+                                      tracking=CompassTrackingParams(enabled=False)), False),
         "default_no_odometry": (params, False),
         "default_with_odometry": (params, True),
     }
@@ -220,7 +232,7 @@ def run(quick: bool = False, seed: int = 0, worlds=WORLDS, there_and_back: bool 
             tag += "" if capture == "dense" else f"-{capture}"
             _plot(Path(plot_dir) / f"compass_{name}{tag}.png", name, curves, forward)
         out["worlds"][name] = res_w
-    out["params"] = {k: v for k, v in params.__dict__.items() if k != "robust_params"}
+    out["params"] = {k: v for k, v in params_dict(params).items() if k != "robust_params"}
     return out
 
 

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator, atomic_file
+from hierloc.angles import wrap_angle
 
 __all__ = [
     "PoseGraphParams",
@@ -85,11 +86,6 @@ def _gtsam():
         return importlib.import_module("gtsam")
     except ImportError:
         raise HierlocError(GTSAM_MISSING) from None
-
-
-def _wrap(a):
-    """Angles wrapped into [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)
@@ -255,7 +251,7 @@ def _check_closure_poses(closure_poses, closures: np.ndarray, headings: np.ndarr
     k = closures.shape[0]
     if closure_poses is None:
         rel = np.zeros((k, 3))
-        rel[:, 2] = _wrap(headings[closures[:, 1]] - headings[closures[:, 0]])
+        rel[:, 2] = wrap_angle(headings[closures[:, 1]] - headings[closures[:, 0]])
         return rel
     rel = np.asarray(closure_poses, dtype=float)
     if rel.shape != (k, 3):
@@ -275,7 +271,7 @@ def _odometry_increments(odo: np.ndarray, hd: np.ndarray) -> tuple[np.ndarray, n
     inc = np.empty((odo.shape[0] - 1, 3))
     inc[:, 0] = c * d[:, 0] + s * d[:, 1]
     inc[:, 1] = -s * d[:, 0] + c * d[:, 1]
-    inc[:, 2] = _wrap(np.diff(hd))
+    inc[:, 2] = wrap_angle(np.diff(hd))
     return inc, np.hypot(d[:, 0], d[:, 1])
 
 
@@ -290,7 +286,7 @@ def initial_poses(odometry, headings) -> np.ndarray:
     out = np.empty_like(odo)
     out[0, :2] = odo[0, :2]
     out[1:, :2] = odo[0, :2] + np.cumsum(step, axis=0)
-    out[:, 2] = _wrap(hd)
+    out[:, 2] = wrap_angle(hd)
     return out
 
 
@@ -317,15 +313,15 @@ def simulate_odometry(truth, rng=None, trans_sigma_per_m: float = 0.02,
     loc = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
     sig = trans_sigma_per_m * np.hypot(d[:, 0], d[:, 1]) + trans_sigma_floor
     loc = loc + rng.normal(size=loc.shape) * sig[:, None]
-    dth = _wrap(np.diff(tr[:, 2])) + rng.normal(0.0, rot_sigma, n - 1)
+    dth = wrap_angle(np.diff(tr[:, 2])) + rng.normal(0.0, rot_sigma, n - 1)
     odo = np.empty_like(tr)
     odo[0] = tr[0]
     odo[1:, 2] = tr[0, 2] + np.cumsum(dth)
     c, s = np.cos(odo[:-1, 2]), np.sin(odo[:-1, 2])
     step = np.stack([c * loc[:, 0] - s * loc[:, 1], s * loc[:, 0] + c * loc[:, 1]], axis=1)
     odo[1:, :2] = tr[0, :2] + np.cumsum(step, axis=0)
-    odo[:, 2] = _wrap(odo[:, 2])
-    headings = _wrap(tr[:, 2] + rng.normal(0.0, compass_sigma, n))
+    odo[:, 2] = wrap_angle(odo[:, 2])
+    headings = wrap_angle(tr[:, 2] + rng.normal(0.0, compass_sigma, n))
     return odo, headings
 
 

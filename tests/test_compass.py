@@ -11,6 +11,7 @@ from scipy.ndimage import gaussian_filter
 from hierloc._util import HierlocError
 from hierloc.compass import (
     CompassParams,
+    CompassTrackingParams,
     RotationScorer,
     align_sequence,
     align_to,
@@ -26,6 +27,7 @@ from hierloc.compass import (
 )
 
 H, W = 24, 96
+NO_TRACKING = CompassTrackingParams(enabled=False)  # the plain A.1 argmin of every image
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -154,10 +156,13 @@ def test_heading_convention_turn_by_plus_a():
 def test_heading_shift_round_trip_and_wrap():
     s = np.array([0.0, 10.5, -20.25, W / 2, -W / 2 + 0.5])
     h = heading_from_shift(s, W)
-    assert np.all(h > -np.pi) and np.all(h <= np.pi)
-    np.testing.assert_allclose(shift_from_heading(h, W), s, atol=1e-12)
-    assert wrap_angle(-np.pi) == pytest.approx(np.pi)
-    assert wrap_angle(3 * np.pi) == pytest.approx(np.pi)
+    assert np.all(h >= -np.pi) and np.all(h < np.pi)
+    assert h[3] == -np.pi                       # the half turn: heading -pi, shift -W/2
+    back = s.copy()
+    back[3] = -W / 2
+    np.testing.assert_allclose(shift_from_heading(h, W), back, atol=1e-12)
+    assert wrap_angle(np.pi) == -np.pi
+    assert wrap_angle(3 * np.pi) == pytest.approx(-np.pi)
 
 
 # ----------------------------------------------------------------------------- planted rotations
@@ -201,14 +206,14 @@ def test_align_sequence_planted_long_run_and_outputs():
     aligned = planted_sequence(rng, n)
     true = rng.integers(0, W, n)
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(n)])
-    params = CompassParams(m_initial=10, max_dim=5, motion_prior=False)  # random turns
+    params = CompassParams(m_initial=10, max_dim=5, tracking=NO_TRACKING)  # random turns
     res = align_sequence(images.astype(np.float32), params)
     rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
     np.testing.assert_array_equal(rel, 0)
     assert res.shifts.shape == res.headings.shape == res.residuals.shape == (n,)
     assert res.aligned.shape == (n, H, W) and res.aligned.dtype == np.float32
     np.testing.assert_allclose(res.headings, heading_from_shift(res.shifts, W))
-    assert np.all(res.headings > -np.pi) and np.all(res.headings <= np.pi)
+    assert np.all(res.headings >= -np.pi) and np.all(res.headings < np.pi)
     assert abs(res.shifts[0]) <= 0.5  # frame 0 is the reference
     assert res.eigenspace.dim <= 5 and res.eigenspace.n_seen_ == n
     assert np.all(res.residuals >= -1e-9)
@@ -224,12 +229,12 @@ def test_subcolumn_headings_on_fractional_rotations():
     aligned = planted_sequence(rng, n)
     true_h = rng.uniform(-np.pi, np.pi, n)
     images = np.stack([fourier_roll(aligned[i], -true_h[i] * W / (2 * np.pi)) for i in range(n)])
-    res = align_sequence(images, CompassParams(m_initial=10, motion_prior=False))
+    res = align_sequence(images, CompassParams(m_initial=10, tracking=NO_TRACKING))
     d = wrap_angle(res.headings - true_h)
     err = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
     col = 2 * np.pi / W
     assert np.median(err) < 0.5 * col
-    coarse = align_sequence(images, CompassParams(m_initial=10, refine=False, motion_prior=False))
+    coarse = align_sequence(images, CompassParams(m_initial=10, refine=False, tracking=NO_TRACKING))
     d0 = wrap_angle(coarse.headings - true_h)
     err0 = np.abs(wrap_angle(d0 - np.angle(np.mean(np.exp(1j * d0)))))
     assert np.mean(err) < np.mean(err0)
@@ -278,7 +283,7 @@ def test_robust_is_deterministic_given_seed_and_sequence_robust_runs():
     aligned = planted_sequence(rng, 8)
     true = rng.integers(0, W, 8)
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(8)])
-    params = CompassParams(m_initial=4, robust=True, n_candidates=3, motion_prior=False)
+    params = CompassParams(m_initial=4, robust=True, n_candidates=3, tracking=NO_TRACKING)
     r1 = align_sequence(images, params, rng=3)
     r2 = align_sequence(images, params, rng=3)
     np.testing.assert_array_equal(r1.shifts, r2.shifts)
@@ -358,23 +363,50 @@ def test_bad_input_raises_hierloc_error():
         {"robust_params": {"theta": 1.0}},
         {"weight_power": 0},
         {"travel_weight_power": 1.5},
+        {"weighting": "cosine"},
+        {"weight_floor": 0.0},
+        {"tracking": {"enabled": False}},
+    ],
+)
+def test_bad_params_raise(kwargs):
+    with pytest.raises(HierlocError, match=r"CompassParams\.\w+ must be"):
+        CompassParams(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"enabled": "yes"},
         {"increment_weight_power": 0},
-        {"motion_prior": "yes"},
-        {"smooth": 1},
         {"max_turn_deg": 0.0},
         {"max_turn_deg": 200.0},
         {"step_sigma_deg": -0.1},
         {"measurement_sigma_deg": float("nan")},
-        {"adapt_noise": "yes"},
-        {"loop_closures": 1},
         {"loop_distance": 0.0},
         {"loop_distance": float("inf")},
         {"loop_neighbours": 0},
     ],
 )
-def test_bad_params_raise(kwargs):
-    with pytest.raises(HierlocError):
-        CompassParams(**kwargs)
+def test_bad_tracking_params_raise(kwargs):
+    with pytest.raises(HierlocError, match=r"CompassTrackingParams\.\w+ must be"):
+        CompassTrackingParams(**kwargs)
+
+
+def test_old_flat_compass_record_is_upgraded():
+    """A stored record with the tracking fields at the top level (the shipped model's) reads as
+    the current nested layout, and a current record is left as it is."""
+    from dataclasses import asdict
+
+    from hierloc.compass import upgrade_compass_dict
+
+    cur = asdict(CompassParams())
+    flat = {k: v for k, v in cur.items() if k != "tracking"}
+    flat.update({"motion_prior": True, "smooth": True, "adapt_noise": True,
+                 "loop_closures": False, **{k: v for k, v in cur["tracking"].items()
+                                            if k != "enabled"}})
+    up = upgrade_compass_dict(flat)
+    assert up == {**cur, "loop_closures": False}  # a False of a removed switch is kept
+    assert upgrade_compass_dict(cur) == cur
 
 
 def test_single_image_and_short_sequences():
@@ -433,7 +465,7 @@ def test_uniform_weighting_is_plain_eq_a1():
     images = np.stack([np.roll(aligned[i], -true[i], axis=1) for i in range(12)])
     for weighting in ("uniform", "travel"):
         res = align_sequence(
-            images, CompassParams(m_initial=6, weighting=weighting, motion_prior=False)
+            images, CompassParams(m_initial=6, weighting=weighting, tracking=NO_TRACKING)
         )
         rel = circ_diff(np.round(res.shifts) - np.round(res.shifts[0]), true - true[0], W)
         np.testing.assert_array_equal(rel, 0)
@@ -542,7 +574,7 @@ def test_motion_prior_removes_half_turn_jumps():
     for k in bad:  # a strong half-turned ghost (e.g. a reflection) over a weak true image
         images[k] = 0.3 * images[k] + 0.7 * np.roll(images[k], W // 2, axis=1)
     col = 2 * np.pi / W
-    plain = align_sequence(images, CompassParams(m_initial=8, motion_prior=False))
+    plain = align_sequence(images, CompassParams(m_initial=8, tracking=NO_TRACKING))
     tracked = align_sequence(images, CompassParams(m_initial=8))
     e_plain = heading_err(plain.headings, heading)
     e_tracked = heading_err(tracked.headings, heading)
@@ -572,6 +604,59 @@ def test_short_simulated_run_with_odometry():
     res = align_sequence(images, odometry_dtheta=dth, travel_azimuth=az)
     err = np.degrees(heading_err(res.headings, theta))
     assert np.median(err) <= 1.5 and np.percentile(err, 95) <= 5.0  # measured 0.3 / 1.1
+
+
+# ----------------------------------------------------------------------------- the Kalman filter
+
+
+def test_shift_kalman_is_filterpys_filter_unwrapped_and_wraps_on_the_circle():
+    """Unwrapped, ShiftKalman is filterpy's 1-D KalmanFilter (F = H = 1) step by step, also
+    when the shift drifts over several turns; circular, it is the same state wrapped to
+    (-W/2, W/2] (innovations taken on the circle)."""
+    from filterpy.kalman import KalmanFilter
+
+    from hierloc.compass import ShiftKalman, wrap_shift
+
+    rng = np.random.default_rng(4)
+    flat, circ = ShiftKalman(W, circular=False), ShiftKalman(W, circular=True)
+    flat.reset(10.0, 2.0)
+    circ.reset(10.0, 2.0)
+    kf = KalmanFilter(dim_x=1, dim_z=1)
+    kf.x[:], kf.P[:], kf.F[:], kf.H[:] = 10.0, 2.0, 1.0, 1.0
+    for _ in range(300):
+        d, q, r = 1.7, float(rng.choice([0.02, 0.5])), float(rng.choice([0.5, 4.0]))
+        flat.predict(d, q)
+        circ.predict(d, q)
+        kf.Q[:] = q
+        kf.predict()
+        kf.x += d
+        z = float(kf.x[0, 0] + rng.normal(0, np.sqrt(r)))
+        flat.update(z - flat.mean, r)
+        circ.update(circ.innovation(z + W * int(rng.integers(-3, 4))), r)
+        kf.update(np.array([[z]]), R=np.array([[r]]))
+        assert flat.mean == pytest.approx(float(kf.x[0, 0]), abs=1e-8)
+        assert flat.var == pytest.approx(float(kf.P[0, 0]), rel=1e-9)
+        assert circ.var == pytest.approx(flat.var, rel=1e-12)
+        assert abs(wrap_shift(circ.mean - flat.mean, W)) < 1e-8
+        assert -W / 2 < circ.mean <= W / 2
+    assert flat.mean > 2 * W  # 300 steps of 1.7 columns: more than five turns, unwrapped
+
+
+def test_shift_kalman_edge_cases():
+    from hierloc.compass import ShiftKalman
+
+    kf = ShiftKalman(W)
+    with pytest.raises(HierlocError):
+        kf.predict(1.0, 0.1)
+    with pytest.raises(HierlocError):
+        ShiftKalman(1)
+    kf.reset(5.0, 0.0)
+    assert kf.updated(3.0, 0.0) == (5.0, 0.0)  # P + r = 0: no gain
+    assert kf.update(2.0, 1e300) == pytest.approx((5.0, 0.0))
+    kf.reset(W / 2 - 0.25, 1.0)
+    assert kf.innovation(-W / 2 + 0.25) == pytest.approx(0.5)  # across the wrap
+    kf.clear()
+    assert kf.mean is None
 
 
 # ----------------------------------------------------------------------------- batch fusion
@@ -656,7 +741,7 @@ def test_translating_corridor_has_no_direction_bias():
 def test_loop_pairs_are_revisits_of_one_place():
     """The return pass is matched to the outward pass at the same place (within 0.3 m),
     never to frames of its own pass; a rotated copy of the run does not change the pairs."""
-    from hierloc.compass import _loop_pairs
+    from hierloc.compass.tracking import _loop_pairs
 
     images, poses = corridor_run(np.random.default_rng(2))
     i, j = _loop_pairs(images, CompassParams())

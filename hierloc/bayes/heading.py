@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hierloc._util import HierlocError, is_positive_number
-from hierloc.compass import turn_columns, wrap_shift
+from hierloc.compass import ShiftKalman, turn_columns
 
 __all__ = ["HeadingFilter", "HeadingParams", "HeadingVote"]
 
@@ -83,17 +83,28 @@ class HeadingParams:
 
 
 class HeadingFilter:
-    """Scalar Kalman filter of the compass shift on a circle of ``width`` columns
-    (module docstring).  ``mean`` is None until the first :meth:`reset`."""
+    """Scalar Kalman filter of the compass shift on a circle of ``width`` columns (module
+    docstring): the compass's :class:`hierloc.compass.ShiftKalman` (wrapped to
+    ``(-W/2, W/2]``) with the gate and the restarts.  ``mean`` is None until the first
+    :meth:`reset`."""
 
     def __init__(self, width: int, params: HeadingParams | None = None):
         if isinstance(width, bool) or not isinstance(width, int) or width < 2:
             raise HierlocError(f"HeadingFilter: width must be an integer >= 2, got {width!r}")
         self.width = width
         self.params = HeadingParams() if params is None else params
-        self.mean: float | None = None
-        self.var = 0.0
+        self.kalman = ShiftKalman(width, circular=True)
         self.outliers = 0
+
+    @property
+    def mean(self) -> float | None:
+        """The filtered shift (columns in ``(-W/2, W/2]``), None before the first reset."""
+        return self.kalman.mean
+
+    @property
+    def var(self) -> float:
+        """Its variance (columns squared)."""
+        return self.kalman.var
 
     @property
     def ready(self) -> bool:
@@ -101,31 +112,28 @@ class HeadingFilter:
 
     def clear(self) -> None:
         """Forget the state (the next measurement starts it again)."""
-        self.mean, self.var, self.outliers = None, 0.0, 0
+        self.kalman.clear()
+        self.outliers = 0
 
     def reset(self, z: float, r: float) -> None:
         """Start at the measurement ``z`` with its variance ``r``."""
-        self.mean = wrap_shift(float(z), self.width)
-        self.var = float(r)
+        self.kalman.reset(z, r)
         self.outliers = 0
 
     def predict(self, turn: float) -> float:
         """Move by the odometry turn (radians); returns the predicted shift (columns)."""
         if self.mean is None:
             raise HierlocError("HeadingFilter.predict: the filter has not been started")
-        self.mean = wrap_shift(self.mean + turn_columns(turn, self.width), self.width)
-        self.var += self.params.process_var
-        return self.mean
+        return self.kalman.predict(turn_columns(turn, self.width), self.params.process_var)[0]
 
     def _gated(self, z: float, r: float) -> tuple[float, float] | None:
         """The (mean, variance) after taking the measurement ``z`` (variance ``r``), or None
-        if the gate refuses it; the state is not changed."""
-        v = wrap_shift(float(z) - self.mean, self.width)
-        s = self.var + float(r)
-        if v * v > self.params.gate ** 2 * s:
+        if the gate refuses it (``v^2 > g^2 (P + r)`` for the innovation ``v`` on the
+        circle); the state is not changed."""
+        v = self.kalman.innovation(z)
+        if v * v > self.params.gate ** 2 * (self.var + float(r)):
             return None
-        k = self.var / s
-        return wrap_shift(self.mean + k * v, self.width), (1.0 - k) * self.var
+        return self.kalman.updated(v, float(r))
 
     def peek(self, z: float, r: float) -> float | None:
         """The mean :meth:`update` would give for the measurement ``z`` if it takes it, None
@@ -148,7 +156,7 @@ class HeadingFilter:
             if self.outliers >= self.params.resets_after:
                 self.reset(z, r)
             return False
-        self.mean, self.var = got
+        self.kalman.mean, self.kalman.var = got
         self.outliers = 0
         return True
 

@@ -26,17 +26,18 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator
+from hierloc.angles import wrap_angle
 from hierloc.sim.catalog import get_world
-from hierloc.sim.render import Catadioptric, render_batch, render_catadioptric_batch
+from hierloc.sim.render import (
+    Catadioptric,
+    render_batch,
+    render_catadioptric_batch,
+    render_equirectangular_batch,
+)
 from hierloc.sim.world import World
 
-__all__ = ["CAPTURES", "OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle", "simulate",
-           "route_poses", "tour_positions", "dead_reckon", "wrap_angle"]
-
-
-def wrap_angle(a):
-    """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+__all__ = ["CAMERAS", "CAPTURES", "OdometryNoise", "PathParams", "SimRun", "cut_and_shuffle",
+           "simulate", "route_poses", "tour_positions", "dead_reckon", "wrap_angle"]
 
 
 @dataclass(frozen=True)
@@ -115,16 +116,26 @@ def _smooth_wander(s: np.ndarray, rng, amp: float, wl: tuple[float, float]) -> n
     return amp * out / max(m, 1e-9)
 
 
+def _lap_route(route: np.ndarray, laps: int) -> np.ndarray:
+    """``route`` driven ``laps`` times: the waypoints repeated, each lap joined to the next
+    by the straight step from the route's end back to its start (a closed route repeats
+    without its duplicated first point)."""
+    if np.hypot(*(route[-1] - route[0])) <= 1e-9:
+        return np.vstack([route] + [route[1:]] * (laps - 1))
+    return np.vstack([route] * laps)
+
+
 def route_poses(world: World, spacing: float | None = None, n: int | None = None, *,
                 phase: float = 0.0, offset=None, heading_amp: float = 0.0,
                 rng=None, params: PathParams | None = None,
-                which: str = "train") -> tuple[np.ndarray, np.ndarray]:
+                which: str = "train", laps: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Sample poses along ``world.route`` (``which="test"``: along ``world.test_route``).
 
     Every ``spacing`` metres from ``phase`` (or ``n`` evenly spaced samples), optionally
     shifted laterally by ``offset(s)`` metres (a callable of arc length; left positive)
     and with heading = direction of motion + a smooth random wander of ``heading_amp``
-    radians.  Returns (poses (n, 3), arc length (n,)).
+    radians.  ``laps`` > 1 drives the route that many times in a row (:func:`_lap_route`),
+    as a robot that repeats its round.  Returns (poses (n, 3), arc length (n,)).
     """
     if which not in ("train", "test"):
         raise HierlocError(f"route_poses: which must be 'train' or 'test', got {which!r}")
@@ -133,6 +144,10 @@ def route_poses(world: World, spacing: float | None = None, n: int | None = None
     if route is None:
         key = "route" if which == "train" else "test_route"
         raise HierlocError(f"world {world.name!r} has no {key}; pass {key}=... to World")
+    if not (isinstance(laps, (int, np.integer)) and laps >= 1):
+        raise HierlocError(f"route_poses: laps must be an int >= 1, got {laps!r}")
+    if laps > 1:
+        route = _lap_route(route, int(laps))
     params = params or PathParams()
     rng = as_generator(rng)
     s_r = _arclength(route)
@@ -222,7 +237,8 @@ class SimRun:
     along the route each frame was sampled from (the training route for training frames;
     for test frames the world's test route if it has one, else the training route, from
     which the test run is offset laterally; None for a tour); meta: what ``write`` puts
-    into dataset.json.
+    into dataset.json; files: other files ``write`` puts into the folder, name -> text (the
+    ``calib_results.txt`` of an ``ocamcalib`` run).
     """
 
     images: np.ndarray
@@ -236,6 +252,7 @@ class SimRun:
     regions: np.ndarray | None = None
     panoramas: np.ndarray | None = None
     route_s: np.ndarray | None = None
+    files: dict[str, str] | None = None
 
     def __len__(self) -> int:
         return len(self.images)
@@ -263,13 +280,15 @@ class SimRun:
                       odometry=pick(self.odometry), split=self.split[idx],
                       kidnapped=self.kidnapped[idx], t=pick(self.t), world=self.world,
                       meta=dict(self.meta), regions=pick(self.regions),
-                      panoramas=pick(self.panoramas), route_s=pick(self.route_s))
+                      panoramas=pick(self.panoramas), route_s=pick(self.route_s),
+                      files=None if self.files is None else dict(self.files))
 
     def write(self, out_dir: str | Path, image_format: str = "png", bits: int = 8) -> Path:
         """Write the run as a dataset folder (DATASET.md) via ``hierloc.data.write_dataset``.
 
         Extra columns: ``kidnapped`` (0/1), ``route_s`` (unless a tour) and, if the world
-        has regions, ``region``.  A tour has no odometry and no time columns.
+        has regions, ``region``.  A tour has no odometry and no time columns.  ``files`` go
+        into the folder too, which appears only when all of it is written.
         """
         from hierloc.data import write_dataset
 
@@ -278,9 +297,26 @@ class SimRun:
             extra["route_s"] = [round(float(v), 4) for v in self.route_s]
         if self.regions is not None and any(self.regions):
             extra["region"] = [str(r) for r in self.regions]
-        return write_dataset(out_dir, self.images, poses=self.poses, odometry=self.odometry,
-                             split=list(self.split), t=self.t, extra_columns=extra,
-                             meta=self.meta, image_format=image_format, bits=bits)
+        kw = dict(poses=self.poses, odometry=self.odometry, split=list(self.split), t=self.t,
+                  extra_columns=extra, meta=self.meta, image_format=image_format, bits=bits)
+        if not self.files:
+            return write_dataset(out_dir, self.images, **kw)
+        import os
+
+        from hierloc._util import atomic_dir
+
+        out = Path(out_dir)
+        kw["meta"] = {"name": out.name, **self.meta}
+        with atomic_dir(out, "dataset") as tmp:
+            inner = write_dataset(tmp / "dataset", self.images, **kw)
+            for name, text in self.files.items():
+                if Path(name).name != name:
+                    raise HierlocError(f"SimRun.files: {name!r} is not a plain file name")
+                (inner / name).write_text(text, encoding="utf-8")
+            for p in inner.iterdir():
+                os.replace(p, tmp / p.name)
+            inner.rmdir()
+        return out
 
 
 def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
@@ -324,19 +360,54 @@ def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
 
 
 CAPTURES = ("dense", "sparse", "tour")
+CAMERAS = ("panoramic", "catadioptric", "equirectangular", "ocamcalib")
+OCAMCALIB_FILE = "calib_results.txt"
+
+
+def _camera(camera: str, catadioptric) -> tuple[str, Catadioptric | None]:
+    """The camera kind and mirror geometry of ``simulate(camera=..., catadioptric=...)``."""
+    if camera not in CAMERAS:
+        raise HierlocError(f"camera must be one of {', '.join(CAMERAS)}, got {camera!r}")
+    if not (isinstance(catadioptric, Catadioptric) or catadioptric in (True, False, None)):
+        raise HierlocError(f"catadioptric must be True, False or a Catadioptric, got "
+                           f"{type(catadioptric).__name__}")
+    if catadioptric:
+        if camera == "equirectangular":
+            raise HierlocError("catadioptric and camera='equirectangular' exclude each other")
+        if camera == "panoramic":
+            camera = "catadioptric"
+    if camera in ("catadioptric", "ocamcalib"):
+        return camera, catadioptric if isinstance(catadioptric, Catadioptric) else Catadioptric()
+    return camera, None
 SPARSE_SPACING = 1.0  # training frame spacing (m) of capture="sparse"
 
 
-def _render(world: World, poses: np.ndarray, size, catadioptric, rng_noise, meta: dict):
-    """Panoramas (and raw mirror images if ``catadioptric``) of ``poses``; fills ``meta``."""
+def _render(world: World, poses: np.ndarray, size, camera, rng_noise, meta: dict):
+    """Panoramas of ``poses`` and the images of ``camera = (kind, Catadioptric or None)``:
+    the same panoramas, raw mirror images (``catadioptric``: their circular calibration;
+    ``ocamcalib``: the equivalent OCamCalib file, :meth:`Catadioptric.ocamcalib_model`) or
+    2:1 equirectangular images twice the panorama's width wide; fills ``meta`` and returns
+    (images, panoramas, files)."""
+    kind, cata = camera
     pano = render_batch(world, poses, size, rng=rng_noise)
-    images = pano
-    if catadioptric:
-        cata = catadioptric if isinstance(catadioptric, Catadioptric) else Catadioptric()
+    images, files = pano, None
+    band = [float(world.camera.elev_bottom), float(world.camera.elev_top)]
+    if kind in ("catadioptric", "ocamcalib"):
         images = render_catadioptric_batch(world, poses, cata, rng=rng_noise)
-        meta["projection"] = "catadioptric"
-        meta["calibration"] = cata.to_dict()
-    return images, pano
+        meta["projection"] = kind
+        if kind == "catadioptric":
+            meta["calibration"] = cata.to_dict()
+        else:
+            model = cata.ocamcalib_model(world.camera)
+            meta["calibration"] = {"file": OCAMCALIB_FILE,
+                                   "azimuth_zero": float(cata.azimuth_zero)}
+            meta["elevation"] = band
+            files = {OCAMCALIB_FILE: model.to_text()}
+    elif kind == "equirectangular":
+        images = render_equirectangular_batch(world, poses, 2 * int(size[1]), rng=rng_noise)
+        meta["projection"] = "equirectangular"
+        meta["elevation"] = band
+    return images, pano, files
 
 
 def _base_meta(world: World, seed, size, capture: str) -> dict:
@@ -418,7 +489,7 @@ def tour_positions(world: World, rng, n_train: int | None = None,
     return tr, te
 
 
-def _simulate_tour(world: World, seed, size, catadioptric, n_test, n_train, noise) -> SimRun:
+def _simulate_tour(world: World, seed, size, camera, n_test, n_train, noise) -> SimRun:
     """A panorama tour: random positions and headings per region, no odometry, no order."""
     rng = as_generator(seed)
     g_pos, g_head, g_img = rng.spawn(3)
@@ -432,25 +503,48 @@ def _simulate_tour(world: World, seed, size, catadioptric, n_test, n_train, nois
                             "elev_bottom": world.camera.elev_bottom},
                  "spacing_train": None, "spacing_test": None, "heading_wander_deg": None,
                  "simulator": "hierloc.sim"})
-    images, pano = _render(world, poses, size, catadioptric, g_img if noise else None, meta)
+    images, pano, files = _render(world, poses, size, camera, g_img if noise else None, meta)
     regions = world.region_of(xy) if world.regions else np.full(len(xy), "")
     n = len(xy)
     return SimRun(images=images, poses=poses, odometry=None,
                   split=np.array(["train"] * len(tr) + ["test"] * len(te)),
                   kidnapped=np.zeros(n, bool), t=None, world=world.name, meta=meta,
-                  regions=regions, panoramas=pano, route_s=None)
+                  regions=regions, panoramas=pano, route_s=None, files=files)
+
+
+LAP_OFFSET = 0.1   # m: the largest lateral offset of one lap of a several-lap run
+
+
+def _lap_offsets(world: World, laps: int, rng):
+    """Lateral offset (m, a callable of the arc length of the lapped route) of a
+    several-lap run: on every lap a smooth random wander of amplitude ``LAP_OFFSET`` (five
+    sines of wavelengths 4-20 m), continuous across the joins between laps."""
+    L = float(_arclength(world.route)[-1]) if world.route is not None else 1.0
+    s = np.linspace(0.0, L * laps, max(2, int(L * laps / 0.05)))
+    wander = _smooth_wander(s, rng, LAP_OFFSET, (4.0, 20.0))
+
+    def offset(q):
+        return np.interp(q, s, wander)
+
+    return offset
 
 
 def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Catadioptric = False,
              kidnaps: int = 0, n_test: int | None = None, *, n_train: int | None = None,
              noise: bool = True, odometry: OdometryNoise | None = None,
-             params: PathParams | None = None, capture: str = "dense") -> SimRun:
+             params: PathParams | None = None, capture: str = "dense",
+             camera: str = "panoramic", laps: int = 1) -> SimRun:
     """Simulate a training and a test run in ``world`` (a name, ``FAMILY-N`` or a ``World``).
 
     seed: paths, heading wander, odometry noise and sensor noise (the world's textures and
     layout depend only on the world, built with its own seed).
     size: panorama (H, W).  catadioptric: True (default geometry) or a ``Catadioptric``
     -> ``images`` are raw mirror images and ``meta`` carries the calibration.
+    camera: ``panoramic`` (default), ``catadioptric`` (as ``catadioptric=True``),
+    ``ocamcalib`` (the same mirror images described by an OCamCalib ``calib_results.txt``
+    that ``write`` puts beside them) or ``equirectangular`` (2:1 images of the full
+    sphere, ``2 * W`` wide, ``render_equirectangular_batch``); both keep the camera's band
+    as ``elevation``.  ``panoramas`` are the same in every case (same seed, same draws).
     kidnaps: number of teleports in the test run.  n_test / n_train: number of test /
     training frames evenly spaced over the route (default: the world's sampling steps).
     noise: add sensor noise (the camera's noise level).
@@ -463,8 +557,14 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
     The test run follows ``world.test_route`` as it is when the world has one (the
     generated families do: it carries its own lateral offsets); otherwise it is the
     training route offset sideways by ``params.offset_min..offset_max``.
+
+    laps: the training run drives the route this many times in a row (default 1), every
+    lap at its own smooth lateral offset of at most ``LAP_OFFSET`` m (a robot repeating
+    its round never retraces it exactly); the test run is one pass.  ``n_train`` then
+    counts the frames of all laps.
     """
     world = get_world(world)
+    camera = _camera(camera, catadioptric)
     params = params or PathParams()
     if not isinstance(params, PathParams):
         raise HierlocError(f"params must be a PathParams, got {type(params).__name__}")
@@ -480,7 +580,7 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
             raise HierlocError(
                 f"kidnaps={kidnaps}: a tour's frames are in no particular order, so there is "
                 "no path to teleport away from; use capture='dense' or 'sparse' for kidnaps")
-        return _simulate_tour(world, seed, size, catadioptric, n_test, n_train, noise)
+        return _simulate_tour(world, seed, size, camera, n_test, n_train, noise)
     rng = as_generator(seed)
     g_train, g_test, g_off, g_cut, g_odo, g_img = rng.spawn(6)
     amp = np.deg2rad(params.heading_wander) if params.heading_wander is not None \
@@ -491,8 +591,14 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
         sp_tr = SPARSE_SPACING
         sp_te = SPARSE_SPACING * world.test_spacing / world.spacing
 
+    if not (isinstance(laps, (int, np.integer)) and laps >= 1):
+        raise HierlocError(f"laps must be an int >= 1, got {laps!r}")
+    lap_offset = None
+    if laps > 1:
+        (g_lap,) = rng.spawn(1)
+        lap_offset = _lap_offsets(world, int(laps), g_lap)
     tr, s_tr = route_poses(world, sp_tr, n_train, heading_amp=amp, rng=g_train,
-                           params=params)
+                           params=params, laps=int(laps), offset=lap_offset)
     lo, hi = params.offset_min, params.offset_max
     sign = g_off.choice([-1.0, 1.0])
     ph = g_off.uniform(0, 2 * np.pi)
@@ -532,6 +638,7 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
     meta = _base_meta(world, seed, size, capture)
     meta.update({"n_train": int(len(tr)),
                  "n_test": int(len(te)), "kidnaps": int(kidnaps),
+                 **({"laps": int(laps)} if laps > 1 else {}),
                  "path_length_train": float(s_tr[-1] - s_tr[0]),
                  "camera": {"height": world.camera.height, "elev_top": world.camera.elev_top,
                             "elev_bottom": world.camera.elev_bottom},
@@ -539,10 +646,10 @@ def simulate(world: World | str, seed=0, size=(48, 192), catadioptric: bool | Ca
                  "spacing_test": sp_te if n_test is None else None,
                  "heading_wander_deg": float(np.rad2deg(amp)),
                  "simulator": "hierloc.sim"})
-    images, pano = _render(world, poses, size, catadioptric, rng_noise, meta)
+    images, pano, files = _render(world, poses, size, camera, rng_noise, meta)
     regions = world.region_of(poses[:, :2]) if world.regions else np.full(len(poses), "")
     return SimRun(images=images, poses=poses, odometry=np.vstack([odo_tr, odo_te]),
                   split=np.array(["train"] * len(tr) + ["test"] * len(te)),
                   kidnapped=np.r_[np.zeros(len(tr), bool), kid], t=np.r_[t_tr, t_te],
                   world=world.name, meta=meta, regions=regions, panoramas=pano,
-                  route_s=np.r_[s_tr, s_te])
+                  route_s=np.r_[s_tr, s_te], files=files)
