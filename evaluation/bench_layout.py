@@ -71,7 +71,8 @@ def run(quick=False, workers=2, seed=0, min_flat=None):
     if quick:
         limit = min(limit, 20.0)
     t0 = time.perf_counter()
-    flat_params = replace(params, max_iter=10**9)        # stopped by stability or the clock
+    # stopped by stability or the clock
+    flat_params = replace(params, anneal=replace(params.anneal, max_iter=10**9))
     flat = flat_layout(hd, app, flat_params, rng=seed, time_limit=limit, loop=loop)
     t_flat = time.perf_counter() - t0
     bottoms = list(hier.bottom.values())

@@ -197,7 +197,7 @@ def revisit_report(world: str, root: Path, out: Path, seed: int, params: OnlineP
                  "online_aspects": hmap.n_aspects,
                  "revisits": revisit_scores(trace, train.poses),
                  "missed": missed_revisits(mapper, train.poses, trace,
-                                           params.revisit_shift_window),
+                                           params.revisit.shift_window),
                  "per_frame": per_frame(trace),
                  "model": {"online": model_bytes(hmap, out / f"{world}_online.hmap", n)}}
     _log(json.dumps(rep))

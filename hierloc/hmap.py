@@ -27,7 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hierloc._stored_params import upgrade_params
 from hierloc._util import HierlocError, atomic_file, write_json_atomic
+from hierloc.angles import wrap_angle
+from hierloc.compass.params import upgrade_compass_dict
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "Aspect", "BottomLevel", "HierarchicalMap",
            "connected_components", "shortest_path", "timings_path"]
@@ -124,7 +127,7 @@ class HierarchicalMap:
             if a == aspect_id:
                 out.append({"id": int(b), "heading": float(h)})
             elif b == aspect_id:
-                out.append({"id": int(a), "heading": float(_wrap(h + np.pi))})
+                out.append({"id": int(a), "heading": float(wrap_angle(h + np.pi))})
         seen, uniq = set(), []
         for d in out:
             if d["id"] not in seen:
@@ -356,7 +359,7 @@ class HierarchicalMap:
             global_mean=arrays["global_mean"], global_basis=arrays["global_basis"],
             global_coeffs=arrays["global_coeffs"], odometry=arrays.get("odometry"),
             aspect_errors=arrays.get("aspect_errors"), own_errors=arrays.get("own_errors"),
-            truth=arrays.get("truth"), params=doc["params"], info=doc["info"],
+            truth=arrays.get("truth"), params=_current_params(doc["params"]), info=doc["info"],
             timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
             warnings=_read_warnings(doc),
         )
@@ -439,8 +442,20 @@ def _read_timings(model: Path, doc_bytes: bytes, default: dict) -> dict:
     return dict(default)
 
 
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def _current_params(params):
+    """A model's stored parameter record in the current layout of the parameter classes: the
+    compass record of a batch map (``params["compass"]``) and of an online map
+    (``params["online"]["compass"]``) through :func:`hierloc.compass.upgrade_compass_dict`, the
+    aspects, force and online records through :func:`hierloc._stored_params.upgrade_params`."""
+    if not isinstance(params, dict):
+        return params
+    out = dict(params)
+    if isinstance(out.get("compass"), dict):
+        out["compass"] = upgrade_compass_dict(out["compass"])
+    online = out.get("online")
+    if isinstance(online, dict) and isinstance(online.get("compass"), dict):
+        out["online"] = {**online, "compass": upgrade_compass_dict(online["compass"])}
+    return upgrade_params(out)
 
 
 def connected_components(n: int, links) -> np.ndarray:

@@ -11,6 +11,9 @@ import pytest
 from hierloc._util import HierlocError
 from hierloc.aspects import (
     AspectParams,
+    AssignParams,
+    NoiseScaleParams,
+    TabuParams,
     build_aspects,
     build_q,
     estimate_noise,
@@ -54,7 +57,8 @@ def planted_places(seed, H=12, W=48, n_per=25, noise=0.03, drift=1.0, order=(0, 
     return np.vstack(X).reshape(-1, H, W), np.array(lab)
 
 
-UNORDERED = AspectParams(noise="neighbours", seed_stride=1, max_dim=8)
+NEIGHBOURS = NoiseScaleParams(estimate="neighbours")
+UNORDERED = AspectParams(noise=NEIGHBOURS, seed_stride=1, max_dim=8)
 
 
 # ------------------------------------------------------------------ planted subspaces
@@ -77,7 +81,7 @@ def test_three_planted_subspaces_recovered(seed):
 
 def test_coefficient_space_gives_same_clusters_as_pixel_space():
     X, _ = planted_subspaces(3)
-    kw = dict(noise="neighbours", seed_stride=1, max_dim=8)
+    kw = dict(noise=NEIGHBOURS, seed_stride=1, max_dim=8)
     a = multiple_eigenspaces(X, AspectParams(space="coefficients", **kw))
     b = multiple_eigenspaces(X, AspectParams(space="pixels", **kw))
     g = multiple_eigenspaces(X, AspectParams(space="gram", **kw))
@@ -96,7 +100,7 @@ def test_coefficient_space_gives_same_clusters_as_pixel_space():
 @pytest.mark.parametrize("space", ["gram", "coefficients"])
 def test_errors_are_exact_pixel_errors_of_the_lifted_eigenspaces(space):
     X, _ = planted_subspaces(5)
-    res = multiple_eigenspaces(X, AspectParams(noise="neighbours", seed_stride=1, max_dim=8,
+    res = multiple_eigenspaces(X, AspectParams(noise=NEIGHBOURS, seed_stride=1, max_dim=8,
                                                space=space))
     for j, es in enumerate(res.eigenspaces):
         np.testing.assert_allclose(es.basis.T @ es.basis, np.eye(es.dim), atol=1e-10)
@@ -249,10 +253,16 @@ def test_bad_inputs_raise():
         maximize_qubo(np.zeros((2, 3)))
 
 
-@pytest.mark.parametrize("kw", [dict(theta1=0), dict(theta2=-1.0), dict(space="voxels"),
-                                dict(noise="magic"), dict(energy=1.5), dict(seed_dim=2),
-                                dict(knn=0), dict(seed_size=True), dict(noise_sigma=-0.1),
-                                dict(growth_fraction=2.0), dict(k2=float("nan"))])
-def test_bad_params_raise(kw):
-    with pytest.raises(HierlocError):
-        AspectParams(**kw)
+@pytest.mark.parametrize("cls, kw", [
+    (AspectParams, dict(theta1=0)), (AspectParams, dict(theta2=-1.0)),
+    (AspectParams, dict(space="voxels")), (AspectParams, dict(noise="bounded")),
+    (AspectParams, dict(energy=1.5)), (AspectParams, dict(seed_dim=2)),
+    (AspectParams, dict(knn=0)), (AspectParams, dict(seed_size=True)),
+    (AspectParams, dict(growth_fraction=2.0)), (AspectParams, dict(k2=float("nan"))),
+    (AspectParams, dict(assign=12)), (NoiseScaleParams, dict(estimate="magic")),
+    (NoiseScaleParams, dict(sigma=-0.1)), (AssignParams, dict(knn=-1)),
+    (AssignParams, dict(rounds=0)), (TabuParams, dict(patience=0)),
+])
+def test_bad_params_raise(cls, kw):
+    with pytest.raises(HierlocError, match=rf"^{cls.__name__}\.{next(iter(kw))} must be"):
+        cls(**kw)

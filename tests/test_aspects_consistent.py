@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hierloc.aspects import AspectParams
+from hierloc.aspects import AspectParams, AssignParams, NoiseScaleParams
 from hierloc.aspects.grow import _Grower, consistent_clusters, make_workspace
 
 D = 12
@@ -92,8 +92,9 @@ def test_mes_members_are_disjoint_with_consistent_clusters():
     from hierloc.aspects import multiple_eigenspaces
 
     X, _ = _planted(0)
-    res = multiple_eigenspaces(X, AspectParams(noise_sigma=0.01))
+    res = multiple_eigenspaces(X, AspectParams(noise=NoiseScaleParams(sigma=0.01)))
     counts = np.bincount(np.concatenate(res.members), minlength=X.shape[0])
     assert np.all(counts == 1)
-    res0 = multiple_eigenspaces(X, AspectParams(noise_sigma=0.01, assign_knn=0))
+    res0 = multiple_eigenspaces(X, AspectParams(noise=NoiseScaleParams(sigma=0.01),
+                                                assign=AssignParams(knn=0)))
     assert sum(m.size for m in res0.members) >= X.shape[0]

@@ -19,7 +19,13 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.aspects import AspectParams, estimate_noise, make_workspace, noise_scale
+from hierloc.aspects import (
+    AspectParams,
+    NoiseScaleParams,
+    estimate_noise,
+    make_workspace,
+    noise_scale,
+)
 from hierloc.aspects.noise import rotation_change, sensor_noise
 from hierloc.build import BuildParams, build_map, map_warnings
 from hierloc.data.dataset import Dataset
@@ -147,10 +153,10 @@ def test_bounded_noise_scale_keeps_the_frame_to_frame_change_of_a_dense_drive():
     assert stp["noise_source"] == "rotation" and s2p == stp["sigma2_rotation"]
     # without the panoramas' shape there is no rotation, and the sequence scale stays
     assert noise_scale(ws, AspectParams(), None)[0] == s2
-    with pytest.raises(HierlocError, match="sequence_fraction"):
-        AspectParams(sequence_fraction=0.0)
-    with pytest.raises(HierlocError, match="rotation_deg"):
-        AspectParams(rotation_deg=400)
+    with pytest.raises(HierlocError, match="NoiseScaleParams.sequence_fraction"):
+        NoiseScaleParams(sequence_fraction=0.0)
+    with pytest.raises(HierlocError, match="NoiseScaleParams.rotation_deg"):
+        NoiseScaleParams(rotation_deg=400)
 
 
 # ------------------------------------------------------------------ sparse captures
@@ -173,7 +179,7 @@ def test_healthy_dense_run_has_no_warning(healthy):
 
 def test_one_aspect_over_many_places_warns(sparse):
     # thresholds far too loose for the images: MDL keeps one eigenspace for all of them
-    p = BuildParams(aspects=AspectParams(noise_sigma=1.0), compass_check=False)
+    p = BuildParams(aspects=AspectParams(noise=NoiseScaleParams(sigma=1.0)), compass_check=False)
     m = build_map(sparse, p, seed=0, progress=False)
     assert m.n_aspects == 1
     assert has(m.warnings, "one visual aspect")

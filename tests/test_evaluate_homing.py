@@ -11,7 +11,9 @@ import pytest
 
 from hierloc._util import HierlocError
 from hierloc.evaluate.homing import (
+    ApproachParams,
     GoalView,
+    HarshParams,
     HomingParams,
     fit_goal,
     frame_path,
@@ -34,11 +36,29 @@ def hmap(rooms_map):
 
 def test_params_are_checked():
     HomingParams()
-    for bad in ({"pairs": 0}, {"max_steps": 0}, {"approach_steps": 2}, {"probe": 0.0},
-                {"approach": 1}, {"approach_radius": 1.0, "approach_exit": 0.8},
-                {"arrive": -0.1}, {"occlusion": 1.0}, {"modes": ("nearest",)}):
-        with pytest.raises(HierlocError):
-            HomingParams(**bad)
+    for cls, bad, field in (
+            (HomingParams, {"pairs": 0}, "pairs"), (HomingParams, {"max_steps": 0}, "max_steps"),
+            (HomingParams, {"arrive": -0.1}, "arrive"),
+            (HomingParams, {"modes": ("nearest",)}, "modes"),
+            (HomingParams, {"min_separation": 9.0}, "max_separation"),
+            (HomingParams, {"approach": True}, "approach"),
+            (ApproachParams, {"steps": 2}, "steps"), (ApproachParams, {"probe": 0.0}, "probe"),
+            (ApproachParams, {"enabled": 1}, "enabled"),
+            (ApproachParams, {"radius": 1.0, "exit": 0.8}, "exit"),
+            (HarshParams, {"occlusion": 1.0}, "occlusion")):
+        with pytest.raises(HierlocError, match=rf"^{cls.__name__}\.{field} must be"):
+            cls(**bad)
+
+
+def test_params_survive_a_round_trip_through_a_task():
+    from dataclasses import asdict
+
+    p = HomingParams(pairs=2, modes=("plain",), approach=ApproachParams(enabled=False),
+                     harsh=HarshParams(occlusion=0.5))
+    assert HomingParams.from_dict(asdict(p)) == p
+    plain = {**asdict(p), "modes": ["plain"], "harsh": {**asdict(p.harsh), "gain": [0.85, 0.95]}}
+    q = HomingParams.from_dict(plain)                         # as a JSON report stores it
+    assert q.modes == ("plain",) and q.harsh.occlusion == 0.5 and not q.approach.enabled
 
 
 # ---------------------------------------------------------------------------- the goal fit
@@ -115,12 +135,14 @@ def test_appearance_links_join_look_alike_places_only(hmap):
 
 def test_direct_range_to_the_goal(hmap):
     from hierloc.localize import LocalizeParams, Localizer
+    from hierloc.localize.params import AlignParams
     from hierloc.sim import get_world, render_panorama
 
     world = get_world("rooms")
     truth = np.asarray(hmap.truth)
     rng = np.random.default_rng(3)
-    loc = Localizer(hmap, "global", rng=0, params=LocalizeParams(align_robust=False))
+    loc = Localizer(hmap, "global", rng=0,
+                    params=LocalizeParams(align=AlignParams(align_robust=False)))
     g = 60
     view = GoalView(loc, g, robust=False, rng=1)
     ranges = {}
@@ -174,13 +196,14 @@ def test_the_final_approach_finds_a_goal_beside_the_robot(hmap):
     assert run["approaches"] >= 1 and run["phases"][-1] == "approach"
     assert run["stop_reason"] == "approach" and run["arrived"]
     assert run["final_distance"] < 0.15
-    off = homing_task({**task, "params": asdict(HomingParams(max_steps=15, approach=False))})
+    no_approach = HomingParams(max_steps=15, approach=ApproachParams(enabled=False))
+    off = homing_task({**task, "params": asdict(no_approach)})
     assert off["final_distance"] > run["final_distance"]
 
 
 def test_without_the_approach_the_plan_stops(hmap):
     p = HomingParams(pairs=1, conditions=("clean",), modes=("plain",), max_steps=6,
-                     approach=False)
+                     approach=ApproachParams(enabled=False))
     (run,) = run_homing("rooms", p, hmap=hmap)["runs"]
     assert run["approaches"] == 0 and set(run["phases"]) <= {"plan"}
     assert all(d is None for d in run["direct_range"])

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from hierloc._util import HierlocError
-from hierloc.online import OnlineMapper, OnlineParams, build_online
+from hierloc.online import (
+    GlobalSpaceParams,
+    OnlineMapper,
+    OnlineParams,
+    RevisitParams,
+    build_online,
+)
 from hierloc.online.mapper import _add_tracked, _Aspect
 from hierloc.subspace.incremental import IncrementalEigenspace
 from tests.conftest import smooth_panoramas
@@ -49,14 +55,14 @@ def _arrays(obj, seen=None):
 
 def test_mapper_holds_no_image_buffer():
     imgs, odo, _ = _place_run()
-    params = OnlineParams(global_dim=8, compass_dim=8)
+    params = OnlineParams(global_space=GlobalSpaceParams(dim=8, compass_dim=8))
     m = OnlineMapper(SHAPE, params, rng=0)
     for k, (img, o) in enumerate(zip(imgs, odo, strict=True)):
         m.add(img, o, k)
     D = SHAPE[0] * SHAPE[1]
     # an incremental eigenspace of dimension p keeps at most 2 (p + 1) + 9 orthonormal
-    # storage directions (hierloc.subspace.incremental); the largest p is global_dim
-    dims = [params.global_dim] + [A.inc.dim for A in m.aspects.values()]
+    # storage directions (hierloc.subspace.incremental); the largest p is global_space.dim
+    dims = [params.global_space.dim] + [A.inc.dim for A in m.aspects.values()]
     cap = 2 * (max(dims) + 1) + 9
     assert imgs.shape[0] > cap            # a stack of the run's images would exceed it
     for a in _arrays(m):
@@ -136,7 +142,7 @@ def test_merge_of_two_halves_of_one_subspace():
 
 def test_revisit_recognized_and_learned_into_the_same_aspect():
     imgs, odo, place = _place_run()
-    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    m = OnlineMapper(SHAPE, OnlineParams(revisit=RevisitParams(gap=20)), rng=0)
     res = [m.add(img, o, k) for k, (img, o) in enumerate(zip(imgs, odo, strict=True))]
     n = imgs.shape[0] // 3
     claims = np.array([r.revisit_of for r in res])
@@ -194,7 +200,7 @@ def test_revisit_in_the_opposite_direction_beside_the_first_pass():
     are is recognized frame by frame, each claim naming the same spot of the first pass."""
     imgs, odo = _there_and_back()
     n = imgs.shape[0] // 3
-    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    m = OnlineMapper(SHAPE, OnlineParams(revisit=RevisitParams(gap=20)), rng=0)
     res = [m.add(img, o, k) for k, (img, o) in enumerate(zip(imgs, odo, strict=True))]
     claims = np.array([r.revisit_of for r in res])
     assert np.all(claims[: 2 * n] == -1)
@@ -217,7 +223,7 @@ def test_no_revisit_on_a_run_that_never_comes_back():
     theta = np.concatenate([np.full(30, v) for v in (0.0, 0.5 * np.pi, np.pi, 0.5 * np.pi)])
     imgs = _turned(views, theta).astype(np.float32)
     imgs += rng.normal(0, 0.004, imgs.shape).astype(np.float32)
-    m = OnlineMapper(SHAPE, OnlineParams(revisit_gap=20), rng=0)
+    m = OnlineMapper(SHAPE, OnlineParams(revisit=RevisitParams(gap=20)), rng=0)
     claims = [m.add(img, o, k).revisit_of for k, (img, o) in
               enumerate(zip(imgs, _track(theta), strict=True))]
     assert claims == [-1] * len(claims)
@@ -228,7 +234,7 @@ def test_no_revisit_on_a_run_that_never_comes_back():
 def test_reference_point_along_the_track():
     """The revisit test's reference lies revisit_radius metres back by odometric path length,
     interpolated between the frames around it; frames back without odometry."""
-    m = OnlineMapper(SHAPE, OnlineParams(revisit_radius=0.35), rng=0)
+    m = OnlineMapper(SHAPE, OnlineParams(revisit=RevisitParams(radius=0.35)), rng=0)
     odo = _track(np.zeros(8), step=0.1)
     out = []
     for k in range(8):
@@ -239,7 +245,7 @@ def test_reference_point_along_the_track():
     assert out[1][:2] == (0, 0) and out[2][:2] == (0, 1)      # the run is not 0.35 m long yet
     k, k1, a = out[7]                                          # 0.35 m back from 0.7 m
     assert (k, k1) == (3, 4) and a == pytest.approx(0.5)
-    m2 = OnlineMapper(SHAPE, OnlineParams(revisit_lag=3), rng=0)
+    m2 = OnlineMapper(SHAPE, OnlineParams(revisit=RevisitParams(lag=3)), rng=0)
     got = []
     for k in range(6):
         got.append(m2._ref_frames(None))
@@ -267,17 +273,18 @@ def _dataset(imgs, odo):
 
 
 def test_loaded_online_map_regains_a_full_global_eigenspace():
-    """An online model stores only ``stored_global_dim`` global eigenimages; a mapper that
-    continues it rebuilds up to ``global_dim`` from the frames' aspect reconstructions, and
-    then recognizes a third pass over the first place."""
+    """An online model stores only ``global_space.stored_dim`` global eigenimages; a mapper
+    that continues it rebuilds up to ``global_space.dim`` from the frames' aspect
+    reconstructions, and then recognizes a third pass over the first place."""
     imgs, odo, _ = _place_run()
     n = imgs.shape[0] // 3
-    params = OnlineParams(stored_global_dim=2, revisit_gap=20)
+    params = OnlineParams(global_space=GlobalSpaceParams(stored_dim=2),
+                          revisit=RevisitParams(gap=20))
     hmap, _ = build_online(_dataset(imgs[:2 * n], odo[:2 * n]), params, seed=0)
     assert hmap.global_basis.shape[1] == 2
     m = OnlineMapper(SHAPE, params, rng=0, init_map=hmap)
     g = m.glob
-    assert 2 < g.dim <= params.global_dim
+    assert 2 < g.dim <= params.global_space.dim
     # every old frame's global reconstruction is its reconstruction by its aspect's model
     rec = g.reconstruct_training()
     for asp in hmap.aspects:
@@ -339,13 +346,17 @@ def test_same_seed_same_map_and_errors():
         m.add(imgs[0], [0, 1], 0)
     with pytest.raises(HierlocError, match="index"):
         m.add(imgs[0], None, -1)
-    with pytest.raises(HierlocError, match="revisit_factor"):
-        OnlineParams(revisit_factor=0)
-    with pytest.raises(HierlocError, match="revisit_radius"):
-        OnlineParams(revisit_radius=-0.1)
-    with pytest.raises(HierlocError, match="revisit_lag"):
-        OnlineParams(revisit_lag=0)
-    with pytest.raises(HierlocError, match="revisit_factor_max"):
-        OnlineParams(revisit_factor=2.0, revisit_factor_max=1.5)
-    with pytest.raises(HierlocError, match="store_dtype"):
+    with pytest.raises(HierlocError, match=r"^RevisitParams\.factor must be a number > 0"):
+        RevisitParams(factor=0)
+    with pytest.raises(HierlocError, match=r"^RevisitParams\.radius must be"):
+        RevisitParams(radius=-0.1)
+    with pytest.raises(HierlocError, match=r"^RevisitParams\.lag must be an integer >= 1"):
+        RevisitParams(lag=0)
+    with pytest.raises(HierlocError, match=r"^RevisitParams\.factor_max must be >= factor"):
+        RevisitParams(factor=2.0, factor_max=1.5)
+    with pytest.raises(HierlocError, match=r"^GlobalSpaceParams\.compass_dim must be <= dim"):
+        GlobalSpaceParams(dim=8)
+    with pytest.raises(HierlocError, match=r"^OnlineParams\.store_dtype must be one of"):
         OnlineParams(store_dtype="int8")
+    with pytest.raises(HierlocError, match=r"^OnlineParams\.revisit must be a RevisitParams"):
+        OnlineParams(revisit={"gap": 20})

@@ -46,8 +46,8 @@ def test_build_online_trace_and_info(rooms_run, online_map, capsys):
     assert all(by_frame[f] == a for f, a, _, _ in rows)
     members = sorted(m for a in doc["aspects"] for m in a["members"])
     assert members == train.tolist()
-    # a claimed revisit names an earlier training frame more than revisit_gap frames back
-    gap = doc["params"]["online"]["revisit_gap"]
+    # a claimed revisit names an earlier training frame more than revisit.gap frames back
+    gap = doc["params"]["online"]["revisit"]["gap"]
     pos = {int(f): k for k, f in enumerate(train)}
     for f, _, r, s in rows:
         assert s > 0

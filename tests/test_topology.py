@@ -10,9 +10,11 @@ import pytest
 
 from hierloc._util import HierlocError
 from hierloc.topology import (
+    AnnealParams,
     ForceModel,
     ForceParams,
     LoopParams,
+    MergeParams,
     attractive_forces,
     flat_layout,
     hierarchical_layout,
@@ -169,7 +171,7 @@ def test_spring_rotation_equilibrium_matches_least_squares():
     e = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1)
     # repulsion only between neighbours (cutoff) and rot_weight = radial stiffness (2/kappa):
     # locally the edge energy is |nu - kappa u|^2, so the equilibrium is the LS solution
-    p = ForceParams(rep_cutoff=1.3, rot_weight=2.0, max_iter=3000)
+    p = ForceParams(rep_cutoff=1.3, rot_weight=2.0, anneal=AnnealParams(max_iter=3000))
     lay = layout(n, e, h, None, p, rng=0)
     a = np.zeros((n, n))
     a[np.arange(n), e[:, 1]] = 1.0
@@ -287,7 +289,7 @@ def _small_world(perimeter=60, laps=2, place_len=15, seed=0):
 
 def test_hierarchical_layout_deterministic_and_parallel_equal():
     lab, hd, app = _small_world()
-    p = ForceParams(max_iter=600)
+    p = ForceParams(anneal=AnnealParams(max_iter=600))
     one = hierarchical_layout(lab, hd, app, p, rng=7, workers=1)
     again = hierarchical_layout(lab, hd, app, p, rng=7, workers=1)
     two = hierarchical_layout(lab, hd, app, p, rng=7, workers=2)
@@ -322,23 +324,28 @@ def test_flat_layout_time_limit_reports_capped():
 
 def test_same_seed_same_layout_bit_for_bit():
     n, h, lc, _, _ = _double_square(4)
-    a = layout(n, path_edges(n), h, lc, ForceParams(max_iter=300), rng=5)
-    b = layout(n, path_edges(n), h, lc, ForceParams(max_iter=300), rng=5)
+    short = ForceParams(anneal=AnnealParams(max_iter=300))
+    a = layout(n, path_edges(n), h, lc, short, rng=5)
+    b = layout(n, path_edges(n), h, lc, short, rng=5)
     np.testing.assert_array_equal(a.positions, b.positions)
-    c = layout(n, path_edges(n), h, lc, ForceParams(max_iter=300), rng=6)
+    c = layout(n, path_edges(n), h, lc, short, rng=6)
     assert not np.array_equal(a.positions, c.positions)
 
 
 # --- (f) bad input -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("kw", [
-    {"gamma": 0.0}, {"gamma": 1.0}, {"gamma": 1.5}, {"gamma": float("nan")},
-    {"kappa": 0.0}, {"force_law": "x"}, {"cooling": 1.5}, {"max_iter": 0},
-    {"t_min": 2.0, "t0": 1.0}, {"momentum": 1.0}, {"merge_ref": "mean"},
+@pytest.mark.parametrize("cls, kw", [
+    (ForceParams, {"gamma": 0.0}), (ForceParams, {"gamma": 1.0}), (ForceParams, {"gamma": 1.5}),
+    (ForceParams, {"gamma": float("nan")}), (ForceParams, {"kappa": 0.0}),
+    (ForceParams, {"force_law": "x"}), (ForceParams, {"shield": 1}),
+    (ForceParams, {"anneal": None}), (AnnealParams, {"cooling": 1.5}),
+    (AnnealParams, {"max_iter": 0}), (AnnealParams, {"t_min": 2.0, "t0": 1.0}),
+    (AnnealParams, {"momentum": 1.0}), (AnnealParams, {"time_limit": 0.0}),
+    (MergeParams, {"ref": "mean"}), (MergeParams, {"rounds": -1}),
 ])
-def test_bad_params(kw):
-    with pytest.raises(HierlocError):
-        ForceParams(**kw)
+def test_bad_params(cls, kw):
+    with pytest.raises(HierlocError, match=rf"^{cls.__name__}\.{next(iter(kw))} must be"):
+        cls(**kw)
 
 
 def test_bad_graph_input():

@@ -16,7 +16,7 @@ from hierloc.aspects.grow import (
     noise_scale,
 )
 from hierloc.aspects.noise import rotation_change, sensor_noise
-from hierloc.aspects.params import AspectParams
+from hierloc.aspects.params import AspectParams, AssignParams, NoiseScaleParams, TabuParams
 from hierloc.aspects.select import build_q, maximize_qubo, savings, select_hypotheses
 from hierloc.aspects.transitional import (
     aspect_eigenspaces,
@@ -27,8 +27,11 @@ from hierloc.aspects.transitional import (
 __all__ = [
     "AspectParams",
     "Aspects",
+    "AssignParams",
     "Hypothesis",
     "MESResult",
+    "NoiseScaleParams",
+    "TabuParams",
     "aspect_eigenspaces",
     "build_aspects",
     "build_q",

@@ -46,17 +46,17 @@ a place was passed twice, two eigenspaces grown along the two passes both encode
 equally well; giving every image to its own least-error eigenspace then splits the place
 between them image by image.  So the final clusters are found by
 :func:`consistent_clusters`: every image goes to the eigenspace of least mean squared error
-over itself and its ``assign_knn`` nearest images (pixel distance: on a revisited place
+over itself and its ``assign.knn`` nearest images (pixel distance: on a revisited place
 these include the other passes' images), every eigenspace is refit on its images (same
-dimension), and this repeats until no image changes (at most ``assign_rounds`` times; an
+dimension), and this repeats until no image changes (at most ``assign.rounds`` times; an
 eigenspace left without images is dropped).  Each round lowers or keeps the smoothed cost
-the assignment minimizes, like the k-subspaces iteration it is.  ``assign_knn = 0`` keeps
+the assignment minimizes, like the k-subspaces iteration it is.  ``assign.knn = 0`` keeps
 the selected eigenspaces and their overlapping members as they are.
 
 Where the frames are not a continuous drive (a sparse capture or a tour: the noise scale is
 not the frame-to-frame change, :func:`noise_scale`) the nearest images are other places,
 and their large errors would outweigh the image itself and pull every image into the one
-eigenspace least bad for all of them.  There (``assign_truncate="auto"``) a neighbour's
+eigenspace least bad for all of them.  There a neighbour's
 squared error counts at most ``theta1 sigma^2``, the growth's own acceptance threshold: an
 eigenspace that does not encode a neighbour learns nothing from it.
 
@@ -214,7 +214,7 @@ def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None =
                 ) -> tuple[float, dict]:
     """The per-pixel variance sigma^2 that scales every threshold, and the scales behind it.
 
-    ``params.noise_sigma`` given: its square.  ``params.noise`` ``"sequence"`` or
+    ``params.noise.sigma`` given: its square.  ``params.noise.estimate`` ``"sequence"`` or
     ``"neighbours"``: :func:`estimate_noise`.  ``"bounded"`` (default) with the panoramas
     ``images`` (n, H, W) first asks whether consecutive frames are views of one place: with
     ``s_seq`` the frame-to-frame change (half the median per-pixel squared distance of
@@ -223,7 +223,8 @@ def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None =
         sigma^2 = s_seq   if s_seq <= sequence_fraction * s_all    (a continuous drive)
                   s_rot   otherwise                                (a sparse capture, a tour)
 
-    with ``s_rot`` the median change of one image under a rotation by ``params.rotation_deg``
+    with ``s_rot`` the median change of one image under a rotation by
+    ``params.noise.rotation_deg``
     (:func:`hierloc.aspects.noise.rotation_change`, measured on every image alone).  On a
     continuous drive consecutive frames differ by a small part of what the run spans, and
     ``s_seq`` is the scale the thresholds were set for; where consecutive frames are
@@ -247,22 +248,24 @@ def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None =
     """
     st: dict = {}
     if images is not None:
-        st["sigma2_rotation"] = float(np.median(rotation_change(images, params.rotation_deg)))
+        st["sigma2_rotation"] = float(np.median(
+            rotation_change(images, params.noise.rotation_deg)))
         if images.shape[1] >= 3 and images.shape[2] >= 3:
             st["sigma2_sensor"] = float(np.median(sensor_noise(images))) ** 2
-    if params.noise_sigma is not None:
+    noise = params.noise
+    if noise.sigma is not None:
         st["noise_source"] = "given"
-        return float(params.noise_sigma) ** 2, st
-    if params.noise != "bounded":
-        st["noise_source"] = params.noise
-        return estimate_noise(ws, params.noise), st
+        return float(noise.sigma) ** 2, st
+    if noise.estimate != "bounded":
+        st["noise_source"] = noise.estimate
+        return estimate_noise(ws, noise.estimate), st
     s2 = st["sigma2_sequence"] = estimate_noise(ws, "sequence")
     st["noise_source"] = "sequence"
     n = ws.dist2.shape[0]
     iu = np.triu_indices(n, 1)
     st["sigma2_pairs"] = 0.5 * float(np.median(ws.dist2[iu])) / ws.D
     rot = st.get("sigma2_rotation")
-    if rot is not None and s2 > params.sequence_fraction * st["sigma2_pairs"]:
+    if rot is not None and s2 > noise.sequence_fraction * st["sigma2_pairs"]:
         var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))
         s2, st["noise_source"] = max(rot, 1e-12 * var, 1e-30), "rotation"
     return s2, st
@@ -580,7 +583,7 @@ class MESResult:
     eigenspaces : selected eigenspaces in pixel space (``hierloc.subspace.Eigenspace``:
         mean (D,), orthonormal basis (D, p), eigenvalues (p,), coeffs (p, n_members)).
     members : per eigenspace, the sorted indices of the images it encodes (disjoint after the
-        consistent final clusters; with ``assign_knn = 0`` they may overlap, and the
+        consistent final clusters; with ``assign.knn = 0`` they may overlap, and the
         transitional fields resolve that).
     errors : (n, A) reconstruction error ``e_ij = ||x_i - xhat_ij||`` (not squared) of every
         image in every selected eigenspace.
@@ -653,15 +656,13 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
         everyone = np.arange(n)
         final = [(h.model, h.members.copy()) for h in chosen]
         E2 = None
-        if params.assign_knn > 0 and len(chosen) > 1:
-            truncate = params.assign_truncate == "always" or (
-                params.assign_truncate == "auto"
-                and noise_stats.get("noise_source") == "rotation")
+        if params.assign.knn > 0 and len(chosen) > 1:
+            truncate = noise_stats.get("noise_source") == "rotation"
             cap = params.theta1 * sigma2 * ws.D if truncate else None
             stats["assign_truncated"] = truncate
             models, _, lab, rounds, E2 = consistent_clusters(
                 g, [h.model for h in chosen], np.array([h.dim for h in chosen]), ws.dist2,
-                params.assign_knn, params.assign_rounds, cap)
+                params.assign.knn, params.assign.rounds, cap)
             final = [(m, np.flatnonzero(lab == j)) for j, m in enumerate(models)]
             stats["assign_rounds"] = rounds
             stats["n_selected"] = len(chosen)

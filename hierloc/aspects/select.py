@@ -122,7 +122,7 @@ def select_hypotheses(hyps, n: int, D: int, sigma2: float, params) -> tuple[list
     keep = [i for i, h in enumerate(hyps) if h.savings > 0]
     Q = build_q([hyps[i].members for i in keep], [hyps[i].member_err2 for i in keep],
                 [hyps[i].dim for i in keep], n, D, sigma2, params)
-    m, st = maximize_qubo(Q, params.tabu_iters, params.tabu_patience, params.tabu_tenure)
+    m, st = maximize_qubo(Q, params.tabu.iters, params.tabu.patience, params.tabu.tenure)
     sel = [keep[i] for i in np.flatnonzero(m)]
     st = dict(st)
     st["n_candidates"] = len(keep)

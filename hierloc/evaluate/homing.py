@@ -11,7 +11,7 @@ pairs (goal = a training frame, its panorama the goal image; start = a pose near
 path at least ``min_separation`` m away, facing anywhere) and loop:
 
 1. render the panorama at the robot's true pose (:func:`hierloc.sim.render_panorama`, sensor
-   noise); in the ``harsh`` condition cover ``occlusion`` of it with random rectangles and
+   noise); in the ``harsh`` condition cover ``harsh.occlusion`` of it with random rectangles and
    change its illumination (:func:`hierloc.sim.occlude`, :func:`hierloc.sim.illuminate`);
 2. localize: :meth:`hierloc.localize.Localizer.step` with the (noisy) odometry increment of
    the last move; ``plain`` = global eigenspace, plain projection, plain compass; ``robust`` =
@@ -28,25 +28,22 @@ path at least ``min_separation`` m away, facing anywhere) and loop:
    did not merge, each visit is linked to its nearest visit in appearance, but only where the
    two views look as alike as neighbouring training frames of the aspect do (90th percentile
    of its consecutive-frame distances; steps whose plan used such a link are counted as
-   ``fallbacks``).  An ungated link joined frames 3.8 m apart on ``rooms`` as one place, and
-   the robot shuttled between the two ends of it;
+   ``fallbacks``): an ungated link can join frames metres apart as one place, and the robot
+   then shuttles between its two ends;
 4. turn and move ``step`` (0.7) m, or the estimated remaining distance when it is shorter
    (true motion with noise, stopped short of walls); odometry reports it with noise;
-5. the final approach (``approach``): the plan's positions are training frames, so it cannot
-   see a robot beside the training path or on the neighbouring pass of a revisit (measured
-   on ``rooms``: the plan said 0.08 m with 0.38 m to go).  So the current panorama is also
-   compared directly with the goal panorama (:class:`GoalView`: the goal's coefficients in the
-   global eigenspace against the current ones, plain or robust projection after the compass
-   alignment), the distance converted into metres with the slope measured on the map around
-   the goal (:func:`goal_slope`; on clean ``rooms`` this direct range matched the true
-   distance within ~0.05 m up to 0.6 m).  When that range is below ``approach_radius`` and
-   the plan agrees that the goal is near, the robot leaves the plan: it moves toward the goal
-   by the plan's direction, probes ``probe`` m sideways, and from then on moves to the goal
-   fitted to all ranges measured so far at their dead-reckoned (odometry) positions
-   (:func:`fit_goal`), at most ``approach_jump`` m a move, until it arrives (the range below
-   ``approach_arrive``, or the fitted goal that near and the range below ``approach_close``),
-   or has made ``approach_steps`` moves (stop there), or the range exceeds ``approach_exit``
-   (back to the plan);
+5. the final approach (``approach``): the plan's positions are training frames, so it cannot see a
+   robot beside the training path or on the neighbouring pass of a revisit.  So the current panorama
+   is also compared directly with the goal panorama (:class:`GoalView`: the goal's coefficients in
+   the global eigenspace against the current ones, plain or robust projection after the compass
+   alignment), the distance converted into metres with the slope measured on the map around the goal
+   (:func:`goal_slope`).  When that range is below ``approach.radius`` and the plan agrees that the
+   goal is near, the robot leaves the plan: it moves toward the goal by the plan's direction, probes
+   ``approach.probe`` m sideways, and from then on moves to the goal fitted to all ranges measured
+   so far at their dead-reckoned (odometry) positions (:func:`fit_goal`), at most ``approach.jump``
+   m a move, until it arrives (the range below ``approach.arrive``, or the fitted goal that near and
+   the range below ``approach.close``), or has made ``approach.steps`` moves (stop there), or the
+   range exceeds ``approach.exit`` (back to the plan);
 
 Without the approach (or before it), the robot stops when it is localized at the goal frame or
 the plan estimates the goal within ``arrive`` m; at most ``max_steps`` moves.  Reported: the
@@ -66,6 +63,8 @@ from pathlib import Path
 import numpy as np
 
 from hierloc._util import HierlocError
+from hierloc._validate import Checker
+from hierloc.angles import wrap_angle
 from hierloc.evaluate.common import jsonable, rng_of
 from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
 from hierloc.hmap import connected_components, shortest_path
@@ -78,30 +77,98 @@ MODES = ("plain", "robust")
 
 
 @dataclass(frozen=True)
+class HarshParams:
+    """The harsh condition's perturbation of every rendered panorama (Jogan et al. Sec. 4,
+    "dynamic conditions").
+
+    occlusion : fraction covered by random rectangles (:func:`hierloc.sim.occlude`; default
+        0.3).
+    gain, gradient, shadows : the illumination change (:func:`hierloc.sim.illuminate`;
+        defaults (0.85, 0.95), 0.1, 1).
+    """
+
+    occlusion: float = 0.3
+    gain: tuple = (0.85, 0.95)
+    gradient: float = 0.1
+    shadows: int = 1
+
+    def __post_init__(self):
+        c = Checker("HarshParams", self)
+        c.number("occlusion", 0, 1, hi_open=True)
+
+
+@dataclass(frozen=True)
+class MotionErrorParams:
+    """The noise of the simulated robot's moves and of its odometry.
+
+    turn : true turn noise, standard deviation in rad (default 0.03).
+    dist : true distance noise, as a fraction of the commanded distance (default 0.03).
+    odo : noise of the reported odometry increments (fraction of the distance, rad of the
+        turn; default 0.02).
+    """
+
+    turn: float = 0.03
+    dist: float = 0.03
+    odo: float = 0.02
+
+    def __post_init__(self):
+        c = Checker("MotionErrorParams", self)
+        for name in ("turn", "dist", "odo"):
+            c.number(name, 0)
+
+
+@dataclass(frozen=True)
+class ApproachParams:
+    """The final approach by direct comparison with the goal panorama (module docstring,
+    step 5).
+
+    enabled : approach the goal by direct comparison (default True; False: stop on the plan).
+    radius : enter the approach when the direct estimate of the remaining distance is below
+        this and the plan agrees the goal is near, m (default 0.6).
+    exit : leave it (back to the plan) when the direct estimate exceeds this, m (default 1.2).
+    arrive, close : arrived when the direct estimate is below ``arrive`` (default 0.05 m), or
+        the fitted goal is that near and the direct estimate below ``close`` (default 0.12 m).
+    jump : longest move of the approach, m (default 0.5).
+    probe : the sideways probe, m (default 0.15).
+    steps : moves of one approach at most (default 12).
+    """
+
+    enabled: bool = True
+    radius: float = 0.6
+    exit: float = 1.2
+    arrive: float = 0.05
+    close: float = 0.12
+    jump: float = 0.5
+    probe: float = 0.15
+    steps: int = 12
+
+    def __post_init__(self):
+        c = Checker("ApproachParams", self)
+        c.boolean("enabled")
+        for name in ("radius", "exit", "arrive", "close", "jump", "probe"):
+            c.number(name, 0, lo_open=True)
+        c.integer("steps", 3)
+        if self.exit <= self.radius:
+            c.fail("exit", f"> radius ({self.radius})")
+
+
+@dataclass(frozen=True)
 class HomingParams:
     """Parameters of the homing runs (module docstring).
 
-    seed : simulation, build, pairs and noise (default 0).  pairs : start-goal pairs per
-    condition (3).  step : move length, m (0.7, Jogan et al.).  max_steps : moves at most (40).
-    success_radius : a run succeeds within this final distance, m (0.3).
-    arrive : stop when the estimated remaining distance is below this, m (0.15).
-    min_separation, max_separation : true start-goal distance, m (3, 8).
-    occlusion : occluded fraction in the harsh condition (0.3).
-    gain, gradient, shadows : the harsh condition's illumination change
-        (:func:`hierloc.sim.illuminate`; (0.85, 0.95), 0.1, 1).
-    turn_noise, dist_noise : true motion noise, rad and fraction (0.03, 0.03).
-    odo_noise : odometry noise on the reported increments (fraction / rad, 0.02).
-    robust_method : localization with the robust features on (``filter``).
-    approach : the final approach by direct comparison with the goal panorama (True; module
-        docstring, step 5).  approach_radius : enter it when the direct estimate of the
-        remaining distance is below this and the plan agrees the goal is near, m (0.6).
-    approach_exit : leave it (back to the plan) when the direct estimate exceeds this, m (1.2).
-    approach_arrive, approach_close : arrived when the direct estimate is below
-        ``approach_arrive`` (0.05 m), or the fitted goal is that near and the direct
-        estimate below ``approach_close`` (0.12 m).
-    approach_jump : longest move of the approach, m (0.5).  probe : the sideways probe, m
-        (0.15).  approach_steps : moves of one approach at most (12).
-    n_test : test frames simulated (only the training run is used; 2).
+    seed : simulation, build, pairs and noise (default 0).
+    pairs : start-goal pairs per condition (default 3).
+    step : move length, m (default 0.7, Jogan et al. Sec. 4).
+    max_steps : moves at most (default 40).
+    success_radius : a run succeeds within this final distance, m (default 0.3).
+    arrive : stop when the estimated remaining distance is below this, m (default 0.15).
+    min_separation, max_separation : true start-goal distance, m (defaults 3 and 8).
+    robust_method : localization with the robust features on (default ``"filter"``).
+    conditions : of ``("clean", "harsh")`` (default both).
+    modes : of ``("plain", "robust")`` (default both).
+    harsh : the harsh condition's perturbation, a :class:`HarshParams`.
+    motion : the noise of the moves and of the odometry, a :class:`MotionErrorParams`.
+    approach : the final approach, an :class:`ApproachParams`.
     """
 
     seed: int = 0
@@ -112,52 +179,40 @@ class HomingParams:
     arrive: float = 0.15
     min_separation: float = 3.0
     max_separation: float = 8.0
-    occlusion: float = 0.3
-    gain: tuple = (0.85, 0.95)
-    gradient: float = 0.1
-    shadows: int = 1
-    turn_noise: float = 0.03
-    dist_noise: float = 0.03
-    odo_noise: float = 0.02
     robust_method: str = "filter"
-    approach: bool = True
-    approach_radius: float = 0.6
-    approach_exit: float = 1.2
-    approach_arrive: float = 0.05
-    approach_close: float = 0.12
-    approach_jump: float = 0.5
-    probe: float = 0.15
-    approach_steps: int = 12
     conditions: tuple = field(default=CONDITIONS)
     modes: tuple = field(default=MODES)
+    harsh: HarshParams = field(default_factory=HarshParams)
+    motion: MotionErrorParams = field(default_factory=MotionErrorParams)
+    approach: ApproachParams = field(default_factory=ApproachParams)
 
     def __post_init__(self):
-        for name, lo in (("seed", 0), ("pairs", 1), ("max_steps", 1), ("approach_steps", 3)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise HierlocError(f"--{name.replace('_', '-')}: expected an integer >= {lo}, "
-                                   f"got {v!r}")
-        for name in ("step", "success_radius", "arrive", "min_separation", "max_separation",
-                     "approach_radius", "approach_exit", "approach_arrive", "approach_close",
-                     "approach_jump",
-                     "probe"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise HierlocError(f"{name} must be > 0, got {v!r}")
-        if not isinstance(self.approach, (bool, np.bool_)):
-            raise HierlocError(f"approach must be True or False, got {self.approach!r}")
-        if self.approach_exit <= self.approach_radius:
-            raise HierlocError("approach_exit must exceed approach_radius")
+        c = Checker("HomingParams", self)
+        c.integer("seed", 0)
+        c.integer("pairs", 1)
+        c.integer("max_steps", 1)
+        for name in ("step", "success_radius", "arrive", "min_separation", "max_separation"):
+            c.number(name, 0, lo_open=True)
         if self.max_separation <= self.min_separation:
-            raise HierlocError("max_separation must exceed min_separation")
-        if not 0 <= self.occlusion < 1:
-            raise HierlocError(f"occlusion must be in [0, 1), got {self.occlusion!r}")
-        for c in self.conditions:
-            if c not in CONDITIONS:
-                raise HierlocError(f"unknown condition {c!r}; expected {CONDITIONS}")
-        for m in self.modes:
-            if m not in MODES:
-                raise HierlocError(f"unknown mode {m!r}; expected {MODES}")
+            c.fail("max_separation", f"> min_separation ({self.min_separation})")
+        for name, known in (("conditions", CONDITIONS), ("modes", MODES)):
+            v = getattr(self, name)
+            if not isinstance(v, (tuple, list)) or not set(v) <= set(known):
+                c.fail(name, "a tuple of " + ", ".join(repr(k) for k in known))
+        c.instance("harsh", HarshParams)
+        c.instance("motion", MotionErrorParams)
+        c.instance("approach", ApproachParams)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> HomingParams:
+        """The inverse of :func:`dataclasses.asdict` (a task's or a report's ``params``)."""
+        parts = {"harsh": HarshParams, "motion": MotionErrorParams, "approach": ApproachParams}
+        kw = {k: (parts[k](**v) if k in parts and isinstance(v, dict) else v)
+              for k, v in d.items()}
+        for k in ("conditions", "modes"):
+            if isinstance(kw.get(k), list):
+                kw[k] = tuple(kw[k])
+        return cls(**kw)
 
 
 # ---------------------------------------------------------------------------- planning
@@ -406,7 +461,7 @@ class _Approach:
     """State of one final approach: dead-reckoned points (odometry, a frame anchored at the
     compass heading where it began), their direct range estimates and the goal's fit."""
 
-    def __init__(self, direction: float, heading: float, p: HomingParams):
+    def __init__(self, direction: float, heading: float, p: ApproachParams):
         self.p = p
         self.u0 = float(direction)      # first direction (map frame at the start)
         self.phi = float(heading)       # robot heading in the approach frame
@@ -426,13 +481,13 @@ class _Approach:
             self.goal = fit_goal(self.points, self.ranges, self.prior)
 
     def arrived(self) -> bool:
-        """The view matches the goal's (range below ``approach_arrive``), or the fit puts the
-        goal that near and the range is below ``approach_close``."""
+        """The view matches the goal's (range below ``arrive``), or the fit puts the goal
+        that near and the range is below ``close``."""
         p, r = self.p, self.ranges[-1]
-        if r < p.approach_arrive:
+        if r < p.arrive:
             return True
-        return self.goal is not None and r < p.approach_close and \
-            float(np.hypot(*(self.goal - self.xy))) < p.approach_arrive
+        return self.goal is not None and r < p.close and \
+            float(np.hypot(*(self.goal - self.xy))) < p.arrive
 
     def next_move(self) -> tuple[float, float]:
         """(direction in the approach frame, length) of the next move."""
@@ -440,7 +495,7 @@ class _Approach:
         n = len(self.points)
         r = self.ranges[-1]
         if n == 1:
-            return self.u0, float(np.clip(r, p.probe, p.approach_jump))
+            return self.u0, float(np.clip(r, p.probe, p.jump))
         if n == 2:
             # sideways, to the side the ranges so far put the goal (left without evidence)
             d = self.points[1] - self.points[0]
@@ -449,7 +504,7 @@ class _Approach:
             side = np.sign(np.cos(base) * guess[1] - np.sin(base) * guess[0]) or 1.0
             return base + side * np.pi / 2, p.probe
         v = self.goal - self.xy
-        return float(np.arctan2(v[1], v[0])), float(min(np.hypot(*v), p.approach_jump))
+        return float(np.arctan2(v[1], v[0])), float(min(np.hypot(*v), p.jump))
 
     def moved(self, d_meas: float, t_meas: float) -> None:
         self.phi += t_meas
@@ -460,38 +515,39 @@ class _Approach:
 # ---------------------------------------------------------------------------- one run
 
 
-def _wrap(a):
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
-
-
 def _move(world, pose, turn, dist, rng, p: HomingParams):
     """True motion: turn, then ``dist`` m ahead (noisy), stopped 0.15 m short of walls."""
-    th = pose[2] + turn + rng.normal(0, p.turn_noise)
-    d = max(0.0, dist * (1 + rng.normal(0, p.dist_noise)))
+    th = pose[2] + turn + rng.normal(0, p.motion.turn)
+    d = max(0.0, dist * (1 + rng.normal(0, p.motion.dist)))
     n = max(1, int(np.ceil(d / 0.05)))
     ts = np.linspace(0, d, n + 1)[1:]
     pts = pose[:2][None] + ts[:, None] * np.array([np.cos(th), np.sin(th)])[None]
     ok = world.clearance(pts) >= 0.15
     bad = np.flatnonzero(~ok)
     reach = d if bad.size == 0 else (0.0 if bad[0] == 0 else float(ts[bad[0] - 1]))
-    new = np.array([pose[0] + reach * np.cos(th), pose[1] + reach * np.sin(th), _wrap(th)])
-    true_turn = _wrap(th - pose[2])
+    new = np.array([pose[0] + reach * np.cos(th), pose[1] + reach * np.sin(th), wrap_angle(th)])
+    true_turn = wrap_angle(th - pose[2])
     return new, reach, true_turn
 
 
-def _map_offset(hmap) -> float:
+def _map_offset(hmap) -> float | None:
     """Rotation of the map frame against the world (compass heading - true heading, circular
-    mean over the training frames): for scoring heading errors only."""
+    mean over the training frames): for scoring heading errors only; None for a map whose
+    ground truth is position only (no theta: the heading errors are then not measured)."""
+    from hierloc.data.dataset import has_heading
+
+    if not has_heading(hmap.truth):
+        return None
     d = np.asarray(hmap.headings, float) - np.asarray(hmap.truth, float)[:, 2]
     return float(np.angle(np.mean(np.exp(1j * d))))
 
 
 def homing_task(task: dict) -> dict:
     """One closed-loop run: condition, mode, pair (a picklable task)."""
-    from hierloc.localize import LocalizeParams, Localizer
+    from hierloc.localize import AlignParams, LocalizeParams, Localizer
     from hierloc.sim import get_world, illuminate, occlude, render_panorama
 
-    p = HomingParams(**task["params"])
+    p = HomingParams.from_dict(task["params"])
     hmap = task["map"]
     world = get_world(task["world"])
     ci, mi, k = CONDITIONS.index(task["condition"]), MODES.index(task["mode"]), task["pair"]
@@ -499,14 +555,15 @@ def homing_task(task: dict) -> dict:
     r_render, r_perturb, r_motion, r_odo, r_loc = rng.spawn(5)
     robust = task["mode"] != "plain"
     if not robust:
-        loc = Localizer(hmap, "global", rng=r_loc, params=LocalizeParams(align_robust=False))
+        loc = Localizer(hmap, "global", rng=r_loc,
+                        params=LocalizeParams(align=AlignParams(align_robust=False)))
     else:
         loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams())
     pose = np.asarray(task["start"], float)
     goal_pos = int(task["goal_pos"])
     truth = np.asarray(hmap.truth, float)
     goal_xy = truth[goal_pos, :2]
-    view = GoalView(loc, goal_pos, robust, r_loc.spawn(1)[0]) if p.approach else None
+    view = GoalView(loc, goal_pos, robust, r_loc.spawn(1)[0]) if p.approach.enabled else None
     offset = _map_offset(hmap)
     pos_of_row = {int(r): q for q, r in enumerate(hmap.frames)}
     inc = None
@@ -518,9 +575,9 @@ def homing_task(task: dict) -> dict:
     for step in range(p.max_steps + 1):
         img = render_panorama(world, *pose, size=tuple(hmap.image_shape), rng=r_render)
         if task["condition"] == "harsh":
-            img = occlude(img, p.occlusion, r_perturb, "const")[0]
-            img = illuminate(img, r_perturb, gain=p.gain, gradient=p.gradient,
-                             shadows=p.shadows)
+            img = occlude(img, p.harsh.occlusion, r_perturb, "const")[0]
+            img = illuminate(img, r_perturb, gain=p.harsh.gain, gradient=p.harsh.gradient,
+                             shadows=p.harsh.shadows)
         est = loc.step(img, inc)
         mpos = pos_of_row[int(est.matched_frame)]
         stops.append(pose.tolist())
@@ -528,21 +585,21 @@ def homing_task(task: dict) -> dict:
         matched.append(int(est.matched_frame))
         # scoring only (ground truth): the matched frame's and the compass's errors
         loc_err.append(float(np.hypot(*(truth[mpos, :2] - pose[:2]))))
-        head_err.append(_wrap(est.heading - offset - pose[2]))
+        head_err.append(None if offset is None else wrap_angle(est.heading - offset - pose[2]))
         r_dir = view.metres(view.distance(img, est.heading)) if view is not None else None
         direct.append(r_dir)
-        if approach is not None and (r_dir > p.approach_exit
-                                     or approach.moves >= p.approach_steps):
-            if r_dir <= p.approach_exit:       # out of moves near the goal: stop here
+        if approach is not None and (r_dir > p.approach.exit
+                                     or approach.moves >= p.approach.steps):
+            if r_dir <= p.approach.exit:       # out of moves near the goal: stop here
                 arrived, reason = True, "approach_steps"
                 phases.append("approach")
                 break
             approach = None                    # lost the goal's view: back to the plan
         hv = None if mpos == goal_pos else homing_vector(hmap, mpos, goal_pos, p.step)
-        if approach is None and r_dir is not None and r_dir < p.approach_radius and \
-                (hv is None or hv["remaining"] < p.approach_radius + p.step):
+        if approach is None and r_dir is not None and r_dir < p.approach.radius and \
+                (hv is None or hv["remaining"] < p.approach.radius + p.step):
             direction = est.heading if hv is None or hv["remaining"] <= 0 else hv["direction"]
-            approach = _Approach(direction, est.heading, p)
+            approach = _Approach(direction, est.heading, p.approach)
             approaches += 1
         phases.append("plan" if approach is None else "approach")
         if approach is not None:
@@ -553,7 +610,7 @@ def homing_task(task: dict) -> dict:
             if step == p.max_steps:
                 break
             direction, length = approach.next_move()
-            turn = _wrap(direction - approach.phi)
+            turn = wrap_angle(direction - approach.phi)
         else:
             if hv is None:
                 arrived, reason = True, "goal_frame"
@@ -564,11 +621,11 @@ def homing_task(task: dict) -> dict:
                 break
             if step == p.max_steps:
                 break
-            turn = _wrap(hv["direction"] - est.heading)
+            turn = wrap_angle(hv["direction"] - est.heading)
             length = hv["move"]
         pose_new, reach, true_turn = _move(world, pose, turn, length, r_motion, p)
-        d_meas = reach * (1 + r_odo.normal(0, p.odo_noise))
-        t_meas = true_turn + r_odo.normal(0, p.odo_noise)
+        d_meas = reach * (1 + r_odo.normal(0, p.motion.odo))
+        t_meas = true_turn + r_odo.normal(0, p.motion.odo)
         inc = (d_meas * np.cos(t_meas), d_meas * np.sin(t_meas), t_meas)
         if approach is not None:
             approach.moved(d_meas, t_meas)
@@ -660,6 +717,7 @@ def run_homing(world: str, params: HomingParams | None = None,
     return jsonable({"kind": "homing", "reproduces": "Jogan et al. Sec. 4, Fig. 5",
                      "world": world, "params": pd, "n_training_frames": int(hmap.frames.size),
                      "n_aspects": int(hmap.n_aspects),
+                     "heading_measured": _map_offset(hmap) is not None,
                      "training_xy": np.asarray(hmap.truth)[:, :2].round(4).tolist(),
                      "walls": [[list(x.start), list(x.end)] for x in w.walls],
                      "summary": summary, "runs": runs})

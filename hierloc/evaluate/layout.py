@@ -101,8 +101,8 @@ def run_layout(dataset, params: LayoutParams | None = None, executor: Executor |
     glob_app = fit_eigenspace(X, dim=min(10, n - 1)).coeffs.T
     t_app = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fl = flat_layout(motion, glob_app, replace(bp.force, max_iter=10**9), r_flat,
-                     time_limit=limit, loop=bp.loop)
+    uncapped = replace(bp.force, anneal=replace(bp.force.anneal, max_iter=10**9))
+    fl = flat_layout(motion, glob_app, uncapped, r_flat, time_limit=limit, loop=bp.loop)
     t_flat = time.perf_counter() - t0
     bottoms = {int(a): float(b.seconds) for a, b in hl.bottom.items()}
     t_top = float(hl.timings["top"])
@@ -193,3 +193,283 @@ def write_layout_figure(rep: dict, out_dir) -> Path:
     path = save_figure(plot_layout_timing(rep), Path(out_dir) / "fig9_layout_timing.png")
     rep["figures"] = {path.name: path.name}
     return path
+
+
+# ---------------------------------------------------------------------------- layout quality
+
+TRUE_REVISIT_M = 0.5      # a merged pair is correct when its frames are this close (truth)
+CROSS_PASS_M = 0.25       # cross-pass frame pairs this close should be tied by a merge
+
+
+def relative_residual(layout, truth) -> float:
+    """Similarity-aligned relative residual of a layout against the true positions.
+
+    With ``A`` the layout and ``B`` the truth ((n, 2) each, row k the same node), the best
+    similarity ``B ~ s Q A + t`` (rotation or reflection ``Q``, uniform scale ``s``,
+    translation ``t``; Umeyama 1991 with the reflection allowed, since a layout has no
+    handedness of its own) leaves the residual ``r``; the figure is
+    ``sqrt(mean |r|^2) / sqrt(mean |B - mean(B)|^2)``, in closed form
+    ``sqrt(1 - (sigma_1 + sigma_2)^2 / (var_A var_B))`` with ``sigma`` the singular values
+    of the cross-covariance.  0: the layout has the shape of the path; about 1: no
+    resemblance (a layout collapsed to one point gives exactly 1).  Needs n >= 3 and a
+    truth that is not one point.
+    """
+    A = np.asarray(layout, dtype=np.float64)
+    B = np.asarray(truth, dtype=np.float64)
+    if A.ndim != 2 or A.shape[1] != 2 or B.shape != A.shape:
+        raise HierlocError(f"layout and truth must be two (n, 2) arrays of one shape, got "
+                           f"{A.shape} and {B.shape}")
+    if A.shape[0] < 3:
+        raise HierlocError(f"a relative residual needs at least 3 nodes, got {A.shape[0]}")
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise HierlocError("layout and truth must be finite (found NaN or inf)")
+    a = A - A.mean(axis=0)
+    b = B - B.mean(axis=0)
+    var_a = float(np.mean(np.einsum("ij,ij->i", a, a)))
+    var_b = float(np.mean(np.einsum("ij,ij->i", b, b)))
+    if var_b <= 1e-24:
+        raise HierlocError("the true positions are all at one place; a relative residual is "
+                           "not defined")
+    if var_a <= 1e-24 * max(1.0, var_b):
+        return 1.0
+    sv = np.linalg.svd(b.T @ a / A.shape[0], compute_uv=False)
+    explained = float(np.sum(sv)) ** 2 / (var_a * var_b)
+    return float(np.sqrt(max(0.0, 1.0 - explained)))
+
+
+def align_onto(layout, truth) -> np.ndarray:
+    """The layout mapped onto ``truth`` by the similarity of :func:`relative_residual`
+    (reflection allowed), (n, 2); for figures."""
+    A = np.asarray(layout, dtype=np.float64)
+    B = np.asarray(truth, dtype=np.float64)
+    mu_a, mu_b = A.mean(axis=0), B.mean(axis=0)
+    a, b = A - mu_a, B - mu_b
+    var_a = float(np.mean(np.einsum("ij,ij->i", a, a)))
+    if var_a <= 1e-24:
+        return np.broadcast_to(mu_b, A.shape).copy()
+    U, S, Vt = np.linalg.svd(b.T @ a / A.shape[0])
+    Q = U @ Vt
+    return float(np.sum(S)) / var_a * a @ Q.T + mu_b
+
+
+def count_pieces(n: int, *links) -> int:
+    """Connected pieces of a graph of ``n`` nodes joined by the (k, 2) node pairs ``links``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if n <= 0:
+        return 0
+    pr = [np.asarray(x, dtype=np.int64).reshape(-1, 2) for x in links]
+    pr = np.concatenate(pr) if pr else np.zeros((0, 2), np.int64)
+    adj = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(n, n))
+    return int(connected_components(adj, directed=False)[0])
+
+
+def pass_labels(members, max_gap: int) -> np.ndarray:
+    """Pass of every member frame of an aspect: a new pass starts after a gap of more than
+    ``max_gap`` frames (the bottom level joins consecutive members at most that far apart)."""
+    m = np.asarray(members, dtype=np.int64).reshape(-1)
+    if m.size == 0:
+        return np.zeros(0, np.int64)
+    return np.concatenate([[0], np.cumsum(np.diff(m) > max_gap)]).astype(np.int64)
+
+
+def _merge_recall(truth, passes, groups, near_m, tie_m):
+    """(true cross-pass pairs, recalled ones) of one aspect (see :func:`layout_quality`)."""
+    d = np.sqrt(((truth[:, None, :] - truth[None, :, :]) ** 2).sum(-1))
+    cross = passes[:, None] != passes[None, :]
+    i, j = np.nonzero(np.triu(cross & (d <= near_m), 1))
+    if i.size == 0:
+        return 0, 0
+    # tie[u, v]: u's merge group holds a frame of v's pass within tie_m of v
+    same_group = groups[:, None] == groups[None, :]
+    tie = np.zeros(d.shape, dtype=bool)
+    for p in np.unique(passes):
+        in_p = passes == p
+        # tie[u, v] for v in pass p: some w of p with group(w) == group(u), |x_w - x_v| <= tie_m
+        near = (d[np.ix_(in_p, in_p)] <= tie_m).astype(np.float64)
+        tie[:, in_p] = (same_group[:, in_p].astype(np.float64) @ near) > 0
+    hit = tie[i, j] | tie[j, i]
+    return int(i.size), int(hit.sum())
+
+
+def layout_quality(hmap, truth_xy, max_gap: int | None = None) -> dict:
+    """Quality of a map's layouts against the true positions of its training frames.
+
+    truth_xy: (n, 2) true positions, row k the frame ``hmap.frames[k]``.  For the top level
+    the layout of the aspects is compared with the centroids of their members' true
+    positions, for the bottom level every aspect's layout with its members' true positions,
+    each by :func:`relative_residual`.  Per aspect also the connected pieces of its bottom
+    graph (edges, loop-closing pairs and merged pairs), whether its annealing converged (when
+    the map records it), and its merges: a merged pair is correct when its frames are at
+    most ``TRUE_REVISIT_M`` apart; a cross-pass pair (two members of different passes, at
+    most ``CROSS_PASS_M`` apart) is recalled when the merge group of one of its frames holds
+    a frame of the other's pass within ``TRUE_REVISIT_M`` of the other frame (the passes are
+    tied at that place).  ``max_gap``: the largest frame gap inside one pass (default the
+    map's ``max_gap``, else 3).
+    """
+    truth = np.asarray(truth_xy, dtype=np.float64)
+    n = int(np.asarray(hmap.frames).size)
+    if truth.shape != (n, 2):
+        raise HierlocError(f"truth must be ({n}, 2), one position per training frame, got "
+                           f"{truth.shape}")
+    if not np.all(np.isfinite(truth)):
+        raise HierlocError("the ground truth has positions that are not finite")
+    if max_gap is None:
+        max_gap = int((hmap.params or {}).get("max_gap", 3)) if isinstance(
+            hmap.params, dict) else 3
+    pos_of = {int(f): k for k, f in enumerate(hmap.frames)}
+    info = hmap.info if isinstance(hmap.info, dict) else {}
+    conv = info.get("layout_converged") or {}
+    bottom_conv = conv.get("bottom") if isinstance(conv, dict) else None
+    aspects = []
+    tot_merged = tot_correct = tot_pairs = tot_hit = 0
+    centroids = np.full((hmap.n_aspects, 2), np.nan)
+    for k, (asp, bl) in enumerate(zip(hmap.aspects, hmap.bottom, strict=True)):
+        idx = np.array([pos_of[int(f)] for f in asp.members], dtype=np.int64)
+        t = truth[idx]
+        if idx.size:
+            centroids[k] = t.mean(axis=0)
+        lay = np.asarray(bl.positions, dtype=np.float64)
+        res = None
+        if idx.size >= 3 and np.ptp(t, axis=0).max() > 1e-9:
+            res = relative_residual(lay, t)
+        merged = np.asarray(bl.merged, dtype=np.int64).reshape(-1, 2)
+        dm = np.linalg.norm(t[merged[:, 0]] - t[merged[:, 1]], axis=1) if len(merged) else \
+            np.zeros(0)
+        loops = np.asarray(bl.loop_pairs, dtype=np.int64).reshape(-1, 2)
+        dl = np.linalg.norm(t[loops[:, 0]] - t[loops[:, 1]], axis=1) if len(loops) else \
+            np.zeros(0)
+        passes = pass_labels(asp.members, max_gap)
+        from scipy.sparse.csgraph import connected_components as _cc
+
+        groups = _cc(_pairs_matrix(idx.size, merged), directed=False)[1]
+        n_pairs, n_hit = _merge_recall(t, passes, groups, CROSS_PASS_M, TRUE_REVISIT_M)
+        tot_merged += len(merged)
+        tot_correct += int((dm <= TRUE_REVISIT_M).sum())
+        tot_pairs += n_pairs
+        tot_hit += n_hit
+        c = None
+        if isinstance(bottom_conv, list) and k < len(bottom_conv):
+            c = bool(bottom_conv[k])
+        aspects.append({
+            "aspect": int(asp.id), "members": int(idx.size), "passes": int(passes.max() + 1)
+            if passes.size else 0, "residual": res,
+            "pieces": count_pieces(idx.size, bl.edges, bl.loop_pairs, merged),
+            "converged": c, "loop_pairs": int(len(loops)),
+            "loop_pairs_correct": int((dl <= TRUE_REVISIT_M).sum()),
+            "merged": int(len(merged)), "merged_correct": int((dm <= TRUE_REVISIT_M).sum()),
+            "cross_pass_pairs": n_pairs, "cross_pass_recalled": n_hit})
+    have = ~np.isnan(centroids[:, 0])
+    top_res = None
+    if have.sum() >= 3 and np.ptp(centroids[have], axis=0).max() > 1e-9:
+        top_res = relative_residual(np.asarray(hmap.top_positions)[have], centroids[have])
+    scored = [a for a in aspects if a["residual"] is not None]
+    r = np.array([a["residual"] for a in scored])
+    w = np.array([a["members"] for a in scored], dtype=np.float64)
+    known = [a["converged"] for a in aspects if a["converged"] is not None]
+    top_c = conv.get("top") if isinstance(conv, dict) else info.get("top_converged")
+    if top_c is None:
+        top_c = info.get("top_converged")
+    n_layouts = len(aspects) + 1
+    n_conv = None
+    if len(known) == len(aspects) and top_c is not None:
+        n_conv = int(sum(known)) + int(bool(top_c))
+    elif info.get("bottom_converged") is not None and top_c is not None:
+        n_conv = int(info["bottom_converged"]) + int(bool(top_c))
+    summary = {
+        "top_residual": top_res,
+        "bottom_residual_median": float(np.median(r)) if r.size else None,
+        "bottom_residual_weighted": float(np.average(r, weights=w)) if r.size else None,
+        "aspects": len(aspects),
+        "aspects_scored": len(scored),
+        "aspects_one_piece": int(sum(a["pieces"] == 1 for a in aspects)),
+        "one_piece_rate": (float(np.mean([a["pieces"] == 1 for a in aspects]))
+                           if aspects else None),
+        "layouts": n_layouts,
+        "layouts_converged": n_conv,
+        "converged_rate": None if n_conv is None else n_conv / n_layouts,
+        "top_converged": None if top_c is None else bool(top_c),
+        "merged": tot_merged, "merged_correct": tot_correct,
+        "merge_precision": tot_correct / tot_merged if tot_merged else None,
+        "cross_pass_pairs": tot_pairs, "cross_pass_recalled": tot_hit,
+        "merge_recall": tot_hit / tot_pairs if tot_pairs else None,
+        "true_revisit_m": TRUE_REVISIT_M, "cross_pass_m": CROSS_PASS_M, "max_gap": max_gap,
+    }
+    return {"summary": summary, "aspects": aspects}
+
+
+def _pairs_matrix(n, pairs):
+    from scipy.sparse import coo_matrix
+
+    p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return coo_matrix((np.ones(len(p)), (p[:, 0], p[:, 1])), shape=(max(n, 1), max(n, 1)))
+
+
+def plot_layouts(hmap, truth_xy, quality: dict, max_panels: int = 48):
+    """Every layout drawn over its ground truth: the top level (aspect nodes aligned onto the
+    centroids of their members' true positions) and each aspect's bottom level (aligned onto
+    its members' true positions by the similarity of :func:`relative_residual`).  Truth grey,
+    layout coloured by pass with its edges, merged pairs red, loop-closing pairs green."""
+    from hierloc.plots import plt
+
+    truth = np.asarray(truth_xy, dtype=np.float64)
+    pos_of = {int(f): k for k, f in enumerate(hmap.frames)}
+    per = {a["aspect"]: a for a in quality["aspects"]}
+    shown = [k for k, asp in enumerate(hmap.aspects) if asp.members.size >= 3][:max_panels]
+    panels = 1 + len(shown)
+    ncol = int(min(8, np.ceil(np.sqrt(panels))))
+    nrow = int(np.ceil(panels / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.6 * ncol, 2.6 * nrow), squeeze=False)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_aspect("equal", adjustable="datalim")
+    ax = axes[0, 0]
+    cen = np.array([truth[[pos_of[int(f)] for f in a.members]].mean(axis=0)
+                    if a.members.size else [np.nan, np.nan] for a in hmap.aspects])
+    have = ~np.isnan(cen[:, 0])
+    top = np.asarray(hmap.top_positions, dtype=np.float64)
+    s = quality["summary"]
+    if have.sum() >= 2:
+        al = np.full_like(top, np.nan)
+        al[have] = align_onto(top[have], cen[have])
+        ax.plot(*truth.T, "-", color="0.85", lw=0.6)
+        ax.scatter(*cen[have].T, s=14, color="0.5", zorder=2)
+        for a, b in np.asarray(hmap.top_edges, dtype=np.int64).reshape(-1, 2):
+            ax.plot(*al[[a, b]].T, "-", color="tab:blue", lw=0.8, zorder=3)
+        ax.scatter(*al[have].T, s=10, color="tab:blue", zorder=4)
+    r = s.get("top_residual")
+    ax.set_title(f"top level: residual {'n/a' if r is None else f'{r:.2f}'}", fontsize=7)
+    cmap = plt.get_cmap("tab10")
+    for p, k in enumerate(shown, start=1):
+        ax = axes[p // ncol, p % ncol]
+        asp, bl = hmap.aspects[k], hmap.bottom[k]
+        idx = np.array([pos_of[int(f)] for f in asp.members])
+        t = truth[idx]
+        lay = np.asarray(bl.positions, dtype=np.float64)
+        al = align_onto(lay, t)
+        passes = pass_labels(asp.members, s.get("max_gap", 3))
+        ax.scatter(*t.T, s=5, color="0.7", zorder=1)
+        for u, v in np.asarray(bl.loop_pairs, dtype=np.int64).reshape(-1, 2):
+            ax.plot(*al[[u, v]].T, "-", color="tab:green", lw=0.4, alpha=0.6, zorder=2)
+        for u, v in np.asarray(bl.edges, dtype=np.int64).reshape(-1, 2):
+            ax.plot(*al[[u, v]].T, "-", color=cmap(int(passes[u]) % 10), lw=0.8, zorder=3)
+        ax.scatter(*al.T, s=3, c=[cmap(int(q) % 10) for q in passes], zorder=4)
+        for u, v in np.asarray(bl.merged, dtype=np.int64).reshape(-1, 2):
+            ax.plot(*al[[u, v]].T, "-", color="red", lw=1.2, zorder=5)
+        q = per.get(int(asp.id), {})
+        res = q.get("residual")
+        conv = q.get("converged")
+        ax.set_title(f"aspect {asp.id}: {'n/a' if res is None else f'{res:.2f}'}, "
+                     f"{q.get('pieces', '?')} pc" + ("" if conv is None else
+                                                   ("" if conv else ", not conv.")),
+                     fontsize=7)
+    for p in range(panels, nrow * ncol):
+        axes[p // ncol, p % ncol].axis("off")
+    more = (f" (first {len(shown)} aspects)" if len(shown) < sum(
+        a.members.size >= 3 for a in hmap.aspects) else "")
+    fig.suptitle("Layouts (colour, aligned by a similarity) over the ground truth (grey)"
+                 f"{more}; merged pairs red, loop-closing pairs green", fontsize=9)
+    fig.tight_layout()
+    return fig

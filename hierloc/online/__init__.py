@@ -11,7 +11,7 @@ A), and Štivec et al.'s future work (Sect. 4: augmenting an existing map with n
 
 from hierloc.online.build import build_online, extend_map, run_dataset, source_of_dataset, to_map
 from hierloc.online.mapper import FrameResult, OnlineMapper
-from hierloc.online.params import OnlineParams
+from hierloc.online.params import GlobalSpaceParams, OnlineParams, RevisitParams
 
-__all__ = ["FrameResult", "OnlineMapper", "OnlineParams", "build_online", "extend_map",
-           "run_dataset", "source_of_dataset", "to_map"]
+__all__ = ["FrameResult", "GlobalSpaceParams", "OnlineMapper", "OnlineParams", "RevisitParams",
+           "build_online", "extend_map", "run_dataset", "source_of_dataset", "to_map"]

@@ -281,7 +281,7 @@ def to_map(mapper: OnlineMapper, dataset_name: str, seed: int = 0, truth=None):
                 row[j] = e
             errs[t] = row
     g = mapper.glob
-    k = min(p.stored_global_dim, g.dim)
+    k = min(p.global_space.stored_dim, g.dim)
     g_basis, g_coeffs = fix_signs(g.basis_[:, :k], g.coeffs_[:k])
     od = None if any(o is None for o in mapper.odometry) else np.stack(mapper.odometry)
     tru = truth

@@ -17,21 +17,22 @@ on the map of Štivec et al. (Sections 2.1-2.3, Appendix A).  Per frame, in capt
    online mapper cannot smooth backwards).  The first frame of a run that extends a map is
    aligned against the map's global eigenspace over all rotations.
 2. **Localize** (Štivec et al. Sect. 3.2, Jogan et al. Sect. 3.2): the aligned image's
-   coefficients in the global eigenspace (``global_dim``) screen the map: the aspects of the
+   coefficients in the global eigenspace (``global_space.dim``) screen the map: the aspects of the
    ``screen_k`` nearest frames, plus the current aspect, are the candidates (at most
    ``n_candidates``); the image is robust-projected into just these
    (:func:`hierloc.subspace.robust_fast.robust_project`), so the cost per frame does not grow
    with the number of aspects.  The *revisit* is the nearest frame in the global coefficient
-   space more than ``revisit_gap`` frames older (over the rotations near the compass's),
-   accepted only when it is at most as far as the frames of a pass ``revisit_radius`` metres
-   apart are, here and at the revisited frame, clipped to between ``revisit_factor`` and
-   ``revisit_factor_max`` times the consecutive distance (medians of the last
-   ``revisit_window`` frames; :meth:`OnlineMapper._revisit`): Štivec et al. Sect. 2.3, "Loop
+   space more than ``revisit.gap`` frames older (over the rotations near the compass's),
+   accepted only when it is at most as far as the frames of a pass ``revisit.radius`` metres
+   apart are, here and at the revisited frame, clipped to between ``revisit.factor`` and
+   ``revisit.factor_max`` times the consecutive distance (medians of the last
+   ``revisit.window`` frames; :meth:`OnlineMapper._revisit`): Štivec et al. Sect. 2.3, "Loop
    closing", "significantly more similar than consecutive images", read as "as alike as
    nearby images".
 3. **Learn** (Štivec et al. Sect. 2.1; growth measures of the batch method,
    :class:`hierloc.aspects.AspectParams`): a recognized revisit joins the revisited frame's
-   aspect when that passes the measures below, or is raised into it (``revisit_priority``);
+   aspect when that passes the measures below (``theta1`` and ``theta2`` scaled by
+   ``revisit.theta_scale``), or is raised into it;
    otherwise the image joins the candidate of least robust error
    among those whose plain error is at most ``theta1 sigma^2`` and whose members' mean error
    would stay at most ``theta2 sigma^2``; it is added to that aspect's
@@ -41,7 +42,7 @@ on the map of Štivec et al. (Sections 2.1-2.3, Appendix A).  Per frame, in capt
    aspect (:func:`hierloc.aspects.select.savings`) gain more than a new aspect holding the
    image would save; otherwise the image seeds a new aspect of dimension 0.  ``sigma^2`` is
    half the median per-pixel squared difference of consecutive aligned frames (the batch
-   ``noise="sequence"``), over the last ``noise_window`` frames.
+   ``"sequence"`` noise estimate), over the last ``noise_window`` frames.
 4. **Merge**: at every aspect change (and every ``merge_every`` frames) the current aspect is
    tested against the other candidates: the eigenspace of the union of their members'
    reconstructions (exact in the span of both bases and the difference of the means) at the
@@ -72,20 +73,20 @@ import copy
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
+from hierloc.angles import wrap_angle, wrap_shift
 from hierloc.aspects.select import savings
 from hierloc.compass import (
     RotationScorer,
-    _increment,
+    ShiftKalman,
     column_weights,
+    frame_increment,
     heading_from_shift,
-    refine_shifts,
-    wrap_angle,
-    wrap_shift,
+    windowed_shift,
 )
 from hierloc.online.params import OnlineParams
 from hierloc.subspace.eigenspace import fix_signs
@@ -204,7 +205,7 @@ class OnlineMapper:
         self.D = h * w
         self.rng = as_generator(rng)
         p = self.params
-        self.glob = IncrementalEigenspace(max_dim=p.global_dim, n_pixels=self.D)
+        self.glob = IncrementalEigenspace(max_dim=p.global_space.dim, n_pixels=self.D)
         self.aspects: dict[int, _Aspect] = {}
         self._next_id = 0
         self.alias: dict[int, int] = {}                 # merged id -> the id it went into
@@ -245,11 +246,11 @@ class OnlineMapper:
         self._prev_aligned: np.ndarray | None = None    # (D,) one image: noise estimate
         self._prev_raw: np.ndarray | None = None        # (H, W) one image, no odometry only
         self._prev_odom: np.ndarray | None = None
-        self._x_f = 0.0                                 # compass Kalman state (columns)
-        self._p_f = 0.0
+        self._kf = ShiftKalman(self.shape[1], circular=False)   # compass shift (columns)
+        self._kf.reset(0.0, 0.0)
         self._run_start = len(self.rows)
-        self._travel: deque = deque(maxlen=self.params.revisit_gap + 1)   # (position, metres)
-        self._refs: deque = deque(maxlen=self.params.revisit_window)
+        self._travel: deque = deque(maxlen=self.params.revisit.gap + 1)   # (position, metres)
+        self._refs: deque = deque(maxlen=self.params.revisit.window)
         self._ref_now = math.nan
         self._cur: int | None = None
         self._sc = None
@@ -324,7 +325,7 @@ class OnlineMapper:
             self._cs.append(self._cs[-1])
             self._sn.append(self._sn[-1])
         # global eigenspace (its stored training coefficients continue incrementally)
-        gb = np.asarray(hmap.global_basis, np.float64)[:, :p.global_dim]
+        gb = np.asarray(hmap.global_basis, np.float64)[:, :p.global_space.dim]
         gc = np.asarray(hmap.global_coeffs, np.float64)[:, :gb.shape[1]]
         self.glob.mean_ = np.asarray(hmap.global_mean, np.float64).copy()
         self.glob.basis_ = gb.copy()
@@ -362,7 +363,7 @@ class OnlineMapper:
             t[0] += s * math.cos(hd)
             t[1] += s * math.sin(hd)
             t[2] += 1
-        if n and gb.shape[1] < p.global_dim:
+        if n and gb.shape[1] < p.global_space.dim:
             self._global_from_reconstructions(hmap, gb, gc)
         # the old frames' own-aspect errors as the map recorded them (NaN: not recorded)
         if hmap.own_errors is not None:
@@ -371,8 +372,8 @@ class OnlineMapper:
         self._diffs.extend([])
 
     def _global_from_reconstructions(self, hmap, gb, gc):
-        """A global eigenspace of up to ``global_dim`` dimensions for a loaded map that stores
-        fewer (an online map keeps ``stored_global_dim``): the PCA of every old frame's
+        """A global eigenspace of up to ``global_space.dim`` dimensions for a loaded map that stores
+        fewer (an online map keeps ``global_space.stored_dim``): the PCA of every old frame's
         reconstruction by its aspect (mean plus eigenimages; by the stored global eigenimages
         when it has none).  The reconstructions span at most the global eigenimages and the
         aspects' means and eigenimages, so the PCA runs in that span's coordinates."""
@@ -393,7 +394,8 @@ class OnlineMapper:
         B = Z - mu
         w, V = np.linalg.eigh(B.T @ B)
         w, V = np.clip(w[::-1], 0.0, None), V[:, ::-1]
-        k = min(self.params.global_dim, int(np.count_nonzero(w > w[0] * 1e-12)) if w.size else 0)
+        k = min(self.params.global_space.dim,
+                int(np.count_nonzero(w > w[0] * 1e-12)) if w.size else 0)
         g = self.glob
         g.mean_ = gm + Q @ mu
         g.basis_ = Q @ V[:, :k]
@@ -439,46 +441,42 @@ class OnlineMapper:
         params = cp if cp.weight_power == cp.travel_weight_power or od is None else \
             _with_power(cp)
         g = self.glob
+        kf = self._kf
         if g.n_seen_ == 0:
-            self._x_f, self._p_f = 0.0, 0.0
+            kf.reset(0.0, 0.0)
             return 0
         sc = self._scorer(params)
-        r_meas = (cp.measurement_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
-        half = cp.max_turn_deg * np.pi / 180.0 * col_per_rad
+        tp = cp.tracking
+        r_meas = (tp.measurement_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
+        half = tp.max_turn_deg * np.pi / 180.0 * col_per_rad
         if len(self.rows) == self._run_start:
             # first frame of a run extending a map: all rotations against the map
-            z = self._choose(sc, img, col, None)
-            self._x_f, self._p_f = float(z), r_meas
-            return int(round(self._x_f)) % w
-        q = (cp.step_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
+            kf.reset(self._choose(sc, img, col, None), r_meas)
+            return int(round(kf.mean)) % w
+        q = (tp.step_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
         if od is not None and self._prev_odom is not None:
             d = float(wrap_angle(od[2] - self._prev_odom[2])) * col_per_rad
         elif self._prev_raw is not None:
-            d, inside = _increment(self._prev_raw, img, params, col, half)
+            d, inside = frame_increment(self._prev_raw, img, params, col, half)
             if not inside:
                 q = half * half
         else:
             d = 0.0
             q = half * half
-        x_p = self._x_f + d
-        p_p = self._p_f + q
+        x_p, _ = kf.predict(d, q)
         z = self._choose(sc, img, col, (x_p, half))
-        if np.isfinite(z):
+        if np.isfinite(z):  # else a rejected measurement: the prediction is kept
             z = x_p + wrap_shift(z - x_p, w)
-            gain = p_p / (p_p + r_meas)
-            self._x_f = x_p + gain * (z - x_p)
-            self._p_f = (1.0 - gain) * p_p
-        else:
-            self._x_f, self._p_f = x_p, p_p
-        return int(np.round(self._x_f)) % w
+            kf.update(z - x_p, r_meas)
+        return int(np.round(kf.mean)) % w
 
     def _scorer(self, params) -> RotationScorer:
         """The compass's rotation scorer of the global eigenspace, rebuilt every
-        ``compass_refresh`` frames (and whenever its dimension changed)."""
+        ``global_space.compass_refresh`` frames (and whenever its dimension changed)."""
         g = self.glob
-        k = min(self.params.compass_dim, g.dim)
+        k = min(self.params.global_space.compass_dim, g.dim)
         sc = self._sc
-        if sc is None or self._sc_age >= self.params.compass_refresh or sc.dim != k:
+        if sc is None or self._sc_age >= self.params.global_space.compass_refresh or sc.dim != k:
             wts = column_weights(self.shape[1], params.weighting, params.weight_floor,
                                  params.weight_power)
             sc = RotationScorer(g.mean_, g.leading_basis(k), self.shape, False, wts)
@@ -489,19 +487,11 @@ class OnlineMapper:
     def _choose(self, sc: RotationScorer, img, col, prior) -> float:
         """Best float shift of ``img`` (A.1 residual of every rotation by FFT), restricted to
         ``prior = (predicted shift, half-width)``; NaN if the best lies on the window's edge
-        (as :func:`hierloc.compass.align_sequence` does)."""
-        w = self.shape[1]
+        (:func:`hierloc.compass.windowed_shift`, as :func:`hierloc.compass.align_sequence`
+        does)."""
         cols = None if sc._weights is None else np.array([int(col)])
         r = sc._score(img[None].astype(np.float64), cols)[0]
-        rr = r
-        if prior is not None:
-            dist = np.abs(wrap_shift(np.arange(w) - prior[0], w))
-            rr = np.where(dist <= prior[1], r, np.inf)
-        b = int(np.argmin(rr))
-        off = float(refine_shifts(r, b)[0]) if self.params.compass.refine else 0.0
-        if prior is not None and abs(wrap_shift(b - prior[0], w)) > prior[1] - 1.0:
-            return float("nan")
-        return float(wrap_shift(b + off, w))
+        return windowed_shift(r, prior, self.params.compass.refine)[0]
 
     # ------------------------------------------------------------------ one frame
     def add(self, image, odom_row=None, index: int | None = None, truth=None) -> FrameResult:
@@ -530,7 +520,7 @@ class OnlineMapper:
         t = len(self.rows)
         first_of_run = t == self._run_start
         rev, shift = self._revisit(img, shift, t, od)
-        heading = float(heading_from_shift(wrap_shift(self._x_f, w), w))
+        heading = float(heading_from_shift(wrap_shift(self._kf.mean, w), w))
         x = np.roll(img, shift, axis=1).reshape(-1).astype(np.float64)
         # motion heading of the previous frame (now that this one's odometry is known)
         if not first_of_run:
@@ -569,7 +559,7 @@ class OnlineMapper:
                 cand.remove(cur)
             cand.insert(0, cur)
         # the revisited frame's aspect is always a candidate (the place seen before)
-        rev_a = self.resolve(self.aspect_of[rev]) if rev >= 0 and p.revisit_priority else -1
+        rev_a = self.resolve(self.aspect_of[rev]) if rev >= 0 else -1
         if rev_a >= 0 and rev_a in cand:
             cand.remove(rev_a)
         cand = cand[: p.n_candidates - (1 if rev_a >= 0 else 0)]
@@ -582,7 +572,7 @@ class OnlineMapper:
             rho[a] = self.aspects[a].plain_error(x)
         robust_err = {}
         calib_now = (t - self._run_start) % p.calibration_every == 0
-        if cand and (p.robust or calib_now):
+        if cand:
             pool = list(cand)
             if calib_now:
                 for a in self._calib_pool(dist):
@@ -602,7 +592,7 @@ class OnlineMapper:
         if rev_a >= 0:
             # a recognized revisit is learned into the revisited place's aspect when that
             # explains it (or can grow to), before the current aspect is considered
-            f = p.revisit_theta_scale
+            f = p.revisit.theta_scale
             R = self.aspects[rev_a]
             if rev_a in passing or (rho[rev_a] <= f * ap.theta1 * sig2 and (
                     R.xi() + rho[rev_a] * D) / ((R.n + 1) * D) <= f * ap.theta2 * sig2):
@@ -613,8 +603,7 @@ class OnlineMapper:
         if target is not None:
             pass
         elif passing:
-            key = (lambda a: robust_err[a]) if p.robust else (lambda a: rho[a])
-            target = min(passing, key=key)
+            target = min(passing, key=lambda a: robust_err[a])
             _add_tracked(self.aspects[target], x)
         else:
             if cand:
@@ -678,11 +667,11 @@ class OnlineMapper:
 
     # ------------------------------------------------------------------ pieces
     def _ref_frames(self, od: np.ndarray | None) -> tuple[int, int, float]:
-        """Where a frame ``revisit_radius`` metres back along this run's track is: frames
+        """Where a frame ``revisit.radius`` metres back along this run's track is: frames
         ``(k, k + 1, a)`` with the point at ``(1 - a) k + a (k + 1)`` by odometric path
         length (``k`` the latest frame at least that far back; ``a = 0`` when ``k + 1`` is
-        this frame), or ``(t - revisit_lag, ., 0)`` without odometry; the run's oldest kept
-        frame (``revisit_gap`` back) when the run is not that long yet; ``k = -1`` on the
+        this frame), or ``(t - revisit.lag, ., 0)`` without odometry; the run's oldest kept
+        frame (``revisit.gap`` back) when the run is not that long yet; ``k = -1`` on the
         run's first frame.  Records this frame's path length."""
         p = self.params
         trav = self._travel
@@ -692,7 +681,7 @@ class OnlineMapper:
             return -1, -1, 0.0
         if od is not None and self._prev_odom is not None:
             s = trav[-1][1] + float(np.hypot(*(od[:2] - self._prev_odom[:2])))
-            target = s - p.revisit_radius
+            target = s - p.revisit.radius
             k, a = trav[0][0], 0.0
             nxt = None
             for pos, sk in reversed(trav):
@@ -704,7 +693,7 @@ class OnlineMapper:
                 nxt = (pos, sk)
         else:
             s = trav[-1][1]
-            k, a = trav[max(len(trav) - p.revisit_lag, 0)][0], 0.0
+            k, a = trav[max(len(trav) - p.revisit.lag, 0)][0], 0.0
         trav.append((t, s))
         return k, min(k + 1, t - 1), a
 
@@ -712,29 +701,29 @@ class OnlineMapper:
                  od: np.ndarray | None = None) -> tuple[int, int]:
         """The revisited frame (mapper position, -1) and the frame's (corrected) shift.
 
-        The image is rotated by every shift within ``revisit_shift_window`` columns of the
+        The image is rotated by every shift within ``revisit.shift_window`` columns of the
         compass's and projected into the global eigenspace; the nearest (rotation, older
         frame ``j``) pair, at distance ``d`` in coefficients plus the excess of that
         rotation's residual off the space over the best rotation's (what the coefficients of
         a rotation the space explains badly cannot see), is the revisit if
 
-            d <= clip(min(median_w(d_ref), ref_j), revisit_factor * median_w(d_cons),
-                      revisit_factor_max * median_w(d_cons)),
+            d <= clip(min(median_w(d_ref), ref_j), revisit.factor * median_w(d_cons),
+                      revisit.factor_max * median_w(d_cons)),
 
         ``d_cons`` a frame's distance to the previous frame and ``d_ref`` its distance to the
-        point ``revisit_radius`` metres back along the track (interpolated between the two
+        point ``revisit.radius`` metres back along the track (interpolated between the two
         frames around it, :meth:`_ref_frames`), both at the compass's shift, medians over the
-        last ``revisit_window`` frames; ``ref_j`` is ``median_w(d_ref)`` as it was at frame
+        last ``revisit.window`` frames; ``ref_j`` is ``median_w(d_ref)`` as it was at frame
         ``j``.  The reference calibrates the test on the data at hand: a revisit is accepted
-        when it looks as alike as the frames of a pass ``revisit_radius`` apart do, both here
+        when it looks as alike as the frames of a pass ``revisit.radius`` apart do, both here
         and at the revisited place, whatever the frame spacing and however quickly the view
         changes there (a pass in the opposite direction at a lateral offset is farther than
         consecutive frames are); the clip keeps it between "as alike as consecutive frames"
-        and a strict cap where the view changes so quickly that frames ``revisit_radius``
+        and a strict cap where the view changes so quickly that frames ``revisit.radius``
         apart look unrelated.  Štivec et al. Sect. 2.3, "Loop closing": "significantly more
         similar than consecutive images", read as "as alike as nearby images".  The rotation
         of the match is a heading measurement against the revisited frame (a loop closure of
-        the compass): fused into the compass state with ``revisit_heading_sigma_deg``.
+        the compass): fused into the compass state with ``revisit.heading_sigma_deg``.
         """
         p = self.params
         g = self.glob
@@ -742,9 +731,9 @@ class OnlineMapper:
         k0, k1, a = self._ref_frames(od)
         if g.n_seen_ == 0 or g.dim == 0 or k0 < 0:
             return -1, shift
-        lim = max(self._run_start, t - p.revisit_gap)
+        lim = max(self._run_start, t - p.revisit.gap)
         w = self.shape[1]
-        r = p.revisit_shift_window if lim > 0 else 0
+        r = p.revisit.shift_window if lim > 0 else 0
         offs = np.arange(-r, r + 1)
         shifts = (shift + offs) % w
         cols = (np.arange(w)[None, :] - shifts[:, None]) % w                 # roll by s
@@ -765,20 +754,17 @@ class OnlineMapper:
         d2 = d2[:, :lim] + (e2 - e2.min())[:, None]
         si, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
         dist = math.sqrt(max(float(d2[si, j]), 0.0))
-        cons = max(float(np.median(list(self._cons)[-p.revisit_window:])), 1e-300)
+        cons = max(float(np.median(list(self._cons)[-p.revisit.window:])), 1e-300)
         ref_j = self.ref_level[j]
         both = ref if not ref_j < ref else ref_j          # NaN (a loaded map's frame): ref
-        thr = min(max(both, p.revisit_factor * cons), p.revisit_factor_max * cons)
+        thr = min(max(both, p.revisit.factor * cons), p.revisit.factor_max * cons)
         self.revisit_score[t] = (int(j), dist / cons, dist / thr)
         if dist > thr:
             return -1, shift
-        if p.revisit_heading_sigma_deg is not None:
-            col_per_rad = w / (2.0 * np.pi)
-            r_rev = (p.revisit_heading_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
-            gain = self._p_f / (self._p_f + r_rev) if self._p_f + r_rev > 0 else 0.0
-            self._x_f = self._x_f + gain * float(offs[si])
-            self._p_f = (1.0 - gain) * self._p_f
-            shift = int(np.round(self._x_f)) % w
+        col_per_rad = w / (2.0 * np.pi)
+        r_rev = (p.revisit.heading_sigma_deg * np.pi / 180.0 * col_per_rad) ** 2
+        self._kf.update(float(offs[si]), r_rev)
+        shift = int(np.round(self._kf.mean)) % w
         return int(j), shift
 
     def _calib_pool(self, dist) -> list[int]:
@@ -1018,6 +1004,4 @@ class OnlineMapper:
 
 
 def _with_power(cp):
-    from dataclasses import replace
-
     return replace(cp, weight_power=cp.travel_weight_power)

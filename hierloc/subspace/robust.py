@@ -53,6 +53,7 @@ import numpy as np
 from scipy.special import erfinv
 
 from hierloc._util import HierlocError, as_generator
+from hierloc._validate import Checker, is_num
 from hierloc.subspace.eigenspace import Eigenspace, as_image_vector
 
 __all__ = [
@@ -105,39 +106,24 @@ class RobustParams:
     final_refits: int = 1
 
     def __post_init__(self):
-        def bad(msg):
-            raise HierlocError(f"RobustParams: {msg}")
-
-        def is_int(v, lo):
-            return (not isinstance(v, bool) and isinstance(v, (int, np.integer))
-                    and int(v) >= lo)
-
-        if not is_int(self.n_hypotheses, 1):
-            bad(f"n_hypotheses must be a positive integer, got {self.n_hypotheses!r}")
-        if not self.k_factor > 1:
-            bad(f"k_factor must be > 1, got {self.k_factor}")
-        if not 0 < self.alpha < 1:
-            bad(f"alpha must be in (0, 1), got {self.alpha}")
-        if not 1 <= self.s_factor < self.k_factor:
-            bad(f"s_factor must be in [1, k_factor={self.k_factor}), got {self.s_factor}")
-        if self.theta is not None and not self.theta > 0:
-            bad(f"theta must be > 0 or None, got {self.theta}")
-        if not self.theta_scale > 0:
-            bad(f"theta_scale must be > 0, got {self.theta_scale}")
-        if not self.theta_min >= 0:
-            bad(f"theta_min must be >= 0, got {self.theta_min}")
-        if not 0 < self.scale_quantile < 1:
-            bad(f"scale_quantile must be in (0, 1), got {self.scale_quantile}")
-        if not is_int(self.n_refine, 0):
-            bad(f"n_refine must be a non-negative integer, got {self.n_refine!r}")
-        if not is_int(self.n_keep, 1):
-            bad(f"n_keep must be a positive integer, got {self.n_keep!r}")
-        if not (self.K1 >= 0 and self.K2 >= 0 and self.K1 + self.K2 > 0):
-            bad(f"K1, K2 must be >= 0 and not both 0, got {self.K1}, {self.K2}")
-        if self.eval_pixels is not None and not is_int(self.eval_pixels, 1):
-            bad(f"eval_pixels must be a positive integer or None, got {self.eval_pixels!r}")
-        if not is_int(self.final_refits, 0):
-            bad(f"final_refits must be a non-negative integer, got {self.final_refits!r}")
+        c = Checker("RobustParams", self)
+        c.integer("n_hypotheses", 1)
+        c.number("k_factor", 1, lo_open=True)
+        c.number("alpha", 0, 1, lo_open=True, hi_open=True)
+        if not (is_num(self.s_factor) and 1 <= self.s_factor < self.k_factor):
+            c.fail("s_factor", f"a number in [1, k_factor) = [1, {self.k_factor})")
+        c.number("theta", 0, lo_open=True, optional=True)
+        c.number("theta_scale", 0, lo_open=True)
+        c.number("theta_min", 0)
+        c.number("scale_quantile", 0, 1, lo_open=True, hi_open=True)
+        c.integer("n_refine", 0)
+        c.integer("n_keep", 1)
+        c.number("K1", 0)
+        c.number("K2", 0)
+        if self.K1 + self.K2 <= 0:
+            c.fail("K1", "> 0 or K2 > 0 (K1 and K2 must not both be 0)")
+        c.integer("eval_pixels", 1, optional=True)
+        c.integer("final_refits", 0)
 
 
 @dataclass(frozen=True, eq=False)

@@ -42,6 +42,7 @@ import numpy as np
 from scipy.special import erfinv
 
 from hierloc._util import HierlocError
+from hierloc._validate import Checker, is_num
 from hierloc.subspace.robust import EigenspaceStack
 
 __all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust_project",
@@ -50,19 +51,28 @@ __all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust
 
 @dataclass(frozen=True)
 class ProjectionParams:
-    """Settings of :func:`robust_project` (module docstring).
+    """Settings of :func:`robust_project` (module docstring; the hypothesize-and-select
+    robust coefficients of Leonardis & Bischof as used by Jogan et al., Sect. 2.2).
 
-    n_hypotheses : random hypotheses per eigenspace (default 6).
+    n_hypotheses : random hypotheses per eigenspace (default 6); more did not localize
+        occluded views better than averaging independent projections
+        (``evaluation/ablations/n_hypotheses/``).
     k_factor : a hypothesis starts from ``k_factor * p`` random pixels (default 12, > 1).
     alpha : each trimming round keeps this fraction of the points (default 0.7).
     s_factor : trimming stops at ``s_factor * p`` points (default 4, in [1, k_factor)).
     theta_scale : compatibility threshold = ``theta_scale`` x robust noise scale (default 3).
     theta_min : floor of the threshold (default 1e-3; images ~[0, 1]).
-    scale_quantile : quantile of |residual| giving the robust scale (default 0.25).
+    scale_quantile : quantile of |residual| giving the robust scale (default 0.25; a tighter
+        threshold from a lower quantile was measured in
+        ``evaluation/ablations/scale_quantile/``).
     eval_pixels : shared random pixels on which hypotheses are scored (default 768).
-    n_keep : hypotheses refitted on their compatible points (default 2).
-    n_refine : refits of the kept hypotheses on the evaluation pixels (default 2).
-    final_refits : refits of the selected hypothesis over the whole image (default 1).
+    n_keep : hypotheses refitted on their compatible points (default 2;
+        ``evaluation/ablations/n_keep/``).
+    n_refine : refits of the kept hypotheses on the evaluation pixels (default 2;
+        ``evaluation/ablations/n_refine/``).
+    final_refits : refits of the selected hypothesis over the whole image (default 1; a
+        second refit gained little under heavy occlusion and nothing under light,
+        ``evaluation/ablations/final_refits/``).
     """
 
     n_hypotheses: int = 6
@@ -78,28 +88,17 @@ class ProjectionParams:
     final_refits: int = 1
 
     def __post_init__(self):
-        def bad(msg):
-            raise HierlocError(f"ProjectionParams: {msg}")
-
-        def is_int(v, lo):
-            return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
-
+        c = Checker("ProjectionParams", self)
         for name, lo in (("n_hypotheses", 1), ("eval_pixels", 8), ("n_keep", 1),
                          ("n_refine", 0), ("final_refits", 0)):
-            if not is_int(getattr(self, name), lo):
-                bad(f"{name} must be an integer >= {lo}, got {getattr(self, name)!r}")
-        if not (np.isfinite(self.k_factor) and self.k_factor > 1):
-            bad(f"k_factor must be > 1, got {self.k_factor!r}")
-        if not 0 < self.alpha < 1:
-            bad(f"alpha must be in (0, 1), got {self.alpha!r}")
-        if not 1 <= self.s_factor < self.k_factor:
-            bad(f"s_factor must be in [1, k_factor={self.k_factor}), got {self.s_factor!r}")
-        if not (np.isfinite(self.theta_scale) and self.theta_scale > 0):
-            bad(f"theta_scale must be > 0, got {self.theta_scale!r}")
-        if not (np.isfinite(self.theta_min) and self.theta_min >= 0):
-            bad(f"theta_min must be >= 0, got {self.theta_min!r}")
-        if not 0 < self.scale_quantile < 1:
-            bad(f"scale_quantile must be in (0, 1), got {self.scale_quantile!r}")
+            c.integer(name, lo)
+        c.number("k_factor", 1, lo_open=True)
+        c.number("alpha", 0, 1, lo_open=True, hi_open=True)
+        if not (is_num(self.s_factor) and 1 <= self.s_factor < self.k_factor):
+            c.fail("s_factor", f"a number in [1, k_factor) = [1, {self.k_factor})")
+        c.number("theta_scale", 0, lo_open=True)
+        c.number("theta_min", 0)
+        c.number("scale_quantile", 0, 1, lo_open=True, hi_open=True)
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,8 +14,10 @@ from hierloc.topology.anneal import (
     merge_pairs,
 )
 from hierloc.topology.forces import (
+    AnnealParams,
     ForceModel,
     ForceParams,
+    MergeParams,
     attractive_forces,
     loop_closing_forces,
     repulsion_exclusions,
@@ -34,8 +36,10 @@ from hierloc.topology.hierarchy import (
 )
 
 __all__ = [
+    "AnnealParams",
     "ForceModel",
     "ForceParams",
+    "MergeParams",
     "Layout",
     "LoopParams",
     "TopGraph",

@@ -8,7 +8,7 @@ temperature (Kirkpatrick et al. 1983; Štivec et al., Fig. 6):
 * initial layout: dead reckoning, i.e. unit (kappa) steps along the preferred edge
   headings from a breadth-first traversal of every component (a component without edges to
   the placed ones starts at the node its first loop pair points to), plus seeded jitter;
-* every iteration each node moves by ``step * F / S`` (F its net force, S a diagonal
+* every iteration each node moves by ``anneal.step * F / S`` (F its net force, S a diagonal
   stiffness estimate: a Jacobi-preconditioned Fruchterman-Reingold move, so the step does
   not depend on how stretched the springs are), plus ``momentum`` times its previous move
   (heavy ball; the memory is dropped whenever it points against the force, the "gradient
@@ -19,10 +19,11 @@ temperature (Kirkpatrick et al. 1983; Štivec et al., Fig. 6):
 * ``t`` is multiplied by ``cooling`` each iteration ("quench") down to ``t_min`` where it
   stays ("simmer");
 * stable when the largest uncapped displacement stays below ``tol * kappa`` for
-  ``patience`` iterations; otherwise stopped at ``max_iter`` or ``time_limit``.
+  ``patience`` iterations; otherwise stopped at ``max_iter`` or ``time_limit`` (these are
+  the fields of :class:`~hierloc.topology.forces.AnnealParams`, ``ForceParams.anneal``).
 
 Merging ("Loop closing", Fig. 8): in the stable solution a loop-closure pair is merged when
-its distance is below ``merge_ratio`` times the median (``merge_ref="median"``, robust) or
+its distance is below ``merge.ratio`` times the median (``merge.ref="median"``, robust) or
 the shortest (``"min"``, the paper's "any two consecutive nodes") edge length.  Merged
 pairs are grouped with union-find (connected components).
 
@@ -179,17 +180,18 @@ def _anneal(pos, e, h, lc, params: ForceParams, deadline):
     k = params.kappa
     n_comp = connected_components(_adjacency(n, np.concatenate([e, lc])), directed=False)[0]
     use_gravity = n_comp > 1
-    t = params.t0
-    t_floor = params.t_min
-    tol = params.tol * k
+    an = params.anneal
+    t = an.t0
+    t_floor = an.t_min
+    tol = an.tol * k
     model = ForceModel(n, e, h, lc, params, gravity=use_gravity)
     energies, steps = [], []
     stable, stopped, it = 0, "max_iter", 0
     vel = np.zeros_like(pos)
-    beta = params.momentum
-    for it in range(1, params.max_iter + 1):  # noqa: B007 (it is the count returned)
+    beta = an.momentum
+    for it in range(1, an.max_iter + 1):  # noqa: B007 (it is the count returned)
         f, energy, stiff = model(pos)
-        move = params.step * f / (stiff + 1e-9)[:, None]
+        move = an.step * f / (stiff + 1e-9)[:, None]
         mag = np.sqrt(np.einsum("ij,ij->i", move, move))
         biggest = float(mag.max())
         if beta > 0:
@@ -210,10 +212,10 @@ def _anneal(pos, e, h, lc, params: ForceParams, deadline):
         energies.append(energy)
         steps.append(biggest)
         stable = stable + 1 if biggest < tol else 0
-        if stable >= params.patience:
+        if stable >= an.patience:
             stopped = "converged"
             break
-        t = max(t_floor, t * params.cooling)
+        t = max(t_floor, t * an.cooling)
         if deadline is not None and time.perf_counter() > deadline:
             stopped = "time_limit"
             break
@@ -229,12 +231,12 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
     together by the loop-closing force; params: ForceParams; rng: seed or Generator (used
     for the initial jitter only); initial: optional (n, 2) start instead of dead reckoning.
 
-    Merging rounds (``params.merge_rounds``): after a stable solution, the loop pairs closer
+    Merging rounds (``params.merge.rounds``): after a stable solution, the loop pairs closer
     than the merge threshold are fused (each merge group becomes one node carrying the
     edges, loop pairs and a single charge of its members) and the contracted map is
     annealed again from where it stands, until no new pair merges.  Fused pairs zip their
     neighbours together (two parallel edges from one node with the same heading).  With
-    ``merge_rounds=0`` the merge test is applied once, to the first stable solution.
+    ``merge.rounds = 0`` the merge test is applied once, to the first stable solution.
     """
     params = ForceParams() if params is None else params
     if not isinstance(params, ForceParams):
@@ -242,9 +244,10 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
     n, e, h, lc = check_graph(n_nodes, edges, headings, loop_pairs)
     rng = as_generator(rng)
     t_start = time.perf_counter()
-    deadline = None if params.time_limit is None else t_start + params.time_limit
+    an = params.anneal
+    deadline = None if an.time_limit is None else t_start + an.time_limit
     if initial is None:
-        pos = initial_layout(n, e, h, lc, kappa=params.kappa, jitter=params.jitter, rng=rng)
+        pos = initial_layout(n, e, h, lc, kappa=params.kappa, jitter=an.jitter, rng=rng)
     else:
         pos = np.array(initial, dtype=np.float64)
         if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
@@ -253,7 +256,7 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
     energies: list[float] = []
     steps: list[float] = []
     n_iter, stopped = 0, "max_iter"
-    for rnd in range(params.merge_rounds + 1):
+    for rnd in range(params.merge.rounds + 1):
         n_groups = int(groups.max()) + 1
         counts = np.bincount(groups, minlength=n_groups)[:, None]
         pg = np.stack([np.bincount(groups, pos[:, c], minlength=n_groups) for c in range(2)],
@@ -270,8 +273,8 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
         energies.extend(en)
         steps.extend(st)
         pos = pg[groups]
-        new = merge_pairs(pg, eg, lg, ratio=params.merge_ratio, ref=params.merge_ref)
-        if len(new) == 0 or stopped == "time_limit" or rnd == params.merge_rounds:
+        new = merge_pairs(pg, eg, lg, ratio=params.merge.ratio, ref=params.merge.ref)
+        if len(new) == 0 or stopped == "time_limit" or rnd == params.merge.rounds:
             if len(new):
                 groups = _merge_into(groups, new)
             break

@@ -47,14 +47,18 @@ paper's all-pairs model).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from hierloc._util import HierlocError
+from hierloc._validate import Checker
+from hierloc.angles import wrap_angle
 
 __all__ = [
+    "AnnealParams",
     "ForceParams",
+    "MergeParams",
     "attractive_forces",
     "repulsive_forces",
     "rotational_forces",
@@ -71,49 +75,29 @@ _LAWS = {"unit": (1, (1, 1)), "printed": (2, (1, 0)), "fr": (2, (2, 1))}
 
 
 @dataclass(frozen=True)
-class ForceParams:
-    """Parameters of the force model and of its annealing (all lengths in units of kappa).
+class AnnealParams:
+    """The annealing of the force model (:func:`hierloc.topology.anneal.layout`): moves of
+    Fruchterman & Reingold (1991) with a temperature that caps each step, preconditioned by
+    the stiffness of every node, with heavy-ball momentum.
 
-    kappa: preferred edge length (the paper uses 1; there is no distance information).
-    gamma: loop-closing force factor, eq. (6), strictly between 0 and 1.
-    rot_weight: weight of the rotational force, eq. (4).
-    rep_weight: weight of the repulsion (1 = eq. 3; 0 switches it off).
-    force_law: "unit" (default: springs d/kappa, repulsion kappa/d, loop gamma d/kappa),
-        "printed" (d^2/kappa, kappa, gamma d^2/kappa) or "fr" (d^2/kappa, kappa^2/d, ...);
-        see the module docstring.
-    rep_cutoff: if set, repulsion only between pairs closer than this many kappa.
-    shield: no repulsion between a node of a loop pair and the edge neighbours of its
-        partner (besides none within the pair); see ``repulsion_exclusions``.
-    gravity: pull of constant magnitude gravity*kappa toward the centroid, applied only
-        when the graph (edges plus loop pairs) has several components, which would otherwise
-        drift apart for ever.
-    t0: initial temperature, the largest displacement of a node in one step, in units of
-        the current mean edge length (at least kappa).
-    cooling: the temperature is multiplied by this every iteration ("quench") ...
-    t_min: ... until it reaches this floor, where it stays ("simmer").
-    step: damping of the preconditioned step (displacement = step * F / stiffness).
-    momentum: heavy-ball factor in [0, 1) of the annealing moves (0 = plain F&R moves).
-    max_iter: iteration cap.
-    tol: stable when the largest (uncapped) displacement is below tol*kappa ...
-    patience: ... for this many consecutive iterations.
-    time_limit: wall-clock cap in seconds (None = no cap).
-    jitter: standard deviation of the seeded noise added to the initial layout (times kappa).
-    merge_ratio: a candidate pair is merged if its distance is below merge_ratio times the
-        reference consecutive-edge length ...
-    merge_ref: ... "median" (robust, default) or "min" (the paper's "any two consecutive").
-    merge_rounds: how often merged pairs are fused and the contracted map re-annealed
-        (0 = merge test on the first stable solution only; see ``anneal.layout``).
-    block: largest number of rows of a pairwise block (memory ~ 40 * block * n bytes).
+    t0 : initial temperature, the largest displacement of a node in one step, in units of the
+        current mean edge length (at least kappa; default 0.5).
+    cooling : the temperature is multiplied by this every iteration ("quench"; default 0.97)
+        ...
+    t_min : ... until it reaches this floor, where it stays ("simmer"; default 0.05).
+    step : damping of the preconditioned step, displacement = step * F / stiffness
+        (default 0.5).
+    momentum : heavy-ball factor in [0, 1) of the moves (default 0.8; 0 = plain F&R moves),
+        with a restart whenever the velocity points against the force.
+    max_iter : iteration cap (default 3000).
+    tol : stable when the largest (uncapped) displacement is below tol * kappa (default
+        1e-3) ...
+    patience : ... for this many consecutive iterations (default 10).
+    time_limit : wall-clock cap in seconds (default None: no cap).
+    jitter : standard deviation of the seeded noise added to the initial layout, times kappa
+        (default 0.01), so that coincident dead-reckoned nodes can separate.
     """
 
-    kappa: float = 1.0
-    gamma: float = 0.5
-    rot_weight: float = 20.0
-    rep_weight: float = 1.0
-    force_law: str = "unit"
-    rep_cutoff: float | None = None
-    shield: bool = True
-    gravity: float = 0.05
     t0: float = 0.5
     cooling: float = 0.97
     t_min: float = 0.05
@@ -124,61 +108,99 @@ class ForceParams:
     patience: int = 10
     time_limit: float | None = None
     jitter: float = 0.01
-    merge_ratio: float = 0.25
-    merge_ref: str = "median"
-    merge_rounds: int = 5
-    block: int = 1024
 
     def __post_init__(self):
-        def pos(name, value, allow_zero=False):
-            v = float(value)
-            ok = np.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-            if not ok:
-                what = "non-negative" if allow_zero else "positive"
-                raise HierlocError(f"ForceParams.{name} must be a finite {what} number, "
-                                   f"got {value!r}")
-
-        pos("kappa", self.kappa)
-        g = float(self.gamma)
-        if not (np.isfinite(g) and 0.0 < g < 1.0):
-            raise HierlocError(f"ForceParams.gamma must lie strictly between 0 and 1 "
-                               f"(Štivec et al., eq. 6), got {self.gamma!r}")
-        pos("rot_weight", self.rot_weight, allow_zero=True)
-        pos("rep_weight", self.rep_weight, allow_zero=True)
-        if self.force_law not in _LAWS:
-            raise HierlocError(f"ForceParams.force_law must be one of {sorted(_LAWS)}, "
-                               f"got {self.force_law!r}")
-        if self.rep_cutoff is not None:
-            pos("rep_cutoff", self.rep_cutoff)
-        pos("gravity", self.gravity, allow_zero=True)
-        pos("t0", self.t0)
-        pos("t_min", self.t_min)
+        c = Checker("AnnealParams", self)
+        c.number("t0", 0, lo_open=True)
+        c.number("t_min", 0, lo_open=True)
         if self.t_min > self.t0:
-            raise HierlocError(f"ForceParams.t_min ({self.t_min}) must not exceed t0 ({self.t0})")
-        c = float(self.cooling)
-        if not (np.isfinite(c) and 0.0 < c <= 1.0):
-            raise HierlocError(f"ForceParams.cooling must lie in (0, 1], got {self.cooling!r}")
-        s = float(self.step)
-        if not (np.isfinite(s) and 0.0 < s <= 1.0):
-            raise HierlocError(f"ForceParams.step must lie in (0, 1], got {self.step!r}")
-        mo = float(self.momentum)
-        if not (np.isfinite(mo) and 0.0 <= mo < 1.0):
-            raise HierlocError(f"ForceParams.momentum must lie in [0, 1), got {self.momentum!r}")
-        for name in ("max_iter", "patience", "block"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise HierlocError(f"ForceParams.{name} must be a positive integer, got {v!r}")
-        pos("tol", self.tol)
-        if self.time_limit is not None:
-            pos("time_limit", self.time_limit)
-        pos("jitter", self.jitter, allow_zero=True)
-        pos("merge_ratio", self.merge_ratio)
-        mr = self.merge_rounds
-        if isinstance(mr, bool) or not isinstance(mr, (int, np.integer)) or mr < 0:
-            raise HierlocError(f"ForceParams.merge_rounds must be an integer >= 0, got {mr!r}")
-        if self.merge_ref not in ("median", "min"):
-            raise HierlocError(f"ForceParams.merge_ref must be 'median' or 'min', "
-                               f"got {self.merge_ref!r}")
+            c.fail("t_min", f"<= t0 ({self.t0})")
+        c.number("cooling", 0, 1, lo_open=True)
+        c.number("step", 0, 1, lo_open=True)
+        c.number("momentum", 0, 1, hi_open=True)
+        c.integer("max_iter", 1)
+        c.integer("patience", 1)
+        c.number("tol", 0, lo_open=True)
+        c.number("time_limit", 0, lo_open=True, optional=True)
+        c.number("jitter", 0)
+
+
+@dataclass(frozen=True)
+class MergeParams:
+    """Merging of loop pairs (Štivec et al. Sect. 2.3, "Loop closing"): a candidate pair is
+    fused when the annealed layout brings it closer than ``ratio`` times the reference length
+    of consecutive edges (:func:`hierloc.topology.anneal.merge_pairs`).
+
+    ratio : merge below this many times the reference length (default 0.25).
+    ref : the reference, ``"median"`` of the consecutive edges (default; robust to one long
+        edge) or ``"min"`` (the paper's "any two consecutive").
+    rounds : how often merged pairs are fused and the contracted map re-annealed (default 5;
+        0 = the merge test on the first stable solution only; see ``anneal.layout``).
+    """
+
+    ratio: float = 0.25
+    ref: str = "median"
+    rounds: int = 5
+
+    def __post_init__(self):
+        c = Checker("MergeParams", self)
+        c.number("ratio", 0, lo_open=True)
+        c.choice("ref", ("median", "min"))
+        c.integer("rounds", 0)
+
+
+@dataclass(frozen=True)
+class ForceParams:
+    """Parameters of the force model (all lengths in units of kappa), of its annealing and of
+    the merging of loop pairs.
+
+    kappa : preferred edge length (default 1; the paper uses 1, there is no distance
+        information).
+    gamma : loop-closing force factor of eq. (6), strictly between 0 and 1 (default 0.5).
+    rot_weight : weight of the rotational force of eq. (4), which the paper does not give
+        (default 20.0).
+    rep_weight : weight of the repulsion (default 1 = eq. 3; 0 switches it off).
+    force_law : ``"unit"`` (default: springs d/kappa, repulsion kappa/d, loop gamma d/kappa),
+        ``"printed"`` (d^2/kappa, kappa, gamma d^2/kappa) or ``"fr"`` (d^2/kappa, kappa^2/d,
+        ...); see the module docstring.
+    rep_cutoff : if set, repulsion only between pairs closer than this many kappa (default
+        None: all pairs, as the paper).
+    shield : no repulsion between a node of a loop pair and the edge neighbours of its
+        partner (besides none within the pair; default True); see ``repulsion_exclusions``.
+    gravity : pull of constant magnitude gravity * kappa toward the centroid (default 0.05),
+        applied only when the graph (edges plus loop pairs) has several components, which
+        would otherwise drift apart for ever.
+    block : largest number of rows of a pairwise block (default 1024; memory ~ 40 * block * n
+        bytes).
+    anneal : the annealing, an :class:`AnnealParams`.
+    merge : the merging of loop pairs, a :class:`MergeParams`.
+    """
+
+    kappa: float = 1.0
+    gamma: float = 0.5
+    rot_weight: float = 20.0
+    rep_weight: float = 1.0
+    force_law: str = "unit"
+    rep_cutoff: float | None = None
+    shield: bool = True
+    gravity: float = 0.05
+    block: int = 1024
+    anneal: AnnealParams = field(default_factory=AnnealParams)
+    merge: MergeParams = field(default_factory=MergeParams)
+
+    def __post_init__(self):
+        c = Checker("ForceParams", self)
+        c.number("kappa", 0, lo_open=True)
+        c.number("gamma", 0, 1, lo_open=True, hi_open=True)
+        c.number("rot_weight", 0)
+        c.number("rep_weight", 0)
+        c.choice("force_law", sorted(_LAWS))
+        c.number("rep_cutoff", 0, lo_open=True, optional=True)
+        c.boolean("shield")
+        c.number("gravity", 0)
+        c.integer("block", 1)
+        c.instance("anneal", AnnealParams)
+        c.instance("merge", MergeParams)
 
 
 def check_graph(n_nodes, edges, headings=None, loop_pairs=None):
@@ -537,7 +559,7 @@ class ForceModel:
             if ne and p.rot_weight > 0:
                 ne_nu = nu[:ne]
                 ang = np.arctan2(ne_nu[:, 1], ne_nu[:, 0])
-                dtau = np.remainder(self.headings - ang + np.pi, 2 * np.pi) - np.pi
+                dtau = wrap_angle(self.headings - ang)
                 wd = p.rot_weight * dtau                  # d * nu_perp_hat = (-nu_y, nu_x)
                 f_head[:ne, 0] -= wd * ne_nu[:, 1]
                 f_head[:ne, 1] += wd * ne_nu[:, 0]

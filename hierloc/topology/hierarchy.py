@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -277,8 +277,8 @@ def flat_layout(motion_headings, appearance=None, params: ForceParams | None = N
     """Non-hierarchical layout of all frames at once with the same force model (Fig. 9).
 
     motion_headings (n-1,) radians: frame i -> i+1 edges; appearance (n, p) or None for loop
-    candidates; time_limit (seconds) overrides ``params.time_limit``; a layout stopped by it
-    has ``capped`` True.
+    candidates; time_limit (seconds) overrides ``params.anneal.time_limit``; a layout stopped
+    by it has ``capped`` True.
     """
     params = ForceParams() if params is None else params
     loop = LoopParams() if loop is None else loop
@@ -286,9 +286,7 @@ def flat_layout(motion_headings, appearance=None, params: ForceParams | None = N
     n = hd.shape[0] + 1
     _check_sequence(np.zeros(n, np.int64), hd)
     if time_limit is not None:
-        from dataclasses import replace
-
-        params = replace(params, time_limit=float(time_limit))
+        params = replace(params, anneal=replace(params.anneal, time_limit=float(time_limit)))
     edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
     app = None if appearance is None else _appearance_rows(appearance, 0, np.arange(n), n)
     lp = _loops_for(app, edges, np.arange(n), loop)
