@@ -5,8 +5,12 @@ eigenspaces put revisits of a place into one aspect (the top-level loop closing)
 decide on appearance alone.  This module turns them into closure candidates for the gtsam
 pose graph of :mod:`hierloc.posegraph` (odometry + compass headings), adds injected false
 closures on request, and reports a verdict per closure, the comparison of the optimized
-trajectory with the force-model layout, and, when the dataset has ground truth, how well
-the check separates true closures (ground-truth distance <= 0.5 m) from false ones.
+trajectory with the force-model layout, and, when the dataset has ground truth (positions
+suffice: ``theta`` is never read), how well the check separates true closures (ground-truth
+distance <= 0.5 m) from false ones and the place-recognition figures of the map's own
+closures (:func:`hierloc.evaluate.placerec.loop_metrics`: precision-recall over their
+appearance likeness, its average precision, the recall at 100% precision, and recall@1/5/10
+of the true revisits).
 """
 
 from __future__ import annotations
@@ -132,6 +136,20 @@ def plot_layout_comparison(hmap, report, path):
     return save_figure(fig, path)
 
 
+def _place_recognition(hmap, pairs: np.ndarray, truth_xy: np.ndarray) -> dict:
+    """Place-recognition figures of the map's closures (not the injected ones): scored by
+    :func:`~hierloc.evaluate.placerec.closure_scores` (appearance likeness in the global
+    eigenspace), correct within ``TRUE_CLOSURE_M``."""
+    from hierloc.evaluate.placerec import closure_scores, loop_metrics
+
+    out = loop_metrics(pairs, closure_scores(hmap, pairs), truth_xy, TRUE_CLOSURE_M)
+    out["score"] = "minus the distance of the two frames' global-eigenspace coefficients"
+    out["average_precision_definition"] = ("sum_k (R_k - R_{k-1}) P_k over the distinct "
+                                           "scores, highest first (scikit-learn's "
+                                           "average_precision_score)")
+    return out
+
+
 @dataclass(frozen=True)
 class LoopReport:
     """``document``: the JSON of ``hierloc check-loops`` (frame indices are rows of the
@@ -199,4 +217,5 @@ def check_map_loops(hmap, dataset, inject_false: int = 0, seed=0, params=None) -
             "merged_precision": (float((dist[src == "force-model"] <= TRUE_CLOSURE_M).mean())
                                  if (src == "force-model").any() else None),
         }
+        summary["place_recognition"] = _place_recognition(hmap, pairs[~inj], truth)
     return LoopReport({"closures": closures, "summary": summary}, res, truth)

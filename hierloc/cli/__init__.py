@@ -25,7 +25,7 @@ __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 
 #: the modules of :mod:`hierloc.cli` whose ``register(sub)`` adds sub-commands, in the order of
 #: ``hierloc --help``; ``hierloc evaluate ...`` and ``demo`` come from :mod:`hierloc.evaluate.cli`
-COMMAND_MODULES = ("data", "mapping", "localize", "loops")
+COMMAND_MODULES = ("data", "importbag", "mapping", "localize", "loops", "trajectory")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -75,11 +75,12 @@ def float_above(name: str, lo: float):
 
 
 # the arguments of every command that name what it reads, and what it writes
-_INPUT_FILES = ("model", "video", "calibration")
+_INPUT_FILES = ("model", "video", "calibration", "bag")
 _INPUT_FOLDERS = ("dataset",)
 # outputs that are folders hierloc replaces as a whole (hierloc._util.atomic_dir), by kind;
 # replacing an older dataset where a dataset is written is the point
 _FOLDER_KINDS = {("out", "simulate"): "dataset", ("out", "import-video"): "dataset",
+                 ("out", "import-bag"): "dataset",
                  ("aligned", "compass"): "dataset", ("output", "evaluate"): "evaluation",
                  ("output", "demo"): "demo", ("output", "check-loops"): "loop check"}
 _OUTPUTS = (("output", "-o"), ("aligned", "--aligned"), ("trace", "--trace"), ("out", "out"))

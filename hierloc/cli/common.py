@@ -30,8 +30,13 @@ def summarize_dataset(ds) -> str:
         lines.append(f"image size  {h}x{w} (HxW) in the files, working panoramas "
                      f"{ds.size[0]}x{ds.size[1]}")
     length = ds.path_length()
-    lines.append("ground truth " + (f"yes, path length {length:.1f} m" if length is not None
-                                    else "no"))
+    if length is None:
+        lines.append("ground truth no")
+    elif ds.heading_known:
+        lines.append(f"ground truth yes, path length {length:.1f} m")
+    else:
+        lines.append(f"ground truth: position only (x, y without theta), path length "
+                     f"{length:.1f} m; heading figures are not measured")
     lines.append("odometry    " + ("yes" if ds.odometry is not None else "no"))
     kid = ds.kidnapped
     if kid is not None:

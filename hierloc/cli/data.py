@@ -25,7 +25,13 @@ def cmd_simulate(args) -> int:
     from hierloc.sim import parse_world_name, simulate
 
     parse_world_name(args.world)  # one clear error for unknown or malformed names
-    run = simulate(args.world, seed=args.seed, size=args.size, catadioptric=args.catadioptric,
+    camera = args.camera or ("catadioptric" if args.catadioptric else "panoramic")
+    if args.catadioptric and camera != "catadioptric":
+        from hierloc._util import HierlocError
+
+        raise HierlocError(f"--catadioptric is --camera catadioptric; it conflicts with "
+                           f"--camera {camera}")
+    run = simulate(args.world, seed=args.seed, size=args.size, camera=camera,
                    kidnaps=args.kidnaps, capture=args.capture)
     run.write(args.out)
     n_train = int((run.split == "train").sum())
@@ -79,7 +85,8 @@ def register(sub) -> None:
             "dataset."),
         epilog=("examples:\n"
                 "  hierloc simulate office office-run\n"
-                "  hierloc simulate campus campus-run --seed 3 --kidnaps 3 --catadioptric"))
+                "  hierloc simulate campus campus-run --seed 3 --kidnaps 3 --catadioptric\n"
+                "  hierloc simulate indoor-1 indoor-360 --camera equirectangular"))
     c.add_argument("world", help="a named world (office, outdoor, campus, rooms) or a generated "
                                  "one, FAMILY-N with FAMILY indoor, outdoor or mixed and N any "
                                  "integer (indoor-3, outdoor-105, mixed--2)")
@@ -90,9 +97,15 @@ def register(sub) -> None:
                         "integer >= 0 (default %(default)s)")
     c.add_argument("--size", type=_size, default=(48, 192), metavar="HxW",
                    help="panorama size in pixels, height x width (default 48x192)")
+    c.add_argument("--camera", default=None,
+                   choices=("panoramic", "catadioptric", "equirectangular", "ocamcalib"),
+                   help="what the images are (docs/DATASET.md, camera models): panoramic "
+                        "panoramas (default); catadioptric raw mirror images with their "
+                        "circular calibration; ocamcalib the same mirror images described by "
+                        "an OCamCalib calib_results.txt written beside them; equirectangular "
+                        "2:1 images of the full sphere, twice the panorama's width wide")
     c.add_argument("--catadioptric", action="store_true",
-                   help="write raw mirror images and their calibration (projection "
-                        "catadioptric in dataset.json) instead of panoramas")
+                   help="the same as --camera catadioptric")
     c.add_argument("--kidnaps", type=int_at_least("--kidnaps", 0), default=0, metavar="K",
                    help="cut the test run into K+1 pieces and shuffle them: K teleports, marked "
                         "in the kidnapped column (default %(default)s)")

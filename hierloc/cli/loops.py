@@ -58,6 +58,17 @@ def cmd_check_loops(args) -> int:
                   f"(of {gt['true_candidates']}), injected rejected "
                   f"{pct(gt['injected_rejected_rate'])} (of {gt['injected']}), precision "
                   f"{pct(gt['precision'])}")
+        pr = s.get("place_recognition")
+        if pr:
+            def num(v):
+                return "n/a" if v is None else f"{v:.2f}"
+
+            print(f"place recog. closures by appearance: AP {num(pr['average_precision'])}, "
+                  f"recall at 100% precision {num(pr['recall_at_100_precision'])} "
+                  f"({pr['n_correct']} of {pr['n']} within {pr['threshold_m']:g} m); "
+                  f"revisiting frames found: recall@1 {num(pr['recall@1'])}, @5 "
+                  f"{num(pr['recall@5'])}, @10 {num(pr['recall@10'])} (of "
+                  f"{pr['n_with_positive']})")
         if args.output is not None:
             print(f"wrote {args.output}/report.json and posegraph.png")
     return 0

@@ -24,6 +24,7 @@ from hierloc.data.images import (
     to_grey_float,
     unwrap,
 )
+from hierloc.data.rosbag import import_bag
 from hierloc.data.video import import_video
 
 __all__ = [
@@ -41,4 +42,5 @@ __all__ = [
     "unwrap",
     "write_dataset",
     "import_video",
+    "import_bag",
 ]

@@ -5,6 +5,10 @@ The folder format is the contract between hierloc and outside tools: ``frames.cs
 ``theta``, ``odom_*``, ``split`` optional; unknown columns kept), optional
 ``dataset.json`` (projection, calibration, units, name) and the image files.
 Frame ``i`` is the ``i``-th data row; every output refers to frames by that index.
+Ground truth is ``x, y, theta`` or position only, ``x, y`` (GPS, a tracked marker, a floor
+plan): its ``theta`` is then NaN in :attr:`Dataset.poses` and :func:`has_heading` is False, so
+that the evaluations report positions and mark headings as not measured (building never needs
+the heading).
 
 It feeds the pipeline of Štivec et al. (Sec. 2: a sequence of omnidirectional images
 with orientations) and the odometry-aided localization of Jogan et al. (Sec. 2, short
@@ -29,15 +33,32 @@ import numpy as np
 from tqdm import tqdm
 
 from hierloc._util import HierlocError, atomic_dir
+from hierloc.data.cameras import camera_from_meta
 from hierloc.data.images import DEFAULT_SIZE, Calibration, read_image, resize_panorama, unwrap
 
 __all__ = ["Dataset", "read_dataset", "read_frames", "write_dataset", "POSE_COLUMNS",
-           "ODOM_COLUMNS"]
+           "ODOM_COLUMNS", "has_heading", "HEADING_NOT_MEASURED"]
 
 POSE_COLUMNS = ("x", "y", "theta")
 ODOM_COLUMNS = ("odom_x", "odom_y", "odom_theta")
 _NUMERIC = ("t",) + POSE_COLUMNS + ODOM_COLUMNS
 _SPLITS = ("train", "test")
+PROJECTIONS = ("panoramic", "catadioptric", "ocamcalib", "equirectangular")
+
+#: what a report says where a heading figure would stand for a position-only ground truth
+HEADING_NOT_MEASURED = "heading: not measured (ground truth has no theta)"
+
+
+def has_heading(poses) -> bool:
+    """True when ground-truth ``poses`` (n, 3) carry a heading: a third column with every
+    value finite.  A position-only ground truth (frames.csv with ``x, y`` and no ``theta``)
+    is read with a NaN ``theta`` and has none; so has a map built from it (``HierarchicalMap
+    .truth``).  None (no ground truth at all) has none either."""
+    if poses is None:
+        return False
+    p = np.asarray(poses, dtype=np.float64)
+    return bool(p.ndim == 2 and p.shape[1] >= 3 and p.shape[0] > 0
+                and np.isfinite(p[:, 2]).all())
 
 
 @dataclass
@@ -120,6 +141,12 @@ class Dataset:
     def splits(self) -> dict[str, int]:
         names, counts = np.unique(self.split, return_counts=True)
         return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+
+    @property
+    def heading_known(self) -> bool:
+        """The ground truth has a heading (``theta``); False without ground truth or for a
+        position-only one (:func:`has_heading`)."""
+        return has_heading(self.poses)
 
     def path_length(self) -> float | None:
         """Length of the ground-truth path (metres), summed within each split."""
@@ -217,12 +244,14 @@ def _read_meta(root: Path) -> dict:
     if "name" in meta and not isinstance(meta["name"], str):
         raise HierlocError(f"{path}: name must be a string, got {meta['name']!r}")
     proj = meta.get("projection", "panoramic")
-    if proj not in ("panoramic", "catadioptric"):
-        raise HierlocError(f"{path}: projection must be panoramic or catadioptric, got {proj!r}")
+    if proj not in PROJECTIONS:
+        raise HierlocError(f"{path}: projection must be {', '.join(PROJECTIONS[:-1])} or "
+                           f"{PROJECTIONS[-1]}, got {proj!r}")
     if proj == "catadioptric":
         if "calibration" not in meta:
             raise HierlocError(f"{path}: projection catadioptric needs a 'calibration' object")
         Calibration.from_dict(meta["calibration"], str(path))
+    camera_from_meta(meta, root, str(path))     # ocamcalib, equirectangular: check the camera
     if meta.get("units", "m") != "m":
         raise HierlocError(f"{path}: units must be 'm', got {meta.get('units')!r}")
     return meta
@@ -250,14 +279,16 @@ def read_frames(root: str | Path) -> Dataset:
         first_row[key] = i
     num = {c: _numeric(path, c, columns[c]) for c in _NUMERIC if c in columns}
 
-    def group(names):
+    def group(names, optional=()):
         present = [c for c in names if c in num]
         if not present:
             return None
-        if len(present) != 3:
-            missing = [c for c in names if c not in num]
+        missing = [c for c in names if c not in num and c not in optional]
+        if missing:
             raise HierlocError(f"{path}: has {present} but lacks {missing}")
-        return np.stack([num[c] for c in names], axis=1)
+        # an optional column that is absent (theta of a position-only ground truth) is NaN
+        return np.stack([num[c] if c in num else np.full(len(body), np.nan) for c in names],
+                        axis=1)
 
     for i, v in enumerate(columns.get("kidnapped", ())):
         if v.strip().lower() not in _KIDNAPPED:
@@ -274,7 +305,8 @@ def read_frames(root: str | Path) -> Dataset:
             split[i] = v or "train"
     return Dataset(
         root=root, header=header, columns=columns, meta=meta,
-        index=np.arange(len(body)), t=num.get("t"), poses=group(POSE_COLUMNS),
+        index=np.arange(len(body)), t=num.get("t"),
+        poses=group(POSE_COLUMNS, optional=("theta",)),
         odometry=group(ODOM_COLUMNS), split=split,
     )
 
@@ -289,8 +321,9 @@ def read_dataset(
 ) -> Dataset:
     """Read a dataset folder; images become grey float32 panoramas of ``size`` (H, W).
 
-    ``size=None`` keeps the panoramas at their file size (catadioptric images are then
-    unwrapped to ``DEFAULT_SIZE``).  ``split`` keeps only that split's frames (their
+    ``size=None`` keeps the panoramas at their file size (catadioptric, ocamcalib and
+    equirectangular images are then unwarped to ``DEFAULT_SIZE``; ``hierloc.data.cameras``
+    for the last two).  ``split`` keeps only that split's frames (their
     ``index`` still names the rows of ``frames.csv``).
     """
     ds = read_frames(root)
@@ -302,6 +335,7 @@ def read_dataset(
     cal = None
     if ds.projection == "catadioptric":
         cal = Calibration.from_dict(ds.meta["calibration"])
+    camera = camera_from_meta(ds.meta, ds.root, str(ds.root / "dataset.json"))
     images = None
     raw_shape = None
     it = zip(ds.index, ds.image_paths, strict=True)
@@ -314,6 +348,8 @@ def read_dataset(
             raw_shape = img.shape
             if cal is not None:
                 cal.check_inside(raw_shape, f"{ds.root / 'dataset.json'}", f"image {rel}")
+            if camera is not None:
+                camera.check_image(raw_shape, f"{ds.root / 'dataset.json'}", f"image {rel}")
         elif img.shape != raw_shape:
             raise HierlocError(
                 f"{where}: image {rel} is {img.shape[1]}x{img.shape[0]}, "
@@ -321,6 +357,8 @@ def read_dataset(
             )
         if cal is not None:
             img = unwrap(img, cal, size or DEFAULT_SIZE)
+        elif camera is not None:
+            img = camera.unwarp(img, size or DEFAULT_SIZE)
         elif size is not None:
             img = resize_panorama(img, size)
         if images is None:
@@ -369,7 +407,9 @@ def write_dataset(
 
     ``images`` are (n, H, W) or (n, H, W, 3) arrays: float in [0, 1] (written with
     ``bits`` = 8 or 16 per pixel) or uint8/uint16 as they are.  Files go to
-    ``images/000000.png`` and so on; ``meta`` goes to ``dataset.json``.
+    ``images/000000.png`` and so on; ``meta`` goes to ``dataset.json``.  ``poses`` (n, 3)
+    ``x, y, theta``, or a position-only ground truth, (n, 2) or (n, 3) with every ``theta``
+    NaN, written as ``x, y`` alone.
     """
     n = len(images)
     if n == 0:
@@ -390,7 +430,14 @@ def write_dataset(
             cols[c] = [_fmt(v) for v in arr[:, j]]
 
     add(("t",), t, "t")
-    add(POSE_COLUMNS, poses, "poses")
+    if poses is not None:
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim == 2 and poses.shape == (n, 3) and np.isnan(poses[:, 2]).all():
+            poses = poses[:, :2]            # a position-only ground truth: no theta column
+        if poses.ndim == 2 and poses.shape == (n, 2):
+            add(POSE_COLUMNS[:2], poses, "poses")
+        else:
+            add(POSE_COLUMNS, poses, "poses")
     add(ODOM_COLUMNS, odometry, "odometry")
     if split is not None:
         if len(split) != n:

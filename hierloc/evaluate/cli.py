@@ -102,6 +102,17 @@ def _summary_sweep(rep):
     for i, lv in enumerate(rep["levels"]):
         print(f"{100 * lv:8.0f}% " + " ".join(
             f"{rep['curves']['position_error_m'][m][i]:14.2f}" for m in rep["methods"]))
+    pr = rep.get("place_recognition")
+    if pr:
+        def cell(v):
+            return f"{'n/a':>6s}" if v is None else f"{v:6.2f}"
+
+        print(f"place recognition: recall@1 / average precision (within "
+              f"{pr['threshold_m']:g} m)\n" + head)
+        for i, lv in enumerate(rep["levels"]):
+            print(f"{100 * lv:8.0f}% " + " ".join(
+                f"{cell(pr['recall@1'][m][i])} /{cell(pr['average_precision'][m][i])}"
+                for m in rep["methods"]))
 
 
 def cmd_kidnapped(args) -> int:
@@ -184,7 +195,8 @@ def register(sub) -> None:
 
     methods = ", ".join(METHODS)
     e = sub.add_parser(
-        "evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout timing, homing",
+        "evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout timing, homing, "
+                          "trajectory errors",
         description=(
             "Run one evaluation of the papers' experiments and write its folder: the figures, "
             f"{_REPORT}.  The folder is written atomically and replaces only an earlier "
@@ -330,6 +342,10 @@ def register(sub) -> None:
                    help="moves per run at most, >= 1 (default %(default)s)")
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_homing)
+
+    from hierloc.cli.trajectory import register_evaluate as register_trajectory
+
+    register_trajectory(esub, _write_report)     # evaluate trajectory: ATE / RPE as in evo
 
     register_demo(sub)
 

@@ -54,7 +54,8 @@ def load_split(path, split: str, size):
         _DATA.clear()
         ds = read_dataset(path, size=tuple(size), split=split)
         if ds.poses is None:
-            raise HierlocError(f"{path}: the evaluation needs ground-truth poses (x, y, theta)")
+            raise HierlocError(f"{path}: the evaluation needs ground-truth positions (x, y "
+                               "columns; theta optional)")
         _DATA[key] = ds
     return _DATA[key]
 

@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 
 __all__ = ["Section", "write_json", "write_markdown", "write_html", "sweep_sections",
-           "kidnap_sections", "layout_sections", "homing_sections", "fmt"]
+           "kidnap_sections", "layout_sections", "homing_sections", "placerec_sections", "fmt"]
 
 
 class Section:
@@ -142,7 +142,39 @@ def sweep_sections(rep: dict) -> list[Section]:
                  "eigenspace of its true aspect (robust)."], None,
                 [("fig17_distance_profiles.png", "Distance profiles at each occlusion level "
                  "(after Štivec et al., Fig. 17)")]),
-    ]
+    ] + placerec_sections(rep)
+
+
+def placerec_sections(rep: dict) -> list[Section]:
+    """The place-recognition table and figure of a sweep report (none in a report without
+    them)."""
+    pr = rep.get("place_recognition")
+    if not pr:
+        return []
+    ns = pr["ns"]
+    head = ["occlusion", "method"] + [f"recall@{n}" for n in ns] + [
+        "AP", "recall at 100% precision"]
+    rows = []
+    for i, lv in enumerate(rep["levels"]):
+        for m in rep["methods"]:
+            rows.append([f"{100 * lv:.0f}%", m] + [fmt(pr[f"recall@{n}"][m][i], 2) for n in ns]
+                        + [fmt(pr["average_precision"][m][i], 2),
+                           fmt(pr["recall_at_100_precision"][m][i], 2)])
+    d = pr["threshold_m"]
+    without = ", ".join(f"{100 * lv:.0f}%: {k} of {q}" for lv, k, q in
+                        zip(rep["levels"], pr["n_without_positive"], pr["n_queries"],
+                            strict=True))
+    txt = [f"recall@N: share of the frames with a training frame within {d:g} m whose N "
+           f"best-ranked training frames include one within {d:g} m of the true position; "
+           f"ranked: {pr['ranking']}. Frames without any training frame within {d:g} m are "
+           f"left out of the recall (per level: {without}).",
+           f"Precision-recall over {pr['score']}, an answer correct when its matched frame "
+           f"lies within {d:g} m; AP = {pr['average_precision_definition']}; recall at 100% "
+           "precision: the share of the correct answers accepted before the first wrong one. "
+           "All trials of a level are pooled."]
+    return [Section("Place recognition: recall@N, precision-recall", txt, (head, rows),
+                    [("pr_curves.png", "Precision-recall of every method at each occlusion "
+                                       "level of the sweep of Štivec et al., Sect. 3.2")])]
 
 
 def kidnap_sections(rep: dict) -> list[Section]:
@@ -196,6 +228,10 @@ def homing_sections(rep: dict) -> list[Section]:
     txt += [f"`{k}`: median final distance {fmt(v['median_final_distance'], 2)} m, within "
             f"{rep['params']['success_radius']} m in {fmt(v['success_rate'], 2)} of the runs"
             for k, v in s.items()]
+    if not rep.get("heading_measured", True):
+        from hierloc.data.dataset import HEADING_NOT_MEASURED
+
+        txt.append(HEADING_NOT_MEASURED.capitalize() + "; the stops are scored by position.")
     figs = [(f, c) for f, c in rep.get("figure_captions", {}).items()]
     return [Section("Homing: point-to-point navigation (Jogan et al. Fig. 5)", txt, (head, rows),
                     figs)]

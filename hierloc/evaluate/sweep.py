@@ -11,7 +11,16 @@ each method of :class:`hierloc.localize.Localizer`:
   training frame), mean over frames (median also reported);
 * Fig. 17: Euclidean distances between the projection of one test image and the projections of
   all training images at each level: global eigenspace with plain and robust projection, and
-  the eigenspace of the correct aspect (robust).
+  the eigenspace of the correct aspect (robust);
+* place recognition (:mod:`hierloc.evaluate.placerec`), per method and level over the frames
+  of all trials: recall@1/5/10 at the ``radius`` (the matched frame first, then the training
+  frames by the global-eigenspace distance of the query turned to the method's heading,
+  :func:`~hierloc.evaluate.placerec.appearance_ranking`), the precision-recall curve over the
+  localizer's confidence (correct: matched frame within ``radius``), its average precision
+  (scikit-learn's step-wise definition) and the recall at 100% precision; ``pr_curves.png``.
+
+Only positions are scored, so a position-only ground truth (``x, y`` without ``theta``) gives
+the same report as the full one.
 
 One task per (level, trial, method), seeded by :func:`~hierloc.evaluate.executor.task_seed`
 from ``(seed, level, trial)`` for the occlusion (the same rectangles for every method) and
@@ -41,7 +50,7 @@ from hierloc.evaluate.common import (
 from hierloc.evaluate.executor import Executor, LocalExecutor, level_key, task_seed
 
 __all__ = ["SweepParams", "run_sweep", "sweep_task", "profile_task", "plot_correct_aspect",
-           "plot_position_error", "plot_profiles", "DEFAULT_LEVELS"]
+           "plot_position_error", "plot_profiles", "plot_pr", "DEFAULT_LEVELS"]
 
 DEFAULT_LEVELS = (0.0, 0.15, 0.3, 0.45, 0.6, 0.75)
 _STYLE = {"global": ":", "global-robust": "-", "hierarchy": "--", "filter": "-."}
@@ -106,6 +115,7 @@ def _occluded(images: np.ndarray, level: float, fill: str, rng) -> np.ndarray:
 
 def sweep_task(task: dict) -> dict:
     """Localize the selected frames at one (level, trial) with one method (a picklable task)."""
+    from hierloc.evaluate.placerec import DEFAULT_NS, appearance_ranking, ranked_correct
     from hierloc.localize import Localizer, odometry_increments, score
     from hierloc.localize.evaluate import position_errors, true_aspects
 
@@ -126,12 +136,18 @@ def sweep_task(task: dict) -> dict:
     s = score(hmap, est, poses, radius=task["radius"])
     err = position_errors(hmap, est, poses)
     ok_a = np.array([e.aspect for e in est]) == true_aspects(hmap, poses)
+    ranking = appearance_ranking(hmap, imgs, [e.heading for e in est],
+                                 [e.matched_frame for e in est], k=max(DEFAULT_NS))
+    corr, has_pos = ranked_correct(hmap.truth, ranking, poses, task["radius"])
+    first = np.where(corr.any(axis=1), np.argmax(corr, axis=1), -1)
     return {"level": level, "trial": trial, "method": task["method"],
             "correct_aspect_rate": s["correct_aspect_rate"],
             "mean_position_error": s["mean_position_error"],
             "median_position_error": s["median_position_error"],
             "correct_rate": s["correct_rate"],
-            "position_errors": err.tolist(), "correct_aspect": ok_a.tolist()}
+            "position_errors": err.tolist(), "correct_aspect": ok_a.tolist(),
+            "confidence": [float(e.confidence) for e in est],
+            "first_correct_rank": first.tolist(), "has_positive": has_pos.tolist()}
 
 
 def profile_task(task: dict) -> dict:
@@ -150,8 +166,8 @@ def profile_task(task: dict) -> dict:
     img = _occluded(ds.images[p:p + 1], level, task["fill"], rng)[0]
     lp = LocalizeParams()
     shape = tuple(hmap.image_shape)
-    aligner = QueryAligner(hmap.global_mean, hmap.global_basis, shape, dim=lp.compass_dim,
-                           robust=True, n_candidates=lp.align_candidates)
+    aligner = QueryAligner(hmap.global_mean, hmap.global_basis, shape, dim=lp.align.compass_dim,
+                           robust=True, n_candidates=lp.align.align_candidates)
     aligned = aligner.align(img)[0]
     x = aligned.reshape(-1).astype(np.float32)
     mean = np.asarray(hmap.global_mean, np.float32)
@@ -197,7 +213,7 @@ def run_sweep(model, dataset, params: SweepParams | None = None,
     hmap = load_map(model)
     if hmap.truth is None:
         raise HierlocError(f"{model}: the map has no ground truth of its training frames; the "
-                           "sweep needs a dataset with x, y, theta")
+                           "sweep needs a dataset with x, y (theta optional)")
     ds = load_split(dataset, params.split, hmap.image_shape)
     pos = select_positions(len(ds), params.limit, params.stride)
     base = {"model": model, "dataset": dataset, "split": params.split,
@@ -254,7 +270,49 @@ def _report(params, hmap, ds, pos, results, profiles, model, dataset) -> dict:
         "n_training_frames": n_train, "n_aspects": int(hmap.n_aspects),
         "levels": list(L), "methods": list(M),
         "curves": curves, "spread": spread, "per_trial": per_trial, "profiles": prof,
+        "place_recognition": _place_recognition(params, results),
     })
+
+
+def _place_recognition(params, results) -> dict:
+    """The place-recognition figures (module docstring) per method and level, over the frames
+    of all trials pooled: ``{metric: {method: [value per level]}}`` for recall@N,
+    average_precision and recall_at_100_precision, ``n_queries`` and ``n_without_positive``
+    per level, and ``pr_curves[level][method]`` (threshold, precision, recall)."""
+    from hierloc.evaluate.placerec import DEFAULT_NS, pr_summary, recall_at_n
+
+    L, M = params.levels, params.methods
+    keys = [f"recall@{n}" for n in DEFAULT_NS] + ["average_precision",
+                                                   "recall_at_100_precision"]
+    out = {"threshold_m": float(params.radius), "ns": list(DEFAULT_NS),
+           "ranking": "the matched frame, then the training frames by the distance of their "
+                      "global-eigenspace coefficients to the query's at the method's heading",
+           "score": "the localizer's confidence (filter: posterior of the reported aspect; "
+                    "hierarchy: aspect likelihood normalized over aspects; global*: 1 - d1/d2)",
+           "average_precision_definition": "sum_k (R_k - R_{k-1}) P_k over the distinct "
+                                           "scores, highest first (scikit-learn's "
+                                           "average_precision_score)",
+           "n_queries": [], "n_without_positive": [],
+           **{k: {m: [] for m in M} for k in keys}, "pr_curves": {}}
+    for lv in L:
+        out["pr_curves"][str(float(lv))] = {}
+        for m in M:
+            rs = [r for r in results if r["method"] == m and r["level"] == lv]
+            first = np.concatenate([np.asarray(r["first_correct_rank"], np.int64) for r in rs])
+            has = np.concatenate([np.asarray(r["has_positive"], bool) for r in rs])
+            conf = np.concatenate([np.asarray(r["confidence"], np.float64) for r in rs])
+            k = max(DEFAULT_NS)
+            corr = np.zeros((first.size, k), bool)
+            hit = first >= 0
+            corr[np.flatnonzero(hit), first[hit]] = True
+            rec = recall_at_n(corr, has, DEFAULT_NS)
+            pr = pr_summary(corr[:, 0], conf)
+            for key in keys:
+                out[key][m].append(rec.get(key, pr.get(key)))
+            out["pr_curves"][str(float(lv))][m] = pr["curve"]
+        out["n_queries"].append(rec["n_queries"])
+        out["n_without_positive"].append(rec["n_without_positive"])
+    return out
 
 
 # ---------------------------------------------------------------------------- figures
@@ -326,16 +384,39 @@ def plot_profiles(report: dict):
     return fig
 
 
+PR_TITLE = "Place recognition: precision-recall over the localizer's confidence"
+
+
+def plot_pr(report: dict):
+    """The precision-recall curves of every method, one panel per occlusion level (correct:
+    matched frame within the radius); returns the figure."""
+    from hierloc.evaluate.placerec import plot_pr_curves
+
+    pr = report["place_recognition"]
+    panels = {}
+    for i, lv in enumerate(report["levels"]):
+        curves = pr["pr_curves"][str(float(lv))]
+        panels[f"{100 * lv:.0f}% occlusion"] = {
+            m: {"average_precision": pr["average_precision"][m][i], "curve": curves[m]}
+            for m in report["methods"]}
+    return plot_pr_curves(panels, f"{PR_TITLE} (correct: matched frame within "
+                                  f"{pr['threshold_m']:g} m)")
+
+
 def write_sweep_figures(report: dict, out_dir) -> dict:
-    """Write Fig. 15, 16, 17 PNGs into ``out_dir``; returns {name: file, ...} and records in
-    ``report["plotted"]`` the data of every drawn line (:func:`figure_data`)."""
+    """Write Fig. 15, 16, 17 and the precision-recall PNGs into ``out_dir``; returns {name:
+    file, ...} and records in ``report["plotted"]`` the data of every drawn line
+    (:func:`figure_data`)."""
     from hierloc.plots import save_figure
 
     out = Path(out_dir)
     files, plotted = {}, {}
-    for name, fn in (("fig15_correct_aspect.png", plot_correct_aspect),
-                     ("fig16_position_error.png", plot_position_error),
-                     ("fig17_distance_profiles.png", plot_profiles)):
+    figs = [("fig15_correct_aspect.png", plot_correct_aspect),
+            ("fig16_position_error.png", plot_position_error),
+            ("fig17_distance_profiles.png", plot_profiles)]
+    if "place_recognition" in report:
+        figs.append(("pr_curves.png", plot_pr))
+    for name, fn in figs:
         fig = fn(report)
         plotted[name] = figure_data(fig)
         save_figure(fig, out / name)

@@ -45,6 +45,7 @@ __all__ = [
     "render_batch",
     "render_catadioptric",
     "render_catadioptric_batch",
+    "render_equirectangular_batch",
 ]
 
 LAYERS = 4  # default number of nearest surfaces per ray (World.layers)
@@ -374,6 +375,49 @@ class Catadioptric:
         ww = max(16, int(np.ceil(2 * np.pi * self.radius_outer / 8.0)) * 8)
         return hh, ww
 
+    def ocamcalib_model(self, camera: Camera | None = None):
+        """The equivalent OCamCalib model (``hierloc.data.cameras.OCamModel``) of this mirror
+        image seen by ``camera`` (default ``Camera()``): the same rays for every pixel.
+
+        The annulus maps elevation linearly to radius, from ``elev_bottom`` at
+        ``radius_inner`` to ``elev_top`` at ``radius_outer``, so ``invpol`` is that line
+        (``rho = rho_0 + q * t``, ``t`` in radians); ``pol`` is ``f(rho) = rho * tan(t(rho))``
+        fitted by least squares over ``[radius_inner, image rim]`` in the form OCamCalib
+        writes, ``a0 + a2 rho^2 + ... + a8 rho^8`` (``a1 = 0``; Scaramuzza et al. 2006),
+        weighted so that the residuals are ray angles (0.03 degrees at most for the default
+        mirror; a lower degree leaves 0.2-1.6 degrees near the inner radius), with the
+        centre ``(cy, cx)`` as row and column, identity affine terms, image ``N x N``.  Its
+        z axis points up (the image centre looks down), so the azimuth runs
+        counterclockwise: a clockwise mirror image has no OCamCalib equivalent and is
+        refused.  The panorama's forward direction is ``azimuth_zero`` (dataset.json).
+        """
+        from hierloc.data.cameras import OCamModel
+
+        if self.clockwise:
+            raise HierlocError("a clockwise Catadioptric image is mirrored: OCamCalib's "
+                               "right-handed model has no equivalent; use clockwise=False")
+        cam = camera if camera is not None else Camera()
+        top, bot = np.deg2rad(cam.elev_top), np.deg2rad(cam.elev_bottom)
+        r0, r1 = self.radius_inner, self.radius_outer
+        q = (r1 - r0) / (top - bot)
+        invpol = (r0 - q * bot, q)
+        rim = self.image_size / 2.0
+        rho = np.linspace(max(r0, 1.0), rim, 400)
+        t = bot + (rho - r0) / q
+        if np.max(np.abs(t)) >= np.deg2rad(89):
+            raise HierlocError("Catadioptric.ocamcalib_model: the rim's elevation reaches 89 "
+                               "degrees; use a smaller margin or a narrower camera band")
+        powers = np.array([0, 2, 3, 4, 5, 6, 7, 8])
+        scale = rim            # fit in rho / rim: a well-conditioned design matrix
+        wt = np.cos(t) ** 2 / rho      # d atan2(f, rho) / df: the residuals become angles
+        A = (rho[:, None] / scale) ** powers[None, :] * wt[:, None]
+        coef = np.linalg.lstsq(A, rho * np.tan(t) * wt, rcond=None)[0] / scale ** powers
+        pol = np.zeros(9)
+        pol[powers] = coef
+        cx, cy = self.center
+        return OCamModel(tuple(float(v) for v in pol), tuple(float(v) for v in invpol),
+                         float(cy), float(cx), 1.0, 0.0, 0.0, self.image_size, self.image_size)
+
     def maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Source maps (panorama col, row) for every mirror pixel and the annulus mask."""
         n = self.image_size
@@ -421,3 +465,50 @@ def render_catadioptric(world: World | str, x: float, y: float, theta: float,
                         camera: Camera | None = None) -> np.ndarray:
     """Render one raw mirror image (N, N) float32 at pose (x, y, theta)."""
     return render_catadioptric_batch(world, [[x, y, theta]], cata, rng=rng, camera=camera)[0]
+
+
+EQUIRECT_CAP_DEG = 1.0
+"""Rows nearer than this to a pole are filled from the nearest rendered row: the renderer's
+camera stops short of +-89 degrees (``hierloc.sim.Camera``)."""
+
+
+def render_equirectangular_batch(world: World | str, poses, width: int = 384, rng=None,
+                                 camera: Camera | None = None) -> np.ndarray:
+    """Render 2:1 equirectangular images (n, width / 2, width) float32 of the full sphere.
+
+    The layout of a 360-degree camera's export (DATASET.md, ``equirectangular``): the
+    robot's forward direction at the image centre (``forward_column = 0.5``), azimuth
+    increasing clockwise to the right, column ``u`` at ``360 * (u + 0.5) / W - 180`` degrees
+    clockwise from forward, row ``v`` at elevation ``90 - 180 * (v + 0.5) / H``.  Each image
+    is a panorama of the rows within ``90 - EQUIRECT_CAP_DEG`` of the horizon, rendered with
+    one ray per pixel at the pose turned by ``pi / W - pi`` and its columns reversed (the
+    panorama's column ``j`` looks counterclockwise at ``2*pi*j/W``); the rows nearer the
+    poles repeat the nearest rendered row.  ``rng`` adds the camera's sensor noise.
+    """
+    world = get_world(world)
+    if not (isinstance(width, (int, np.integer)) and 8 <= width <= 8192 and width % 2 == 0):
+        raise HierlocError(f"equirectangular width must be an even int in [8, 8192], got "
+                           f"{width!r}")
+    h = int(width) // 2
+    cam = camera if camera is not None else world.camera
+    if not isinstance(cam, Camera):
+        raise HierlocError(f"camera must be a Camera, got {type(cam).__name__}")
+    step = 180.0 / h
+    cap = int(np.floor(EQUIRECT_CAP_DEG / step)) + 1     # rows skipped at each pole
+    top = 90.0 - cap * step
+    if h - 2 * cap < 2:
+        raise HierlocError(f"equirectangular width {width} is too small")
+    sphere = Camera(cam.height, top, -top, 1, cam.noise)
+    poses = _check_poses(poses)
+    turned = poses.copy()
+    turned[:, 2] += np.pi / width - np.pi
+    out = np.empty((len(poses), h, width), np.float32)
+    band = render_batch(world, turned, (h - 2 * cap, width), camera=sphere)[:, :, ::-1]
+    out[:, cap:h - cap] = band
+    out[:, :cap] = band[:, :1]
+    out[:, h - cap:] = band[:, -1:]
+    if rng is not None and cam.noise > 0:
+        g = as_generator(rng)
+        out += g.normal(0.0, cam.noise, size=out.shape).astype(np.float32)
+        np.clip(out, 0.0, 1.0, out=out)
+    return out
