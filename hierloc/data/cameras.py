@@ -14,34 +14,36 @@ centred and un-skewed by the affine terms, ``[row - xc, col - yc] = [[c, d], [e,
 and sees the ray ``(x, y, f(rho))``, ``rho = sqrt(x^2 + y^2)``, ``f = pol`` (cam2world); a
 ray at angle ``t = atan(z / sqrt(x^2 + y^2))`` above the sensor plane lands at radius
 ``rho = invpol(t)`` (world2cam).  The model frame is right-handed (x along the image rows,
-y along the columns, the camera looking along -z), so its handedness fixes the direction of
-the azimuth: with the image centre looking down (a camera under a mirror, the default) ``z``
-points up, elevation ``= t`` and the world's counterclockwise azimuth runs counterclockwise
-in the image; with the centre looking up (a fisheye lens pointing at the ceiling) ``z``
-points down, elevation ``= -t`` and the azimuth runs clockwise.  The robot's forward
+y along the columns, the image centre's ray along -z as ``f(0) = a0 < 0``), so its
+handedness fixes the direction of the azimuth: with the image centre looking down (a camera
+under a mirror, the default) ``z`` points up, elevation ``= t`` and the world's
+counterclockwise azimuth runs counterclockwise in the image; with the centre looking up (a
+fisheye lens pointing at the ceiling) ``z`` points down, elevation ``= -t`` and the azimuth
+runs clockwise.  The robot's forward
 direction lies at the image angle ``azimuth_zero`` (radians, counterclockwise from the
 image's rightward axis as displayed, rows pointing down; the catadioptric convention), so
 panorama column ``j`` samples the image angle ``azimuth_zero + a`` (``- a`` with the centre
 looking up).
 
-``equirectangular``: a 360-degree camera's 2:1 image, column ``u`` at longitude
-``360 * (u + 0.5) / W - 180`` degrees to the right (clockwise) of the direction at
-``forward_column * W`` (default 0.5: the forward direction at the image centre), row ``v``
-at latitude ``90 - 180 * (v + 0.5) / H``.  An image that is not 2:1 is accepted only with an
-explicit elevation band that it spans at the equirectangular's own resolution
-(``360 * H / W`` degrees): a strip already cropped to the band.
+``equirectangular``: a 360-degree camera's 2:1 image, column ``u`` looking
+``360 * ((u + 0.5) / W - forward_column)`` degrees to the right (clockwise seen from above)
+of the robot's forward direction (``forward_column`` default 0.5: forward at the image
+centre), row ``v`` at elevation ``90 - 180 * (v + 0.5) / H``.  An image that is not 2:1 is
+accepted only with an explicit elevation band that it spans at the equirectangular's own
+resolution (``360 * H / W`` degrees): a strip already cropped to the band.
 
 Both unwarp with ``cv2.remap`` (bilinear) from maps built once per dataset (cached on the
 camera, the raw image size and the working size) onto an integer multiple of the working
 size at about the source's own resolution, then area-average down to the working size:
 bilinear sampling alone would alias a large image.
 
-Default elevation band ``[-35, 35]`` degrees (:data:`DEFAULT_ELEVATION`): the walls and objects
-around a robot whose camera is about 1 m above the floor, the band of the simulated camera
-(``hierloc.sim.Camera``), leaving out the floor right under the robot and the ceiling, which
-change fastest as it moves.  For ``ocamcalib`` it is narrowed on the side of the image rim to
-the elevation seen all around (the largest circle about the centre inside the image), so
-that no default panorama row samples outside the image.
+Default elevation band ``[-20, 20]`` degrees (:data:`DEFAULT_ELEVATION`): the walls and objects
+around a robot whose camera is about 1 m above the floor, leaving out the floor near the robot
+and the ceiling, which change fastest as it moves.  Chosen on the tune worlds against
+``[-35, 35]`` (the simulated camera's band) and ``[-50, 50]``: the figures are in the module
+doc of ``evaluation/cameras.py``.  For ``ocamcalib`` the band is narrowed on the side of the
+image rim to the elevation seen all around (the largest circle about the centre inside the
+image), so that no default panorama row samples outside the image.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ __all__ = [
     "read_ocamcalib",
 ]
 
-DEFAULT_ELEVATION: tuple[float, float] = (-35.0, 35.0)
+DEFAULT_ELEVATION: tuple[float, float] = (-20.0, 20.0)
 EQUIRECT_TOLERANCE = 0.01
 """Relative tolerance of the 2:1 aspect (and of a strip's span against its band): a 360
 camera's export may be a pixel off 2:1."""

@@ -360,6 +360,7 @@ def cut_and_shuffle(n: int, k: int, rng, xy: np.ndarray, min_piece: int,
 
 
 CAPTURES = ("dense", "sparse", "tour")
+SPARSE_SPACING = 1.0  # training frame spacing (m) of capture="sparse"
 CAMERAS = ("panoramic", "catadioptric", "equirectangular", "ocamcalib")
 OCAMCALIB_FILE = "calib_results.txt"
 
@@ -379,7 +380,6 @@ def _camera(camera: str, catadioptric) -> tuple[str, Catadioptric | None]:
     if camera in ("catadioptric", "ocamcalib"):
         return camera, catadioptric if isinstance(catadioptric, Catadioptric) else Catadioptric()
     return camera, None
-SPARSE_SPACING = 1.0  # training frame spacing (m) of capture="sparse"
 
 
 def _render(world: World, poses: np.ndarray, size, camera, rng_noise, meta: dict):
