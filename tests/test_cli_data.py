@@ -66,6 +66,33 @@ def test_import_video_with_calibration(tmp_path, capsys):
     assert read_dataset(tmp_path / "ds").images.shape == (2, 48, 192)
 
 
+def test_import_video_with_an_ocamcalib_file(tmp_path, capsys):
+    """An OCamCalib calib_results.txt as --calibration: copied into the dataset, projection
+    ocamcalib, and the frames read back as panoramas; a file for other image sizes is one
+    error line and nothing written."""
+    from hierloc.data import read_dataset
+    from hierloc.sim.render import Catadioptric
+
+    cata = Catadioptric()
+    n = cata.image_size
+    calib = tmp_path / "calib_results.txt"
+    calib.write_text(cata.ocamcalib_model().to_text())
+    video = tmp_path / "run.avi"
+    _write_video(video, n=2, size=(n, n))
+    rc, _, err = run_cli(capsys, "import-video", video, tmp_path / "ds", "--calibration", calib)
+    assert rc == 0, err
+    meta = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert meta["projection"] == "ocamcalib" and meta["calibration"] == {
+        "file": "calib_results.txt"}
+    assert (tmp_path / "ds" / "calib_results.txt").read_text() == calib.read_text()
+    assert read_dataset(tmp_path / "ds").images.shape == (2, 48, 192)
+    small = tmp_path / "small.avi"
+    _write_video(small, n=2, size=(n // 2, n // 2))
+    rc, _, err = run_cli(capsys, "import-video", small, tmp_path / "ds2", "--calibration", calib)
+    assert rc == 2 and err.count("\n") == 1 and "calibration is for" in err
+    assert not (tmp_path / "ds2").exists()
+
+
 def test_import_video_errors_write_nothing(tmp_path, capsys):
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"\x00" * 100)

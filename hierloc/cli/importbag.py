@@ -81,9 +81,10 @@ def register(sub) -> None:
                    help="largest time in seconds between an image and the odometry or pose "
                         "message matched to it; images without one are dropped (default "
                         "%(default)s)")
-    c.add_argument("--calibration", type=Path, default=None, metavar="JSON",
-                   help="JSON file with the catadioptric calibration as for import-video "
-                        "(docs/DATASET.md); default: the images are panoramas")
+    c.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                   help="the camera's calibration as for import-video: a catadioptric JSON "
+                        "file or an OCamCalib calib_results.txt (docs/DATASET.md, 'Camera "
+                        "models'); default: the images are panoramas")
     c.add_argument("--split", choices=("train", "test"), default=None,
                    help="write a split column with this value for every frame, train or test "
                         "(default: no column, so every frame is train)")

@@ -38,7 +38,6 @@ import numpy as np
 from tqdm import tqdm
 
 from hierloc._util import HierlocError, atomic_dir, check_replaceable
-from hierloc.data.images import Calibration
 
 __all__ = ["import_bag", "BagImport", "match_nearest", "quaternion_yaw", "decode_image",
            "IMAGE_TYPES", "POSE_TYPES", "ODOM_TYPES", "RAW_ENCODINGS", "DEFAULT_MAX_GAP"]
@@ -279,10 +278,10 @@ def _check_bag_path(bag: Path) -> None:
                            "folder, or its .db3 or .mcap file)")
 
 
-def _load_calibration(path) -> dict:
-    from hierloc.data.video import _load_calibration as load
+def _load_calibration(path):
+    from hierloc.data.video import ImportCalibration
 
-    return load(Path(path))
+    return ImportCalibration(path)
 
 
 def import_bag(
@@ -302,8 +301,9 @@ def import_bag(
     (with odometry and ground truth matched to them) as the dataset folder ``out``.
 
     ``split`` (``train`` or ``test``) fills a ``split`` column (default: none, all frames
-    train); ``calibration`` is a JSON file of the catadioptric calibration as for
-    ``import-video`` (default: the images are panoramas).  Returns a :class:`BagImport`.
+    train); ``calibration`` is the camera's calibration as for ``import-video``
+    (:class:`~hierloc.data.video.ImportCalibration`: a catadioptric JSON file or an OCamCalib
+    ``calib_results.txt``; default: the images are panoramas).  Returns a :class:`BagImport`.
     Nothing is written on an error: a bag that cannot be read, a missing topic or one of the
     wrong type, an unsupported image encoding, images of differing sizes, or no image left.
     """
@@ -414,9 +414,7 @@ def _import(reader, bag, out, tmp, image_topic, odom_topic, pose_topic, every, m
                 if shape is None:
                     shape = img.shape
                     if cal is not None:
-                        Calibration.from_dict(cal).check_inside(
-                            img.shape[:2], f"--calibration {calibration}",
-                            f"images of {image_topic}")
+                        cal.check_image(img.shape[:2], f"images of {image_topic}")
                 elif img.shape != shape:
                     raise HierlocError(
                         f"{where}: image is {img.shape[1]}x{img.shape[0]}"
@@ -494,8 +492,7 @@ def _import(reader, bag, out, tmp, image_topic, odom_topic, pose_topic, every, m
     if streams:
         meta["max_gap"] = float(max_gap)
     if cal is not None:
-        meta["projection"] = "catadioptric"
-        meta["calibration"] = cal
+        cal.write(tmp, meta)
     (tmp / "dataset.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
     return BagImport(
         out=out, bag=bag, image_topic=image_topic, images=k, every=every, candidates=n,

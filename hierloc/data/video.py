@@ -2,14 +2,16 @@
 
 A robot's omnidirectional camera often records video (Štivec et al. Sec. 3.2 uses 409
 images extracted from the video of the FS2HSC data set).  Every ``every``-th frame
-is written as a grey PNG, with its time stamp; with a calibration the folder is
-marked ``catadioptric`` so that readers unwrap the mirror images.
+is written as a grey PNG, with its time stamp; with a calibration (:class:`ImportCalibration`:
+a catadioptric JSON or an OCamCalib file) the folder is marked ``catadioptric`` or
+``ocamcalib`` so that readers unwarp the images.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -18,19 +20,58 @@ from tqdm import tqdm
 from hierloc._util import HierlocError, atomic_dir
 from hierloc.data.images import Calibration
 
-__all__ = ["import_video"]
+__all__ = ["ImportCalibration", "OCAMCALIB_FILE", "import_video"]
+
+#: the file name an imported OCamCalib calibration gets in the dataset folder
+OCAMCALIB_FILE = "calib_results.txt"
 
 
-def _load_calibration(path: Path) -> dict:
-    try:
-        d = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise HierlocError(f"--calibration: file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise HierlocError(f"--calibration: {path}: not valid JSON ({exc})") from None
-    if isinstance(d, dict) and "calibration" in d:
-        d = d["calibration"]
-    return Calibration.from_dict(d, f"--calibration {path}").to_dict()
+class ImportCalibration:
+    """What ``--calibration FILE`` of ``import-video`` and ``import-bag`` puts into the dataset:
+    a JSON catadioptric calibration (:class:`~hierloc.data.images.Calibration`, projection
+    ``catadioptric``) or an OCamCalib ``calib_results.txt`` (Scaramuzza et al., 2006; copied
+    into the dataset, projection ``ocamcalib``; docs/DATASET.md, "Camera models").  The file is
+    JSON when it parses as JSON, an OCamCalib file otherwise."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise HierlocError(f"--calibration: file not found: {self.path}")
+        try:
+            d = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise HierlocError(f"--calibration: {self.path}: cannot read ({exc})") from None
+        except json.JSONDecodeError:
+            from hierloc.data.cameras import read_ocamcalib
+
+            self.projection = "ocamcalib"
+            self.model = read_ocamcalib(self.path)
+            self.calibration = {"file": OCAMCALIB_FILE}
+            return
+        if isinstance(d, dict) and "calibration" in d:
+            d = d["calibration"]
+        self.projection = "catadioptric"
+        self.model = None
+        self.calibration = Calibration.from_dict(d, f"--calibration {self.path}").to_dict()
+
+    def check_image(self, shape, what: str) -> None:
+        """One line when the images (``shape`` (H, W)) do not fit the calibration."""
+        h, w = int(shape[0]), int(shape[1])
+        if self.model is None:
+            Calibration.from_dict(self.calibration).check_inside(
+                (h, w), f"--calibration {self.path}", what)
+        elif (h, w) != (self.model.height, self.model.width):
+            raise HierlocError(f"--calibration {self.path}: the calibration is for "
+                               f"{self.model.width}x{self.model.height} images, the {what} are "
+                               f"{w}x{h}")
+
+    def write(self, folder: Path, meta: dict) -> None:
+        """Set ``projection`` and ``calibration`` of the dataset.json ``meta`` and copy an
+        OCamCalib file into ``folder``."""
+        meta["projection"] = self.projection
+        meta["calibration"] = self.calibration
+        if self.model is not None:
+            shutil.copyfile(self.path, Path(folder) / OCAMCALIB_FILE)
 
 
 def import_video(
@@ -49,7 +90,7 @@ def import_video(
         raise HierlocError(f"--every: must be a positive integer, got {every}")
     every = int(every)
     video = Path(video)
-    cal = _load_calibration(Path(calibration)) if calibration is not None else None
+    cal = ImportCalibration(calibration) if calibration is not None else None
     if not video.is_file():
         raise HierlocError(f"{video}: video file not found")
     cap = cv2.VideoCapture(str(video))
@@ -73,8 +114,7 @@ def import_video(
                     if frame.ndim == 3:
                         frame = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
                     if cal is not None and not rows:
-                        Calibration.from_dict(cal).check_inside(
-                            frame.shape, f"--calibration {calibration}", f"frames of {video}")
+                        cal.check_image(frame.shape, f"frames of {video}")
                     name = f"images/{len(rows):06d}.png"
                     if not cv2.imwrite(str(tmp / name), frame):
                         raise HierlocError(f"could not write {name}")
@@ -91,8 +131,7 @@ def import_video(
             meta = {"name": Path(out).name, "projection": "panoramic", "units": "m",
                     "source": video.name}
             if cal is not None:
-                meta["projection"] = "catadioptric"
-                meta["calibration"] = cal
+                cal.write(tmp, meta)
             (tmp / "dataset.json").write_text(json.dumps(meta, indent=2) + "\n")
     finally:
         cap.release()
