@@ -30,24 +30,28 @@ class ImportCalibration:
     """What ``--calibration FILE`` of ``import-video`` and ``import-bag`` puts into the dataset:
     a JSON catadioptric calibration (:class:`~hierloc.data.images.Calibration`, projection
     ``catadioptric``) or an OCamCalib ``calib_results.txt`` (Scaramuzza et al., 2006; copied
-    into the dataset, projection ``ocamcalib``; docs/DATASET.md, "Camera models").  The file is
-    JSON when it parses as JSON, an OCamCalib file otherwise."""
+    into the dataset, projection ``ocamcalib``; docs/DATASET.md, "Camera models").  A file
+    named ``*.json`` or starting with ``{`` is read as JSON, any other as an OCamCalib file."""
 
     def __init__(self, path):
         self.path = Path(path)
         if not self.path.is_file():
             raise HierlocError(f"--calibration: file not found: {self.path}")
         try:
-            d = json.loads(self.path.read_text(encoding="utf-8"))
+            text = self.path.read_text(encoding="utf-8-sig")
         except (OSError, UnicodeDecodeError) as exc:
             raise HierlocError(f"--calibration: {self.path}: cannot read ({exc})") from None
-        except json.JSONDecodeError:
+        if self.path.suffix.lower() != ".json" and not text.lstrip().startswith(("{", "[")):
             from hierloc.data.cameras import read_ocamcalib
 
             self.projection = "ocamcalib"
             self.model = read_ocamcalib(self.path)
             self.calibration = {"file": OCAMCALIB_FILE}
             return
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise HierlocError(f"--calibration: {self.path}: not valid JSON ({exc})") from None
         if isinstance(d, dict) and "calibration" in d:
             d = d["calibration"]
         self.projection = "catadioptric"
