@@ -23,7 +23,9 @@ The graph (factor order is part of the API)
 * factors n..n+k-1: one robust between-factor per closure ``(a, b)``, measuring
   the pose of ``b`` in the frame of ``a``; by default zero translation (the two
   frames are claimed to be the same place) and the rotation
-  ``wrap(h_b - h_a)`` from the compass.
+  ``wrap(h_b - h_a)`` from the compass;
+* with ``heading_prior`` (default), factors n+k..n+k+n-2: a prior on the heading of
+  poses 1..n-1 (the compass heading, sigma ``heading_sigma``; translation free).
 
 Initial values are dead reckoning with compass headings: the odometry
 increments chained with the compass headings instead of the odometry headings.
@@ -34,7 +36,7 @@ The check (``check_closures``)
    DCS) on the closures.
 2. From that solution, graduated non-convexity (``GncLMOptimizer``, truncated
    least squares loss) on the same graph with the closures' base Gaussian noise
-   models; the prior and the odometry factors are known inliers.  The inlier
+   models; the prior, odometry and heading-prior factors are known inliers.  The inlier
    cost threshold of a closure is ``0.5 * chi2inv(gnc_inlier_probability, 3)``.
 3. Per closure: ``chi2``, the squared Mahalanobis distance of the closure's
    unwhitened error (gtsam's ``Logmap(measured^-1 * (x_a^-1 x_b))``) under its
@@ -46,8 +48,9 @@ The check (``check_closures``)
 
 gtsam is imported lazily: without it every function that needs it raises
 ``HierlocError("the pose-graph check needs gtsam: pip install hierloc[posegraph]")``.
-``inject_false_closures``, ``align_similarity``, ``compare_to_layout`` and
-``plot_comparison`` are pure numpy / matplotlib and work without it.
+``inject_false_closures``, ``aliasing_closures``, ``align_similarity``,
+``compare_to_layout`` and ``plot_comparison`` are pure numpy / matplotlib and work without
+it.
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ __all__ = [
     "simulate_odometry",
     "check_closures",
     "inject_false_closures",
+    "aliasing_closures",
     "align_similarity",
     "compare_to_layout",
     "plot_comparison",
@@ -118,6 +122,11 @@ class PoseGraphParams:
     gnc_max_iterations, gnc_mu_step, gnc_relative_cost_tol, gnc_weights_tol: GNC
         settings (100, 1.4, 1e-5, 1e-4; the gtsam defaults).
     lm_max_iterations: Levenberg-Marquardt iterations per solve (100).
+    heading_prior: a prior of sigma ``heading_sigma`` on the heading of every pose from its
+        compass heading, translation free (default True): the compass of Appendix A is
+        absolute, and with its increments alone the headings of a long stretch may turn as a
+        random walk (``sqrt(2) * heading_sigma`` per step), which lets a coherent group of
+        false closures bend the trajectory onto itself.
     """
 
     odom_sigma_per_m: float = 0.05
@@ -137,6 +146,7 @@ class PoseGraphParams:
     gnc_relative_cost_tol: float = 1e-5
     gnc_weights_tol: float = 1e-4
     lm_max_iterations: int = 100
+    heading_prior: bool = True
 
     def __post_init__(self):
         positive = ("odom_sigma_floor", "heading_sigma", "prior_sigma_xy", "prior_sigma_theta",
@@ -168,6 +178,9 @@ class PoseGraphParams:
                                f"got {self.gnc_inlier_probability!r}")
         if not self.gnc_mu_step > 1.0:
             raise HierlocError(f"PoseGraphParams.gnc_mu_step must be > 1, got {self.gnc_mu_step!r}")
+        if not isinstance(self.heading_prior, bool):
+            raise HierlocError(f"PoseGraphParams.heading_prior must be True or False, got "
+                               f"{self.heading_prior!r}")
         for name in ("gnc_max_iterations", "lm_max_iterations"):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and v >= 1):
@@ -354,6 +367,11 @@ def _build(odometry, headings, closures, closure_poses, params: PoseGraphParams)
         f = gtsam.BetweenFactorPose2(int(a), int(b), gtsam.Pose2(*r), robust)
         graph.add(f)
         factors.append(f)
+    if params.heading_prior:
+        # the compass is absolute: a prior on every heading, the translation left free
+        free = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e6, 1e6, params.heading_sigma]))
+        for i in range(1, n):
+            graph.add(gtsam.PriorFactorPose2(i, gtsam.Pose2(*init[i, :2], float(hd[i])), free))
 
     values = gtsam.Values()
     for i in range(n):
@@ -372,8 +390,9 @@ def build_graph(odometry, headings, closures=None, closure_poses=None,
     closure_poses: (k, 3) pose of ``b`` in ``a``'s frame; default zero translation and
         rotation ``wrap(headings[b] - headings[a])``.
     Returns ``(graph, initial)``: a ``gtsam.NonlinearFactorGraph`` (factor 0 the prior,
-    factors 1..n-1 the odometry, then the k robust closure factors in input order;
-    keys are the frame indices) and the ``gtsam.Values`` of :func:`initial_poses`.
+    factors 1..n-1 the odometry, then the k robust closure factors in input order, then
+    with ``params.heading_prior`` the n-1 heading priors of poses 1..n-1; keys are the frame
+    indices) and the ``gtsam.Values`` of :func:`initial_poses`.
     """
     params = PoseGraphParams() if params is None else params
     graph, values, _, _, _ = _build(odometry, headings, closures, closure_poses, params)
@@ -392,8 +411,8 @@ def check_closures(odometry, headings, closures, sources=None,
                    params: PoseGraphParams | None = None, closure_poses=None) -> LoopCheck:
     """Optimize the pose graph robustly and give a verdict on every closure.
 
-    LM with the robust kernel, then GNC (TLS) from that solution with the prior
-    and odometry factors as known inliers.  Closure ``j`` is accepted iff its GNC
+    LM with the robust kernel, then GNC (TLS) from that solution with the prior,
+    odometry and heading-prior factors as known inliers.  Closure ``j`` is accepted iff its GNC
     weight > ``params.weight_threshold`` and its chi2 (squared Mahalanobis distance
     of its unwhitened error under the base noise model, at the GNC solution)
     < ``params.chi2_threshold``.
@@ -424,7 +443,10 @@ def check_closures(odometry, headings, closures, sources=None,
     if k:
         gnc_params = gtsam.GncLMParams(lm_params)
         gnc_params.setLossType(gtsam.GncLossType.TLS)
-        gnc_params.setKnownInliers(list(range(n)))
+        known = list(range(n))
+        if params.heading_prior:                    # the heading priors follow the closures
+            known += list(range(n + k, n + k + n - 1))
+        gnc_params.setKnownInliers(known)
         if gnc_params.maxIterations != params.gnc_max_iterations:  # gtsam warns on a set
             gnc_params.setMaxIterations(params.gnc_max_iterations)
         gnc_params.setLambdaStep(params.gnc_mu_step)
@@ -433,7 +455,7 @@ def check_closures(odometry, headings, closures, sources=None,
         gnc = gtsam.GncLMOptimizer(graph, lm_result, gnc_params)
         gnc.setInlierCostThresholdsAtProbability(params.gnc_inlier_probability)
         result = gnc.optimize()
-        weights = np.asarray(gnc.getWeights(), dtype=float).reshape(-1)[n:]
+        weights = np.asarray(gnc.getWeights(), dtype=float).reshape(-1)[n:n + k]
     else:
         result, weights = lm_result, np.zeros(0)
 
@@ -506,6 +528,57 @@ def inject_false_closures(n_inject: int, positions, rng=None, min_sep_frames: in
     raise HierlocError(f"could not find {n_inject} frame pairs at least {min_sep_frames} frames "
                        f"and {min_dist} units apart among {n} positions (found "
                        f"{found.shape[0]}); lower min_sep_frames or min_dist")
+
+
+def aliasing_closures(n_inject: int, appearance, truth, min_dist: float = 2.0,
+                      min_sep_frames: int = 30, suppress: int = 5) -> np.ndarray:
+    """``(n_inject, 2)`` perceptual-aliasing false closures: the frame pairs ``a < b`` whose
+    images look most alike (smallest Euclidean distance of their ``appearance`` rows, e.g.
+    the coefficients in the global eigenspace) among the pairs that are truly far apart
+    (``truth`` positions at least ``min_dist`` apart, in its units) and at least
+    ``min_sep_frames`` apart in sequence.  Chosen greedily from the most alike, skipping a
+    pair whose two frames both lie within ``suppress`` frames of a pair already chosen (so
+    that one aliased stretch does not give every pair).  Deterministic (no random draw):
+    these are the false closures a place-recognition front end is most likely to propose,
+    unlike random far-apart pairs, which any check rejects.  Needs ground truth; a
+    HierlocError says so when too few far-apart pairs exist.
+    """
+    app = np.asarray(appearance, dtype=float)
+    pos = np.asarray(truth, dtype=float)
+    if pos.ndim != 2 or pos.shape[1] < 2 or pos.shape[0] < 2:
+        raise HierlocError(f"truth must be an (n, 2) array with n >= 2, got shape {pos.shape}")
+    pos = pos[:, :2]
+    n = pos.shape[0]
+    if app.ndim != 2 or app.shape[0] != n:
+        raise HierlocError(f"appearance must have one row per position ({n}), got shape "
+                           f"{app.shape}")
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(app))):
+        raise HierlocError("truth and appearance must be finite (found NaN or inf)")
+    if not (isinstance(n_inject, (int, np.integer)) and n_inject >= 0):
+        raise HierlocError(f"n_inject must be an integer >= 0, got {n_inject!r}")
+    if n_inject == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = n * (n - 1) // 2
+    if n_inject > pairs:
+        raise HierlocError(f"cannot inject {n_inject} false closures: {n} positions make only "
+                           f"{pairs} frame pairs")
+    i, j = np.triu_indices(n, k=max(1, int(min_sep_frames)))
+    far = np.linalg.norm(pos[i] - pos[j], axis=1) >= min_dist
+    i, j = i[far], j[far]
+    sq = np.einsum("ij,ij->i", app, app)
+    d2 = sq[i] + sq[j] - 2.0 * np.einsum("ij,ij->i", app[i], app[j])
+    order = np.lexsort((j, i, d2))
+    chosen: list[tuple[int, int]] = []
+    for k in order:
+        a, b = int(i[k]), int(j[k])
+        if any(abs(a - c) <= suppress and abs(b - d) <= suppress for c, d in chosen):
+            continue
+        chosen.append((a, b))
+        if len(chosen) == n_inject:
+            return np.array(chosen, dtype=np.int64)
+    raise HierlocError(f"could not find {n_inject} perceptual-aliasing pairs at least "
+                       f"{min_sep_frames} frames and {min_dist} units apart among {n} "
+                       f"positions (found {len(chosen)}); inject fewer")
 
 
 # ----------------------------------------------------------------------------- layout comparison

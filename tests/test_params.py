@@ -146,9 +146,9 @@ OLD_ASPECTS = {
 OLD_FORCE = {
     "kappa": 1.0, "gamma": 0.5, "rot_weight": 20.0, "rep_weight": 1.0, "force_law": "unit",
     "rep_cutoff": None, "shield": True, "gravity": 0.05, "t0": 0.5, "cooling": 0.97,
-    "t_min": 0.05, "step": 0.5, "momentum": 0.8, "max_iter": 3000, "tol": 1e-3,
-    "patience": 10, "time_limit": None, "jitter": 0.01, "merge_ratio": 0.25,
-    "merge_ref": "median", "merge_rounds": 5, "block": 1024}
+    "t_min": 0.05, "step": 0.5, "momentum": 0.8, "max_iter": 10000, "tol": 1e-3,
+    "patience": 10, "time_limit": None, "jitter": 0.01, "merge_ratio": 0.5,
+    "merge_ref": "median", "merge_rounds": 5, "block": 1024, "pieces": "separate"}
 OLD_ONLINE = {
     "global_dim": 60, "compass_dim": 12, "compass_refresh": 10, "stored_global_dim": 6,
     "guard_dim": 1, "screen_k": 8, "n_candidates": 3, "robust": True, "revisit_gap": 60,

@@ -217,10 +217,14 @@ def test_build_graph_structure_and_initial_values():
     np.testing.assert_allclose(initial_poses(odo, head), truth, atol=1e-9)
     assert np.abs(wrap(odo[:, 2] - truth[:, 2])).max() > 0.05
     graph, values = build_graph(odo, head, [[0, 20], [3, 9]])
-    assert graph.size() == 21 + 2 and values.size() == 21
-    # prior and odometry factors are satisfied exactly at the initial values
-    assert sum(graph.at(i).error(values) for i in range(21)) < 1e-12
+    # prior, 20 odometry factors, 2 closures, then a heading prior on poses 1..20
+    assert graph.size() == 21 + 2 + 20 and values.size() == 21
+    # prior, odometry and heading-prior factors are satisfied exactly at the initial values
+    assert sum(graph.at(i).error(values) for i in [*range(21), *range(23, 43)]) < 1e-12
     assert graph.at(22).error(values) > 1.0
+    assert graph.at(23).keys() == [1]
+    no_prior, _ = build_graph(odo, head, [[0, 20]], params=PoseGraphParams(heading_prior=False))
+    assert no_prior.size() == 21 + 1
 
 
 @pytest.mark.parametrize("kwargs, match", [

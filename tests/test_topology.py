@@ -23,6 +23,8 @@ from hierloc.topology import (
     loop_candidates,
     loop_closing_forces,
     merge_pairs,
+    pass_candidates,
+    pass_labels_from_edges,
     repulsion_exclusions,
     repulsive_forces,
     rotational_forces,
@@ -378,3 +380,131 @@ def test_bad_graph_input():
         loop_candidates(np.array([[0.0, np.nan]]))
     with pytest.raises(HierlocError):
         LoopParams(factor=0.0)
+
+
+# --- rest lengths, passes, pieces, top-level vectors ---------------------------------------
+
+def test_rest_lengths_fused_model_agrees_and_edge_springs_are_gradients():
+    rng = np.random.default_rng(5)
+    n = 9
+    pos = rng.normal(size=(n, 2)) * 3
+    e = path_edges(n)
+    h = rng.uniform(-np.pi, np.pi, n - 1)
+    lc = np.array([[0, 5], [2, 8]])
+    ll = np.array([0.5, 2.0])
+    el = rng.uniform(0.5, 3.0, n - 1)
+    for law in ("unit", "printed"):
+        p = ForceParams(force_law=law, shield=False)
+        f1, en1 = total_forces(pos, e, h, lc, p, loop_lengths=ll, edge_lengths=el)
+        f2, en2, _ = ForceModel(n, e, h, lc, p, loop_lengths=ll, edge_lengths=el)(pos)
+        np.testing.assert_allclose(f1, f2, atol=1e-9)
+        assert en1 == pytest.approx(en2)
+        # edge rest lengths are absolute: the spring forces are the energy's gradient
+        fa, ea = attractive_forces(pos, e, law=law, rest=el)
+        num = np.zeros_like(pos)
+        for i in range(n):
+            for c in range(2):
+                d = np.zeros_like(pos)
+                d[i, c] = 1e-6
+                num[i, c] = -(attractive_forces(pos + d, e, law=law, rest=el)[1]
+                              - attractive_forces(pos - d, e, law=law, rest=el)[1]) / 2e-6
+        np.testing.assert_allclose(fa, num, atol=1e-5)
+    # a two-node spring of rest length 3 kappa settles there (no repulsion)
+    lay = layout(2, [[0, 1]], [0.0], None, ForceParams(rep_weight=0.0), rng=0,
+                 edge_lengths=[3.0])
+    assert np.linalg.norm(lay.positions[1] - lay.positions[0]) == pytest.approx(3.0, rel=1e-2)
+
+
+def test_edge_lengths_reproduce_a_planted_polygon():
+    # a closed loop with edges of different lengths: springs with rest lengths along the
+    # headings give the least-squares oracle of the edge vectors
+    vec = np.array([[4.0, 0], [0, 1.5], [-1, 1], [-3, 0], [0, -2.5]])
+    n = len(vec)
+    e = np.stack([np.arange(n), (np.arange(n) + 1) % n], 1)
+    h = np.arctan2(vec[:, 1], vec[:, 0])
+    lay = layout(n, e, h, None, ForceParams(), rng=0, edge_lengths=np.linalg.norm(vec, axis=1))
+    truth = np.concatenate([[[0, 0]], np.cumsum(vec, 0)[:-1]])
+    assert lay.converged
+    assert procrustes_rms(lay.positions, truth) < 0.05 * np.ptp(truth)
+
+
+def _two_passes(n=20, offset=3):
+    """Two straight passes east, ``offset`` steps apart, with appearance = position."""
+    x = np.arange(n, dtype=float)
+    pos = np.concatenate([np.stack([x, np.zeros(n)], 1), np.stack([x, np.full(n, offset)], 1)])
+    e = np.concatenate([path_edges(n), path_edges(n) + n])
+    return pos, e, np.zeros(len(e))
+
+
+def test_pass_candidates_pair_the_passes_with_their_distance():
+    pos, e, _ = _two_passes(20, 2)
+    pairs, lengths = pass_candidates(pos, e, ratio=3.0)
+    assert {tuple(p) for p in pairs} == {(i, i + 20) for i in range(20)}
+    np.testing.assert_allclose(lengths, 2.0)
+    assert len(pass_candidates(pos, e, ratio=1.5)[0]) == 0      # 2 steps > 1.5 steps
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    same = pass_candidates(d, e, ratio=3.0, precomputed=True)
+    np.testing.assert_array_equal(same[0], pairs)
+    np.testing.assert_array_equal(pass_labels_from_edges(40, e), [0] * 20 + [1] * 20)
+    assert len(pass_candidates(pos[:20], path_edges(20))[0]) == 0    # one pass: none
+    with pytest.raises(HierlocError, match="ratio"):
+        pass_candidates(pos, e, ratio=0.0)
+    with pytest.raises(HierlocError, match="NaN"):
+        pass_candidates(np.full((4, 2), np.nan), path_edges(4))
+
+
+def test_rest_length_loops_keep_passes_apart_and_zero_length_ones_merge():
+    pos, e, h = _two_passes(20, 3)
+    pairs, lengths = pass_candidates(pos, e, ratio=4.0)
+    p = ForceParams()
+    apart = layout(40, e, h, pairs, p, rng=0, loop_lengths=lengths)
+    assert apart.converged and len(apart.merged) == 0
+    step = np.median(np.linalg.norm(np.diff(apart.positions[:20], axis=0), axis=1))
+    gap = np.linalg.norm(apart.positions[:20] - apart.positions[20:], axis=1)
+    assert np.median(gap) == pytest.approx(3.0 * step, rel=0.25)
+    assert procrustes_rms(apart.positions, pos) < 0.1 * np.ptp(pos)
+    together = layout(40, e, h, pairs, p, rng=0)               # eq. (6): zero rest length
+    assert len(together.merged) >= 15
+    with pytest.raises(HierlocError, match="loop_lengths"):
+        layout(40, e, h, pairs, p, rng=0, loop_lengths=lengths[:-1])
+
+
+def test_pieces_are_laid_out_alone_and_centred():
+    pos, e, h = _two_passes(12, 3)
+    sep = layout(24, e, h, None, ForceParams(), rng=0)
+    assert sep.converged
+    for piece in (slice(0, 12), slice(12, 24)):
+        np.testing.assert_allclose(sep.positions[piece].mean(0), 0.0, atol=1e-9)
+        alone = layout(12, path_edges(12), h[:11], None, ForceParams(), rng=0)
+        assert procrustes_rms(sep.positions[piece], alone.positions) < 1e-3 * np.ptp(
+            alone.positions)
+    joint = layout(24, e, h, None, ForceParams(pieces="joint"), rng=0)
+    assert joint.positions.shape == (24, 2)
+    with pytest.raises(HierlocError, match="pieces"):
+        ForceParams(pieces="apart")
+
+
+def test_parallel_edges_of_fused_nodes_become_one():
+    from hierloc.topology.anneal import _contract_edges
+
+    eg = np.array([[0, 1], [1, 0], [1, 2], [2, 2]])
+    h = np.array([0.1, np.pi + 0.3, 1.0, 0.0])
+    out, hd, ln = _contract_edges(eg, h, np.array([1.0, 3.0, 2.0, 9.0]))
+    np.testing.assert_array_equal(out, [[0, 1], [1, 2]])
+    np.testing.assert_allclose(wrap(hd - [0.2, 1.0]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(ln, [2.0, 2.0])
+
+
+def test_top_level_vectors_join_the_visits_centroids():
+    # aspect 0 for 4 frames east, 2 transitional, aspect 1 for 4 frames north
+    lab = np.array([0, 0, 0, 0, -1, -1, 1, 1, 1, 1])
+    hd = np.array([0.0] * 5 + [np.pi / 2] * 4)
+    g = top_level_graph(lab, hd)
+    # frames 0-5 step east from (0, 0), then north: centroid of 0-3 (1.5, 0), of 6-9 (5, 2.5)
+    np.testing.assert_allclose(g.vectors, [[3.5, 2.5]], atol=1e-12)
+    lay = hierarchical_layout(lab, hd, None, ForceParams(), rng=0)
+    v = lay.top.positions[1] - lay.top.positions[0]
+    # the pair's repulsion kappa / d lengthens the spring by about kappa**2 / L
+    assert np.linalg.norm(v) == pytest.approx(np.hypot(3.5, 2.5) + 1 / np.hypot(3.5, 2.5),
+                                              rel=0.02)
+    assert np.arctan2(v[1], v[0]) == pytest.approx(np.arctan2(2.5, 3.5), abs=0.05)

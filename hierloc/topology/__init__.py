@@ -12,6 +12,9 @@ from hierloc.topology.anneal import (
     loop_candidates,
     merge_groups,
     merge_pairs,
+    pair_lengths,
+    pass_candidates,
+    pass_labels_from_edges,
 )
 from hierloc.topology.forces import (
     AnnealParams,
@@ -20,6 +23,7 @@ from hierloc.topology.forces import (
     MergeParams,
     attractive_forces,
     loop_closing_forces,
+    loop_rest_lengths,
     repulsion_exclusions,
     repulsive_forces,
     rotational_forces,
@@ -30,8 +34,10 @@ from hierloc.topology.hierarchy import (
     LoopParams,
     TopGraph,
     bottom_graph,
+    bottom_springs,
     flat_layout,
     hierarchical_layout,
+    same_place,
     top_level_graph,
 )
 
@@ -55,8 +61,14 @@ __all__ = [
     "merge_pairs",
     "merge_groups",
     "loop_candidates",
+    "pass_candidates",
+    "pass_labels_from_edges",
+    "pair_lengths",
+    "loop_rest_lengths",
     "top_level_graph",
     "bottom_graph",
+    "bottom_springs",
+    "same_place",
     "hierarchical_layout",
     "flat_layout",
 ]

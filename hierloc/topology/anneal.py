@@ -18,9 +18,11 @@ temperature (Kirkpatrick et al. 1983; Štivec et al., Fig. 6):
   expansion take hundreds of iterations);
 * ``t`` is multiplied by ``cooling`` each iteration ("quench") down to ``t_min`` where it
   stays ("simmer");
-* stable when the largest uncapped displacement stays below ``tol * kappa`` for
-  ``patience`` iterations; otherwise stopped at ``max_iter`` or ``time_limit`` (these are
-  the fields of :class:`~hierloc.topology.forces.AnnealParams`, ``ForceParams.anneal``).
+* stable when the largest uncapped displacement stays below ``tol`` times the current mean
+  edge length (at least kappa, the unit of the temperature: a map the repulsion inflated
+  moves in proportion) for ``patience`` iterations; otherwise stopped at ``max_iter`` or
+  ``time_limit`` (these are the fields of :class:`~hierloc.topology.forces.AnnealParams`,
+  ``ForceParams.anneal``).
 
 Merging ("Loop closing", Fig. 8): in the stable solution a loop-closure pair is merged when
 its distance is below ``merge.ratio`` times the median (``merge.ref="median"``, robust) or
@@ -28,9 +30,14 @@ the shortest (``"min"``, the paper's "any two consecutive nodes") edge length.  
 pairs are grouped with union-find (connected components).
 
 Loop-closure candidates: pairs of images "significantly more similar in appearance than any
-two consecutive images in the sequence".  "Any" (the minimum) is fragile to one repeated
-frame, so the threshold is ``factor`` (< 1) times a low percentile of the consecutive
-distances.
+two consecutive images in the sequence".  ``loop_candidates`` reads it as printed: "any"
+(the minimum) is fragile to one repeated frame, so the threshold is ``factor`` (< 1) times a
+low percentile of the consecutive distances.  ``pass_candidates`` (the default of
+:class:`~hierloc.topology.hierarchy.LoopParams`) looks across the passes of an aspect
+instead: for every frame the most alike frame of each other pass, kept when at most a few
+consecutive distances away, with that distance as the rest length of its spring; a revisit a
+few decimetres beside the first pass is never "more similar than consecutive images" when the
+frames are a decimetre apart, and would otherwise leave the passes as strands that never meet.
 """
 
 from __future__ import annotations
@@ -52,6 +59,9 @@ __all__ = [
     "merge_pairs",
     "merge_groups",
     "loop_candidates",
+    "pass_candidates",
+    "pass_labels_from_edges",
+    "pair_lengths",
 ]
 
 
@@ -93,8 +103,11 @@ def _adjacency(n, pairs):
     return coo_matrix((data, (r, c)), shape=(n, n)).tocsr()
 
 
-def initial_layout(n_nodes, edges, headings, loop_pairs=None, kappa=1.0, jitter=0.0, rng=None):
+def initial_layout(n_nodes, edges, headings, loop_pairs=None, kappa=1.0, jitter=0.0, rng=None,
+                   lengths=None):
     """Dead-reckoning layout: kappa steps along the edge headings, plus seeded jitter.
+
+    ``lengths`` (m,): the steps in units of kappa instead (default 1 for every edge).
 
     Each connected component (over the edges) is traversed breadth first; node j reached
     from i over edge i->j (heading h) goes to ``p_i + kappa (cos h, sin h)``, over edge j->i
@@ -105,6 +118,8 @@ def initial_layout(n_nodes, edges, headings, loop_pairs=None, kappa=1.0, jitter=
     rng = as_generator(rng)
     pos = np.full((n, 2), np.nan)
     step = kappa * np.stack([np.cos(h), np.sin(h)], axis=1)
+    if lengths is not None:
+        step = step * np.asarray(lengths, dtype=np.float64).reshape(-1, 1)
     lookup: dict[tuple[int, int], np.ndarray] = {}
     for k in range(len(e)):
         a, b = int(e[k, 0]), int(e[k, 1])
@@ -174,7 +189,7 @@ def merge_groups(n_nodes, merged):
     return connected_components(_adjacency(int(n_nodes), m), directed=False)[1]
 
 
-def _anneal(pos, e, h, lc, params: ForceParams, deadline):
+def _anneal(pos, e, h, lc, params: ForceParams, deadline, lengths=None, edge_lengths=None):
     """Anneal positions in place; returns (n_iter, stopped, energies, max_steps)."""
     n = len(pos)
     k = params.kappa
@@ -183,8 +198,9 @@ def _anneal(pos, e, h, lc, params: ForceParams, deadline):
     an = params.anneal
     t = an.t0
     t_floor = an.t_min
-    tol = an.tol * k
-    model = ForceModel(n, e, h, lc, params, gravity=use_gravity)
+    tol = an.tol
+    model = ForceModel(n, e, h, lc, params, gravity=use_gravity, loop_lengths=lengths,
+                       edge_lengths=edge_lengths)
     energies, steps = [], []
     stable, stopped, it = 0, "max_iter", 0
     vel = np.zeros_like(pos)
@@ -211,7 +227,7 @@ def _anneal(pos, e, h, lc, params: ForceParams, deadline):
         pos += vel
         energies.append(energy)
         steps.append(biggest)
-        stable = stable + 1 if biggest < tol else 0
+        stable = stable + 1 if biggest < tol * unit else 0
         if stable >= an.patience:
             stopped = "converged"
             break
@@ -223,13 +239,19 @@ def _anneal(pos, e, h, lc, params: ForceParams, deadline):
 
 
 def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None = None,
-           rng=None, initial=None) -> Layout:
+           rng=None, initial=None, loop_lengths=None, edge_lengths=None) -> Layout:
     """Anneal the force model of eq. (7) on G = (V, E) to a stable layout, merging loops.
 
     n_nodes: number of nodes; edges (m, 2) int node pairs i->j; headings (m,) preferred
     direction (radians, map frame) of each edge i->j; loop_pairs (k, 2) node pairs pulled
     together by the loop-closing force; params: ForceParams; rng: seed or Generator (used
-    for the initial jitter only); initial: optional (n, 2) start instead of dead reckoning.
+    for the initial jitter only); initial: optional (n, 2) start instead of dead reckoning;
+    loop_lengths: optional (k,) rest lengths of the loop-closing springs in units of the
+    mean edge length (default zero for every pair: eq. 6, the two images were taken at one
+    place; :func:`pass_candidates` estimates them from appearance); edge_lengths: optional
+    (m,) rest lengths of the edge springs in units of kappa (default zero: eq. 3, the
+    repulsion sets the edge length; the top level of
+    :func:`hierloc.topology.hierarchy.hierarchical_layout` gives each edge its length).
 
     Merging rounds (``params.merge.rounds``): after a stable solution, the loop pairs closer
     than the merge threshold are fused (each merge group becomes one node carrying the
@@ -237,6 +259,15 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
     annealed again from where it stands, until no new pair merges.  Fused pairs zip their
     neighbours together (two parallel edges from one node with the same heading).  With
     ``merge.rounds = 0`` the merge test is applied once, to the first stable solution.
+
+    Pieces (``params.pieces``): nothing in the model fixes where two pieces of the graph
+    (connected components over the edges and loop pairs) lie relative to each other, only
+    the repulsion between them and a pull toward the centroid, which creep for thousands
+    of iterations without settling.  With ``"separate"`` (default) every piece is annealed
+    on its own and centred on the origin (the pieces share one centre, where the pull
+    toward the centroid brings them); ``"joint"`` anneals them together with the
+    ``gravity`` pull.  The result is converged when every piece is;
+    ``energy`` and ``max_step`` are the pieces' traces one after the other.
     """
     params = ForceParams() if params is None else params
     if not isinstance(params, ForceParams):
@@ -246,12 +277,89 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
     t_start = time.perf_counter()
     an = params.anneal
     deadline = None if an.time_limit is None else t_start + an.time_limit
+    el = None
+    if edge_lengths is not None:
+        el = np.asarray(edge_lengths, dtype=np.float64).reshape(-1)
+        if el.shape[0] != len(e) or not np.all(np.isfinite(el)) or np.any(el < 0):
+            raise HierlocError(f"edge_lengths must hold one finite length >= 0 per edge "
+                               f"({len(e)}), got {el.shape[0]} values")
     if initial is None:
-        pos = initial_layout(n, e, h, lc, kappa=params.kappa, jitter=an.jitter, rng=rng)
+        pos = initial_layout(n, e, h, lc, kappa=params.kappa, jitter=an.jitter, rng=rng,
+                             lengths=el)
     else:
         pos = np.array(initial, dtype=np.float64)
         if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
             raise HierlocError(f"initial must be a finite ({n}, 2) array, got shape {pos.shape}")
+    ll = np.zeros(len(lc))
+    if loop_lengths is not None:
+        ll = np.asarray(loop_lengths, dtype=np.float64).reshape(-1)
+        if ll.shape[0] != len(lc) or not np.all(np.isfinite(ll)) or np.any(ll < 0):
+            raise HierlocError(f"loop_lengths must hold one finite length >= 0 per loop pair "
+                               f"({len(lc)}), got {ll.shape[0]} values")
+    n_comp, label = connected_components(_adjacency(n, np.concatenate([e, lc])),
+                                         directed=False)
+    if params.pieces == "joint" or n_comp == 1:
+        out = _layout_connected(pos, e, h, el, lc, ll, params, deadline)
+        pos, groups, n_iter, stopped, energies, steps = out
+    else:
+        pos, groups, n_iter, stopped, energies, steps = _layout_pieces(
+            pos, e, h, el, lc, ll, label, n_comp, params, deadline)
+    seconds = time.perf_counter() - t_start
+    if len(lc):
+        merged = lc[groups[lc[:, 0]] == groups[lc[:, 1]]]
+        merged = np.unique(np.sort(merged, axis=1), axis=0) if len(merged) else merged
+    else:
+        merged = np.zeros((0, 2), np.int64)
+    return Layout(positions=pos, merged=merged.astype(np.int64), groups=groups, n_iter=n_iter,
+                  converged=stopped == "converged", stopped=stopped, seconds=seconds,
+                  energy=np.asarray(energies), max_step=np.asarray(steps))
+
+
+_STOP_ORDER = {"converged": 0, "max_iter": 1, "time_limit": 2}
+
+
+def _layout_pieces(pos, e, h, el, lc, ll, label, n_comp, params, deadline):
+    """Anneal every piece (component ``label``) alone and centre it on the origin."""
+    n = len(pos)
+    out = pos.copy()
+    groups = np.zeros(n, np.int64)
+    n_iter, stopped, energies, steps = 0, "converged", [], []
+    first = np.full(n_comp, n)
+    np.minimum.at(first, label, np.arange(n))
+    local = np.empty(n, np.int64)
+    next_group = 0
+    for comp in np.argsort(first, kind="stable"):
+        mem = np.flatnonzero(label == comp)
+        local[mem] = np.arange(mem.size)
+        in_e = label[e[:, 0]] == comp if len(e) else np.zeros(0, bool)
+        ce, ch = (local[e[in_e]], h[in_e]) if len(e) else (e, h)
+        cel = None if el is None else el[in_e]
+        in_c = label[lc[:, 0]] == comp if len(lc) else np.zeros(0, bool)
+        cl, cll = (local[lc[in_c]], ll[in_c]) if len(lc) else (lc, ll)
+        if mem.size == 1:
+            p_c, g_c, it, st, en, sp = pos[mem].copy(), np.zeros(1, np.int64), 0, "converged", \
+                [], []
+        else:
+            p_c, g_c, it, st, en, sp = _layout_connected(pos[mem].copy(), ce, ch, cel, cl,
+                                                         cll, params, deadline)
+        n_iter += it
+        energies.extend(en)
+        steps.extend(sp)
+        if _STOP_ORDER[st] > _STOP_ORDER[stopped]:
+            stopped = st
+        out[mem] = p_c
+        groups[mem] = g_c + next_group
+        next_group += int(g_c.max()) + 1
+    for comp in range(n_comp):
+        mem = label == comp
+        out[mem] -= out[mem].mean(axis=0)
+    return out, groups, n_iter, stopped, energies, steps
+
+
+def _layout_connected(pos, e, h, el, lc, ll, params: ForceParams, deadline):
+    """Anneal and merge (``layout``) from ``pos``; returns (positions, merge groups,
+    iterations, stop reason, energies, largest steps)."""
+    n = len(pos)
     groups = np.arange(n)
     energies: list[float] = []
     steps: list[float] = []
@@ -261,14 +369,10 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
         counts = np.bincount(groups, minlength=n_groups)[:, None]
         pg = np.stack([np.bincount(groups, pos[:, c], minlength=n_groups) for c in range(2)],
                       axis=1) / counts
-        eg = groups[e]
-        keep = eg[:, 0] != eg[:, 1]
-        eg, hg = eg[keep], h[keep]
-        lg = groups[lc] if len(lc) else np.zeros((0, 2), np.int64)
-        lg = lg[lg[:, 0] != lg[:, 1]]
-        if len(lg):
-            lg = np.unique(np.sort(lg, axis=1), axis=0)
-        it, stopped, en, st = _anneal(pg, eg, hg, lg, params, deadline)
+        eg, hg, elg = _contract_edges(groups[e], h, el)
+        lg, lgl = _contract_loops(groups[lc] if len(lc) else np.zeros((0, 2), np.int64), ll)
+        it, stopped, en, st = _anneal(pg, eg, hg, lg, params, deadline,
+                                      lgl if np.any(lgl > 0) else None, elg)
         n_iter += it
         energies.extend(en)
         steps.extend(st)
@@ -279,15 +383,46 @@ def layout(n_nodes, edges, headings, loop_pairs=None, params: ForceParams | None
                 groups = _merge_into(groups, new)
             break
         groups = _merge_into(groups, new)
-    seconds = time.perf_counter() - t_start
-    if len(lc):
-        merged = lc[groups[lc[:, 0]] == groups[lc[:, 1]]]
-        merged = np.unique(np.sort(merged, axis=1), axis=0) if len(merged) else merged
-    else:
-        merged = np.zeros((0, 2), np.int64)
-    return Layout(positions=pos, merged=merged.astype(np.int64), groups=groups, n_iter=n_iter,
-                  converged=stopped == "converged", stopped=stopped, seconds=seconds,
-                  energy=np.asarray(energies), max_step=np.asarray(steps))
+    return pos, groups, n_iter, stopped, energies, steps
+
+
+def _contract_loops(lg, ll):
+    """The loop pairs of a contracted map: group pairs without self-pairs, one per pair of
+    groups, with the shortest rest length among the pairs fused into it."""
+    keep = lg[:, 0] != lg[:, 1]
+    lg, ll = np.sort(lg[keep], axis=1), ll[keep]
+    if len(lg) == 0:
+        return lg.reshape(0, 2), ll
+    uniq, inv = np.unique(lg, axis=0, return_inverse=True)
+    out = np.full(len(uniq), np.inf)
+    np.minimum.at(out, inv.reshape(-1), ll)
+    return uniq, out
+
+
+def _contract_edges(eg, h, lengths=None):
+    """The edges of a contracted map: (m, 2) group pairs ``eg`` with headings ``h`` (and
+    optional rest lengths) become one edge per pair of groups (self-loops dropped), heading
+    the circular mean of its members' (an edge b -> a counts reversed), length their mean.
+    Parallel edges would otherwise add up to a spring k times as stiff where k passes were
+    fused, and the repulsion would stretch the unfused parts of the map against the fused
+    ones."""
+    keep = eg[:, 0] != eg[:, 1]
+    eg, h = eg[keep], h[keep]
+    ln = None if lengths is None else lengths[keep]
+    if len(eg) < 2:
+        return eg, h, ln
+    flip = eg[:, 0] > eg[:, 1]
+    lo = np.where(flip, eg[:, 1], eg[:, 0])
+    hi = np.where(flip, eg[:, 0], eg[:, 1])
+    u = np.exp(1j * np.where(flip, h + np.pi, h))
+    key = lo * (int(hi.max()) + 1) + hi
+    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    if len(uniq) == len(key):
+        return eg, h, ln
+    mean = np.bincount(inv, u.real, len(uniq)) + 1j * np.bincount(inv, u.imag, len(uniq))
+    if ln is not None:
+        ln = np.bincount(inv, ln, len(uniq)) / np.bincount(inv, minlength=len(uniq))
+    return np.stack([lo[first], hi[first]], axis=1), np.angle(mean), ln
 
 
 def _merge_into(groups, new_pairs):
@@ -357,3 +492,100 @@ def loop_candidates(appearance, consecutive_pairs=None, factor=0.5, min_separati
     if len(pairs) == 0:
         return np.zeros((0, 2), dtype=np.int64)
     return np.unique(np.sort(pairs, axis=1), axis=0).astype(np.int64)
+
+
+def pass_labels_from_edges(n_nodes, edges) -> np.ndarray:
+    """(n,) pass of every node: the connected components of the consecutive edges, numbered
+    in the order of their first node (a pass is a run of consecutive frames)."""
+    n = int(n_nodes)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    lab = connected_components(_adjacency(n, e), directed=False)[1]
+    first = np.full(int(lab.max()) + 1 if n else 0, n)
+    np.minimum.at(first, lab, np.arange(n))
+    order = np.empty_like(first)
+    order[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return order[lab]
+
+
+def pass_candidates(appearance, edges, ratio=3.0, precomputed=False):
+    """Loop-closure candidates across passes, with the distance appearance suggests.
+
+    appearance: (n, p) coefficient vectors (Euclidean distances; e.g. the global eigenspace
+    of Štivec et al. Sect. 3.2) or, with ``precomputed``, an (n, n) distance matrix;
+    edges: (m, 2) the consecutive edges, whose components are the passes.
+
+    For every ordered pair of passes (p, q) and every node i of p, the node j of q whose
+    image is nearest to i's is a candidate when ``d(i, j) <= ratio * c``, with ``c`` the
+    median distance between consecutive nodes on the data at hand (a robust "any two
+    consecutive images" of Štivec et al. Sect. 2.3; ``ratio`` > 0, default 3, chosen on the
+    tune worlds: ``evaluation/layout_ablation.py``).  The ratio ``d(i, j) / c`` is
+    also the distance of the two places estimated in consecutive steps (an image changes
+    about in proportion to the displacement over a few steps), returned as the pair's rest
+    length; why one frame of each other pass: a revisit is seen from the nearest place of
+    the other pass, whichever frame that is.
+
+    Returns (pairs (k, 2) int64 with i < j, sorted; lengths (k,) float, the smallest ratio
+    of a pair found from both sides).
+    """
+    a = np.asarray(appearance, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] < 1:
+        raise HierlocError(f"appearance must be an (n, p) array or (n, n) distance matrix, "
+                           f"got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise HierlocError("appearance contains NaN or infinite values")
+    if not (np.isfinite(ratio) and ratio > 0):
+        raise HierlocError(f"ratio must be a finite number > 0, got {ratio!r}")
+    n = a.shape[0]
+    if precomputed:
+        if a.shape != (n, n) or not np.allclose(a, a.T):
+            raise HierlocError(f"a precomputed distance matrix must be square and symmetric, "
+                               f"got shape {a.shape}")
+        dist = a
+    else:
+        sq = np.einsum("ij,ij->i", a, a)
+        dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * a @ a.T, 0.0))
+    _, cons, _, _ = check_graph(n, edges)
+    empty = np.zeros((0, 2), np.int64), np.zeros(0)
+    if len(cons) == 0:
+        return empty
+    ref = float(np.median(dist[cons[:, 0], cons[:, 1]]))
+    if ref <= 0:
+        return empty
+    lab = pass_labels_from_edges(n, cons)
+    n_pass = int(lab.max()) + 1
+    if n_pass < 2:
+        return empty
+    # nearest node of every other pass: mask the own pass, argmin per (node, pass)
+    pairs, lengths = [], []
+    for q in range(n_pass):
+        cols = np.flatnonzero(lab == q)
+        rows = np.flatnonzero(lab != q)
+        sub = dist[np.ix_(rows, cols)]
+        k = np.argmin(sub, axis=1)
+        d = sub[np.arange(len(rows)), k] / ref
+        ok = d <= ratio
+        pairs.append(np.stack([rows[ok], cols[k[ok]]], axis=1))
+        lengths.append(d[ok])
+    pr = np.sort(np.concatenate(pairs), axis=1)
+    ln = np.concatenate(lengths)
+    if len(pr) == 0:
+        return empty
+    uniq, inv = np.unique(pr, axis=0, return_inverse=True)
+    out = np.full(len(uniq), np.inf)
+    np.minimum.at(out, inv.reshape(-1), ln)
+    return uniq.astype(np.int64), out
+
+
+def pair_lengths(appearance, edges, pairs) -> np.ndarray:
+    """The rest lengths :func:`pass_candidates` gives: for every node pair of ``pairs``
+    (k, 2), the distance of its ``appearance`` rows over the median distance between the
+    nodes of the consecutive ``edges`` (0 when there are no edges)."""
+    a = np.asarray(appearance, dtype=np.float64)
+    pr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if len(pr) == 0 or len(e) == 0:
+        return np.zeros(len(pr))
+    ref = float(np.median(np.linalg.norm(a[e[:, 1]] - a[e[:, 0]], axis=1)))
+    if ref <= 0:
+        return np.zeros(len(pr))
+    return np.linalg.norm(a[pr[:, 1]] - a[pr[:, 0]], axis=1) / ref

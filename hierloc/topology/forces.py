@@ -26,6 +26,16 @@ neighbours grows, and revisits stay apart).  Also available: ``"printed"`` (eq. 
 with the full vector) and ``"fr"`` (Fruchterman & Reingold 1991: springs ``d**2 / kappa``,
 repulsion ``kappa**2 / d``).  All three give the two-node equilibrium ``d = kappa``.
 
+Rest lengths (an extension of eqs. 3 and 6 for two cases the paper's model cannot express).
+A loop-closing spring may have a rest length ``l`` in units of the current mean edge length:
+its magnitude's factor ``d`` becomes ``d - l`` (unit law: ``gamma (d - l) / kappa``).  Its
+pair then settles at the distance the two images' likeness suggests (``LoopParams``: passes
+through one place a few steps apart stay that far apart instead of being pulled onto each
+other; pairs that look closer than consecutive frames still come together and merge).
+Measured in mean edge lengths the rest length follows the scale the repulsion gives the map.
+An edge spring may have a rest length in units of kappa (the top level: aspects as far apart
+as the robot travelled between them).  ``l = 0`` is the printed model.
+
 Loop-closure pairs do not repel each other: they are the model's hypothesis that the two
 images were taken at the same place, and eq. (6) is their interaction (with the repulsion
 kept, a pair could never come closer than about ``kappa / sqrt(gamma)`` and never merge).
@@ -63,6 +73,7 @@ __all__ = [
     "repulsive_forces",
     "rotational_forces",
     "loop_closing_forces",
+    "loop_rest_lengths",
     "total_forces",
     "check_graph",
     "repulsion_exclusions",
@@ -89,9 +100,11 @@ class AnnealParams:
         (default 0.5).
     momentum : heavy-ball factor in [0, 1) of the moves (default 0.8; 0 = plain F&R moves),
         with a restart whenever the velocity points against the force.
-    max_iter : iteration cap (default 3000).
-    tol : stable when the largest (uncapped) displacement is below tol * kappa (default
-        1e-3) ...
+    max_iter : iteration cap of every annealing (per merging round and piece; default
+        10000: a bottom level whose passes several loop pairs of conflicting lengths tie
+        settles slowly, and a cap it reaches leaves it unstable).
+    tol : stable when the largest (uncapped) displacement is below tol times the current
+        mean edge length (at least kappa, the unit of the temperature; default 1e-3) ...
     patience : ... for this many consecutive iterations (default 10).
     time_limit : wall-clock cap in seconds (default None: no cap).
     jitter : standard deviation of the seeded noise added to the initial layout, times kappa
@@ -103,7 +116,7 @@ class AnnealParams:
     t_min: float = 0.05
     step: float = 0.5
     momentum: float = 0.8
-    max_iter: int = 3000
+    max_iter: int = 10000
     tol: float = 1e-3
     patience: int = 10
     time_limit: float | None = None
@@ -131,14 +144,18 @@ class MergeParams:
     fused when the annealed layout brings it closer than ``ratio`` times the reference length
     of consecutive edges (:func:`hierloc.topology.anneal.merge_pairs`).
 
-    ratio : merge below this many times the reference length (default 0.25).
+    ratio : merge below this many times the reference length (default 0.5: with the rest
+        lengths of :class:`~hierloc.topology.hierarchy.LoopParams` a pair settles at the
+        distance its appearance suggests, so this merges the pairs whose images are at least
+        twice as alike as consecutive ones, the paper's "significantly closer";
+        ``evaluation/layout_ablation.py``).
     ref : the reference, ``"median"`` of the consecutive edges (default; robust to one long
         edge) or ``"min"`` (the paper's "any two consecutive").
     rounds : how often merged pairs are fused and the contracted map re-annealed (default 5;
         0 = the merge test on the first stable solution only; see ``anneal.layout``).
     """
 
-    ratio: float = 0.25
+    ratio: float = 0.5
     ref: str = "median"
     rounds: int = 5
 
@@ -168,8 +185,12 @@ class ForceParams:
     shield : no repulsion between a node of a loop pair and the edge neighbours of its
         partner (besides none within the pair; default True); see ``repulsion_exclusions``.
     gravity : pull of constant magnitude gravity * kappa toward the centroid (default 0.05),
-        applied only when the graph (edges plus loop pairs) has several components, which
-        would otherwise drift apart for ever.
+        applied only when a graph of several pieces (components over the edges and loop
+        pairs) is annealed jointly (``pieces="joint"``); they would otherwise drift apart.
+    pieces : ``"separate"`` (default: every piece annealed on its own and centred on the
+        origin; nothing in the model places them relative to each other) or
+        ``"joint"`` (all pieces in one annealing, held together by ``gravity``); see
+        :func:`hierloc.topology.anneal.layout`.
     block : largest number of rows of a pairwise block (default 1024; memory ~ 40 * block * n
         bytes).
     anneal : the annealing, an :class:`AnnealParams`.
@@ -184,6 +205,7 @@ class ForceParams:
     rep_cutoff: float | None = None
     shield: bool = True
     gravity: float = 0.05
+    pieces: str = "separate"
     block: int = 1024
     anneal: AnnealParams = field(default_factory=AnnealParams)
     merge: MergeParams = field(default_factory=MergeParams)
@@ -198,6 +220,7 @@ class ForceParams:
         c.number("rep_cutoff", 0, lo_open=True, optional=True)
         c.boolean("shield")
         c.number("gravity", 0)
+        c.choice("pieces", ("separate", "joint"))
         c.integer("block", 1)
         c.instance("anneal", AnnealParams)
         c.instance("merge", MergeParams)
@@ -261,28 +284,48 @@ def _scatter(n, pairs, f_head):
     return out
 
 
-def attractive_forces(pos, edges, kappa=1.0, weight=1.0, law="unit"):
+def attractive_forces(pos, edges, kappa=1.0, weight=1.0, law="unit", rest=None):
     """Spring forces of eq. (3) on every edge, summed per node.
 
     ``law="unit"``: ``weight * nu / kappa`` on the tail (magnitude d/kappa, energy
     ``weight d**2 / (2 kappa)``); ``"printed"``/``"fr"``: ``weight * d nu / kappa``
-    (magnitude d**2/kappa, energy ``weight d**3 / (3 kappa)``).  Returns (forces (n,2), energy).
+    (magnitude d**2/kappa, energy ``weight d**3 / (3 kappa)``).  ``rest`` (m,): rest lengths
+    (absolute); the magnitude's factor ``d`` becomes ``d - rest`` (unit law: Hooke's spring
+    ``weight (d - rest) / kappa``, energy ``weight (d - rest)**2 / (2 kappa)``; d**2 laws:
+    ``weight (d - rest) d / kappa``, energy ``weight (d**3 / 3 - rest d**2 / 2) / kappa``).
+    Returns (forces (n,2), energy).
     """
     pos = np.asarray(pos, dtype=np.float64)
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     nu, d = _edge_vectors(pos, edges)
+    r = np.zeros(len(d)) if rest is None else np.asarray(rest, dtype=np.float64).reshape(-1)
+    shrink = 1.0 - r / np.maximum(d, _EPS)              # (d - rest) / d
     if _LAWS[law][0] == 1:
-        f_tail = weight * nu / kappa                    # on edges[:,0], toward the head
-        energy = float(weight * np.sum(d ** 2) / (2.0 * kappa))
+        f_tail = weight * (shrink / kappa)[:, None] * nu  # on edges[:,0], toward the head
+        energy = float(weight * np.sum((d - r) ** 2) / (2.0 * kappa))
     else:
-        f_tail = weight * d[:, None] * nu / kappa
-        energy = float(weight * np.sum(d ** 3) / (3.0 * kappa))
+        f_tail = weight * (shrink * d / kappa)[:, None] * nu
+        energy = float(weight * np.sum(d ** 3 / 3.0 - r * d ** 2 / 2.0) / kappa)
     return _scatter(len(pos), edges, -f_tail), energy
 
 
-def loop_closing_forces(pos, loop_pairs, kappa=1.0, gamma=0.5, law="unit"):
-    """Loop-closing forces of eq. (6): gamma times the spring; returns (forces, energy)."""
-    return attractive_forces(pos, loop_pairs, kappa=kappa, weight=gamma, law=law)
+def loop_closing_forces(pos, loop_pairs, kappa=1.0, gamma=0.5, law="unit", rest=None):
+    """Loop-closing forces of eq. (6): gamma times the spring, with optional rest lengths
+    (absolute, see :func:`attractive_forces`); returns (forces, energy)."""
+    return attractive_forces(pos, loop_pairs, kappa=kappa, weight=gamma, law=law, rest=rest)
+
+
+def loop_rest_lengths(pos, edges, loop_lengths):
+    """Absolute rest lengths of the loop-closing springs: ``loop_lengths`` (k,) are in units
+    of the current mean edge length (at least nothing: a graph without edges uses 1)."""
+    if loop_lengths is None:
+        return None
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    unit = 1.0
+    if len(e):
+        nu = pos[e[:, 1]] - pos[e[:, 0]]
+        unit = float(np.mean(np.sqrt(np.einsum("ij,ij->i", nu, nu))))
+    return np.asarray(loop_lengths, dtype=np.float64).reshape(-1) * unit
 
 
 def rotational_forces(pos, edges, headings, weight=1.0):
@@ -420,11 +463,14 @@ def repulsion_exclusions(n, edges, loop_pairs, shield=True):
 
 
 def total_forces(pos, edges, headings, loop_pairs, params: ForceParams, gravity=False,
-                 want_stiffness=False, exclude=None):
+                 want_stiffness=False, exclude=None, loop_lengths=None, edge_lengths=None):
     """Net force on every node, eq. (7): repulsion + springs + rotation + loop closing.
 
     ``exclude``: node pairs without repulsion (default: ``repulsion_exclusions`` of the
-    graph with ``params.shield``).
+    graph with ``params.shield``).  ``loop_lengths`` (k,): rest lengths of the loop-closing
+    springs in units of the current mean edge length (default None: zero, eq. 6);
+    :func:`loop_rest_lengths`.  ``edge_lengths`` (m,): rest lengths of the edge springs in
+    units of kappa (default None: zero, eq. 3).
 
     Returns (forces (n,2), energy) and with ``want_stiffness`` also a per-node stiffness
     estimate (roughly the diagonal of the Hessian) used as the annealing preconditioner.
@@ -439,12 +485,15 @@ def total_forces(pos, edges, headings, loop_pairs, params: ForceParams, gravity=
                  if exclude is None else exclude),
         cutoff=None if params.rep_cutoff is None else params.rep_cutoff * k,
         block=params.block, want_stiffness=True)
-    f_att, e_att = attractive_forces(pos, edges, kappa=k, law=law)
+    f_att, e_att = attractive_forces(pos, edges, kappa=k, law=law,
+                                     rest=None if edge_lengths is None else
+                                     k * np.asarray(edge_lengths, np.float64))
     f_rot, e_rot = rotational_forces(pos, edges, headings, weight=params.rot_weight)
     f += f_att + f_rot
     energy += e_att + e_rot
     if len(loop_pairs):
-        f_lc, e_lc = loop_closing_forces(pos, loop_pairs, kappa=k, gamma=params.gamma, law=law)
+        f_lc, e_lc = loop_closing_forces(pos, loop_pairs, kappa=k, gamma=params.gamma, law=law,
+                                         rest=loop_rest_lengths(pos, edges, loop_lengths))
         f += f_lc
         energy += e_lc
     if gravity and params.gravity > 0:
@@ -478,18 +527,32 @@ def total_forces(pos, edges, headings, loop_pairs, params: ForceParams, gravity=
 class ForceModel:
     """The forces of eq. (7) on one graph, with everything that does not move precomputed.
 
-    Same physics as ``total_forces`` (tests check they agree) but fused for the annealing
-    loop: all springs (edges and loop pairs) in one pass, the per-node sums by one sparse
-    incidence product, the repulsion mask (self, loop pairs, shield) built once for graphs
-    of at most ``params.block`` nodes.  ``model(pos)`` returns (forces, energy, stiffness).
+    Same physics as ``total_forces`` (tests check they agree; ``loop_lengths`` and
+    ``edge_lengths`` as there) but fused for the annealing loop: all springs (edges and
+    loop pairs) in one pass, the per-node sums by one sparse incidence product, the
+    repulsion mask (self, loop pairs, shield) built once for graphs of at most
+    ``params.block`` nodes.  ``model(pos)`` returns (forces, energy, stiffness).
     """
 
-    def __init__(self, n, edges, headings, loop_pairs, params: ForceParams, gravity=False):
+    def __init__(self, n, edges, headings, loop_pairs, params: ForceParams, gravity=False,
+                 loop_lengths=None, edge_lengths=None):
         from scipy.sparse import csr_matrix
 
         self.n, self.params, self.gravity = int(n), params, bool(gravity)
         e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         lc = np.asarray(loop_pairs, dtype=np.int64).reshape(-1, 2)
+        self.rest = None
+        if loop_lengths is not None and np.any(np.asarray(loop_lengths) > 0):
+            self.rest = np.asarray(loop_lengths, dtype=np.float64).reshape(-1)
+            if self.rest.shape[0] != len(lc):
+                raise HierlocError(f"loop_lengths must have one entry per loop pair "
+                                   f"({len(lc)}), got {self.rest.shape[0]}")
+        self.edge_rest = None
+        if edge_lengths is not None and np.any(np.asarray(edge_lengths) > 0):
+            self.edge_rest = params.kappa * np.asarray(edge_lengths, np.float64).reshape(-1)
+            if self.edge_rest.shape[0] != len(e):
+                raise HierlocError(f"edge_lengths must have one entry per edge ({len(e)}), "
+                                   f"got {self.edge_rest.shape[0]}")
         self.edges, self.loops = e, lc
         self.pairs = np.concatenate([e, lc])
         m_e, m = len(e), len(e) + len(lc)
@@ -546,16 +609,28 @@ class ForceModel:
             nu = pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]]
             d2 = np.einsum("ij,ij->i", nu, nu)
             w = self.w_spring
+            ne = self.m_e
+            if self.rest is None and self.edge_rest is None:
+                shrink, r = 1.0, 0.0
+            else:                                       # rest lengths of the springs
+                d = np.sqrt(d2)
+                unit = float(np.mean(d[:ne])) if ne else 1.0
+                r = np.concatenate([np.zeros(ne) if self.edge_rest is None else self.edge_rest,
+                                    np.zeros(len(d) - ne) if self.rest is None else
+                                    self.rest * unit])
+                shrink = 1.0 - r / np.maximum(d, _EPS)
             if self.linear:
-                f_head = -(w / k)[:, None] * nu
-                energy += float(np.sum(w * d2)) / (2.0 * k)
+                f_head = -(w * shrink / k)[:, None] * nu
+                if self.rest is None and self.edge_rest is None:
+                    energy += float(np.sum(w * d2)) / (2.0 * k)
+                else:
+                    energy += float(np.sum(w * (d - r) ** 2)) / (2.0 * k)
                 ks = w / k
             else:
                 d = np.sqrt(d2)
-                f_head = -(w * d / k)[:, None] * nu
-                energy += float(np.sum(w * d2 * d)) / (3.0 * k)
+                f_head = -(w * shrink * d / k)[:, None] * nu
+                energy += float(np.sum(w * (d2 * d / 3.0 - r * d2 / 2.0))) / k
                 ks = w * (2.0 * d / k + 1e-2)
-            ne = self.m_e
             if ne and p.rot_weight > 0:
                 ne_nu = nu[:ne]
                 ang = np.arctan2(ne_nu[:, 1], ne_nu[:, 0])

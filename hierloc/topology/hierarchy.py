@@ -7,12 +7,15 @@ from one to the other (transitional frames in between are skipped), and the edge
 comes "from the orientation information of images that were captured during robot's
 transitions between visual aspects": the circular mean of the motion directions from the
 last frame of aspect a to the first frame of aspect b (a transition b -> a counts reversed).
+The top-level layout lays every edge along its vector (``TopGraph.vectors``: from the
+centroid of the visit of a to that of b in unit steps along the motion headings), heading
+and rest length, so that the aspects lie as far apart as the robot travelled between them.
 The bottom level is one layout per aspect over its member frames, with edges between
 consecutive members (at most ``max_gap`` frames apart, heading the circular mean of the
-motion in between) and loop-closure pairs from appearance.  The bottom layouts are
-independent and run on a process pool; each is seeded from the caller's generator and its
-aspect id (``SeedSequence(root, spawn_key=(1, aspect))``), so the result does not depend on
-the number of workers or the order they finish in.
+motion in between) and loop-closure pairs from appearance (:class:`LoopParams`).  The bottom
+layouts are independent and run on a process pool; each is seeded from the caller's
+generator and its aspect id (``SeedSequence(root, spawn_key=(1, aspect))``), so the result
+does not depend on the number of workers or the order they finish in.
 
 ``flat_layout`` lays out all frames at once with the same force model, the
 non-hierarchical approach of Fig. 9, for comparison (with a time limit).
@@ -27,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator
-from hierloc.topology.anneal import Layout, layout, loop_candidates
+from hierloc.topology.anneal import Layout, layout, loop_candidates, pass_candidates
 from hierloc.topology.forces import ForceParams
 
 __all__ = [
@@ -38,18 +41,36 @@ __all__ = [
     "bottom_graph",
     "hierarchical_layout",
     "flat_layout",
+    "loops_and_lengths",
+    "same_place",
+    "bottom_springs",
 ]
 
 
 @dataclass(frozen=True)
 class LoopParams:
-    """How loop-closure candidates are found from appearance (see ``loop_candidates``).
+    """How loop-closure candidates are found from appearance.
 
+    method: ``"passes"`` (default; :func:`~hierloc.topology.anneal.pass_candidates`: for
+    every frame, the frame of each other pass of its aspect whose image is nearest, kept when
+    at most ``ratio`` times the median consecutive distance apart) or ``"sequence"``
+    (:func:`~hierloc.topology.anneal.loop_candidates`: pairs significantly more similar
+    than consecutive images, with ``factor``, ``percentile``, ``min_separation`` and
+    ``best_only``).
+    ratio: the ``"passes"`` threshold, > 0 (default 3.0).
+    rest_lengths: with ``"passes"``, give every loop-closing spring the distance its
+    appearance suggests (the pair's ratio, in mean edge lengths) as rest length (default
+    True): passes a few steps apart stay that far apart instead of being pulled onto each
+    other; pairs that look closer than consecutive frames still come together and merge.
+    False: every spring pulls its pair together (eq. 6 as printed).
     factor: below this fraction (0 < factor < 1) of the ``percentile``-th percentile of the
     consecutive distances; min_separation: more than this many frames apart in time;
     best_only: one (most similar) partner per node; enabled: False gives no loop pairs.
     """
 
+    method: str = "passes"
+    ratio: float = 3.0
+    rest_lengths: bool = True
     factor: float = 0.5
     percentile: float = 10.0
     min_separation: int = 3
@@ -57,6 +78,16 @@ class LoopParams:
     enabled: bool = True
 
     def __post_init__(self):
+        if self.method not in ("passes", "sequence"):
+            raise HierlocError(f"LoopParams.method must be 'passes' or 'sequence', got "
+                               f"{self.method!r}")
+        if isinstance(self.ratio, bool) or not isinstance(self.ratio, (int, float)) or not (
+                np.isfinite(self.ratio) and self.ratio > 0):
+            raise HierlocError(f"LoopParams.ratio must be a finite number > 0, got "
+                               f"{self.ratio!r}")
+        if not isinstance(self.rest_lengths, bool):
+            raise HierlocError(f"LoopParams.rest_lengths must be True or False, got "
+                               f"{self.rest_lengths!r}")
         if not (np.isfinite(self.factor) and 0 < self.factor < 1):
             raise HierlocError(f"LoopParams.factor must lie in (0, 1), got {self.factor!r}")
         if not (0 <= self.percentile <= 100):
@@ -70,14 +101,17 @@ class LoopParams:
 @dataclass(frozen=True)
 class TopGraph:
     """Top-level graph: nodes (a,) aspect ids (sorted), edges (m, 2) aspect ids a -> b,
-    edge_index (m, 2) the same as indices into ``nodes``, headings (m,) radians,
-    n_transitions (m,) how often the robot went between the two aspects."""
+    edge_index (m, 2) the same as indices into ``nodes``, headings (m,) radians (the
+    direction of the transitions), n_transitions (m,) how often the robot went between the
+    two aspects, vectors (m, 2) the mean displacement from a's visit to b's in unit steps
+    along the motion headings (the top-level layout's preferred edge vectors)."""
 
     nodes: np.ndarray
     edges: np.ndarray
     edge_index: np.ndarray
     headings: np.ndarray
     n_transitions: np.ndarray
+    vectors: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 @dataclass(frozen=True)
@@ -88,7 +122,8 @@ class HierLayout:
     bottom: aspect id -> Layout over that aspect's member frames; members: aspect id ->
     (n_a,) frame indices (row i of the bottom layout is frame members[a][i]); loops: aspect
     id -> (k, 2) loop pairs (member indices) used; timings: seconds per stage ("top",
-    "loop_candidates", "bottom_wall", "bottom_sum", "total").
+    "loop_candidates", "bottom_wall", "bottom_sum", "total"); loop_lengths: aspect id ->
+    (k,) rest lengths of the loop springs (mean edge lengths) or None.
     """
 
     top: Layout
@@ -97,6 +132,7 @@ class HierLayout:
     members: dict
     loops: dict = field(repr=False)
     timings: dict = field(default_factory=dict)
+    loop_lengths: dict = field(default_factory=dict, repr=False)
 
 
 def _circular_mean(angles, weights=None):
@@ -134,7 +170,12 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     motion_headings (n-1,): direction of motion from frame i to i+1 (common reference).
     Edge a -> b (a < b by id) heading: direction of the summed unit motion vectors of all
     transitions a -> b (from the last frame of a to the first frame of b) and, reversed, of
-    all transitions b -> a.
+    all transitions b -> a.  Edge vector: the mean over those transitions of the
+    displacement from the centroid of the visit of a to the centroid of the visit of b (a
+    visit: the run of frames of one aspect, transitional frames skipped), in unit steps
+    along the motion headings; the length of an edge between two aspects is then the
+    distance between where the robot saw them, which a unit edge cannot express (a
+    40-frame corridor and a 5-frame doorway would otherwise be one kappa long alike).
     """
     lab, hd = _check_sequence(aspect_of_frame, motion_headings)
     nodes = np.unique(lab[lab >= 0])
@@ -145,7 +186,7 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     change = np.flatnonzero(a != b)
     if len(change) == 0:
         z = np.zeros((0, 2), np.int64)
-        return TopGraph(nodes, z, z.copy(), np.zeros(0), np.zeros(0, np.int64))
+        return TopGraph(nodes, z, z.copy(), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)))
     src, dst = a[change], b[change]
     start, stop = idx[change], idx[change + 1]          # last frame of a, first frame of b
     # summed unit motion vectors of every transition (cumulative sums: vectorized)
@@ -163,8 +204,19 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     first = np.zeros(len(uniq), np.int64)
     first[inv[::-1]] = np.arange(len(inv))[::-1]        # first occurrence of each edge
     edges = np.stack([lo[first], hi[first]], axis=1)
+    # centroids of the visits (runs of one aspect among the labelled frames), unit steps
+    run = np.concatenate([[0], np.cumsum(a != b)])      # run id of every labelled frame
+    px, py = cs[idx], sn[idx]
+    n_run = int(run[-1]) + 1
+    size = np.bincount(run, minlength=n_run)
+    cx = np.bincount(run, px, n_run) / size
+    cy = np.bincount(run, py, n_run) / size
+    dx, dy = cx[run[change] + 1] - cx[run[change]], cy[run[change] + 1] - cy[run[change]]
+    vx = np.bincount(inv, sign * dx, minlength=len(uniq)) / count
+    vy = np.bincount(inv, sign * dy, minlength=len(uniq)) / count
     return TopGraph(nodes=nodes, edges=edges, edge_index=np.searchsorted(nodes, edges),
-                    headings=np.arctan2(sy, sx), n_transitions=count.astype(np.int64))
+                    headings=np.arctan2(sy, sx), n_transitions=count.astype(np.int64),
+                    vectors=np.stack([vx, vy], axis=1))
 
 
 def bottom_graph(members, motion_headings, max_gap=3):
@@ -187,11 +239,23 @@ def bottom_graph(members, motion_headings, max_gap=3):
     return np.stack([k, k + 1], axis=1).astype(np.int64), heads
 
 
+def _top_layout(graph: TopGraph, params: ForceParams, rng) -> Layout:
+    """The top-level layout: edges along their vectors (heading and rest length, kappa per
+    unit step) so that aspects lie as far apart as the robot travelled between them."""
+    v = np.asarray(graph.vectors, dtype=np.float64).reshape(-1, 2)
+    if len(v) != len(graph.edge_index):
+        return layout(len(graph.nodes), graph.edge_index, graph.headings, None, params, rng)
+    length = np.hypot(v[:, 0], v[:, 1])
+    heads = np.where(length > 0, np.arctan2(v[:, 1], v[:, 0]), graph.headings)
+    return layout(len(graph.nodes), graph.edge_index, heads, None, params, rng,
+                  edge_lengths=length)
+
+
 def _bottom_task(task):
     """Lay out one aspect (module level so a process pool can pickle it)."""
-    aspect, n, edges, heads, loops, params, root = task
+    aspect, n, edges, heads, loops, params, root, lengths = task
     rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(1, int(aspect))))
-    return aspect, layout(n, edges, heads, loops, params, rng)
+    return aspect, layout(n, edges, heads, loops, params, rng, loop_lengths=lengths)
 
 
 def _appearance_rows(appearance, aspect, members, n_frames):
@@ -212,11 +276,63 @@ def _appearance_rows(appearance, aspect, members, n_frames):
     return a[members]
 
 
+def same_place(pairs, lengths) -> np.ndarray:
+    """The loop pairs that claim one place: those whose rest length is below one mean edge
+    length (their images are more alike than consecutive frames, the paper's criterion;
+    all of them when there are no rest lengths).  What a map stores as its loop-closing
+    pairs (``BottomLevel.loop_pairs``): planners and the online mapper read a stored pair
+    as two views of one place; the longer ties are recomputed from the map's appearance
+    (:func:`bottom_springs`)."""
+    pr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if lengths is None or len(pr) == 0:
+        return pr
+    return pr[np.asarray(lengths, dtype=np.float64).reshape(-1) < 1.0]
+
+
+def bottom_springs(hmap, aspect: int):
+    """The loop-closing springs of one aspect's bottom level of a built map: (pairs (k, 2)
+    member indices, rest lengths (k,) or None), recomputed from the map's global
+    coefficients and the loop parameters it was built with (``params["loop"]``); for a map
+    built before the ``"passes"`` candidates, its stored loop pairs without rest lengths."""
+    stored = hmap.params.get("loop") if isinstance(hmap.params, dict) else None
+    bl = hmap.bottom[int(aspect)]
+    own = np.asarray(bl.loop_pairs, dtype=np.int64).reshape(-1, 2)
+    if not isinstance(stored, dict) or stored.get("method") != "passes":
+        return own, None
+    names = set(LoopParams.__dataclass_fields__)
+    try:
+        loop = LoopParams(**{k: v for k, v in stored.items() if k in names})
+    except (HierlocError, TypeError):
+        return own, None
+    pos_of = {int(f): k for k, f in enumerate(hmap.frames)}
+    rows = np.array([pos_of[int(f)] for f in hmap.aspects[int(aspect)].members], np.int64)
+    app = np.asarray(hmap.global_coeffs, dtype=np.float64)
+    if app.ndim != 2 or app.shape[0] != len(pos_of) or len(rows) == 0:
+        return own, None
+    return loops_and_lengths(app[rows], bl.edges, hmap.aspects[int(aspect)].members, loop)
+
+
 def _loops_for(app, edges, order, loop: LoopParams):
+    """Loop-closure candidates (k, 2) of one layout (see :func:`loops_and_lengths`)."""
+    return loops_and_lengths(app, edges, order, loop)[0]
+
+
+def loops_and_lengths(app, edges, order, loop: LoopParams):
+    """Loop-closure candidates of one layout and the rest lengths of their springs.
+
+    app: (n, p) appearance of the nodes or None; edges: the consecutive edges; order: the
+    sequence position of every node (frame indices).  Returns (pairs (k, 2), lengths (k,)
+    in mean edge lengths, or None when the springs have no rest length).
+    """
+    none = np.zeros((0, 2), np.int64), None
     if app is None or not loop.enabled or len(edges) == 0 or len(order) < 3:
-        return np.zeros((0, 2), np.int64)
+        return none
+    if loop.method == "passes":
+        pairs, lengths = pass_candidates(app, edges, ratio=loop.ratio)
+        return pairs, (lengths if loop.rest_lengths and len(pairs) else None)
     return loop_candidates(app, edges, factor=loop.factor, min_separation=loop.min_separation,
-                           percentile=loop.percentile, order=order, best_only=loop.best_only)
+                           percentile=loop.percentile, order=order,
+                           best_only=loop.best_only), None
 
 
 def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
@@ -242,17 +358,18 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     graph = top_level_graph(lab, hd)
     t0 = time.perf_counter()
     top_rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
-    top = layout(len(graph.nodes), graph.edge_index, graph.headings, None, params, top_rng)
+    top = _top_layout(graph, params, top_rng)
     t_top = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    tasks, members, loops = [], {}, {}
+    tasks, members, loops, lengths = [], {}, {}, {}
     for aspect in graph.nodes.tolist():
         mem = np.flatnonzero(lab == aspect)
         e, h = bottom_graph(mem, hd, max_gap)
-        lp = _loops_for(_appearance_rows(appearance, aspect, mem, len(lab)), e, mem, loop)
-        members[aspect], loops[aspect] = mem, lp
-        tasks.append((aspect, len(mem), e, h, lp, params, root))
+        lp, ll = loops_and_lengths(_appearance_rows(appearance, aspect, mem, len(lab)), e, mem,
+                                   loop)
+        members[aspect], loops[aspect], lengths[aspect] = mem, lp, ll
+        tasks.append((aspect, len(mem), e, h, lp, params, root, ll))
     t_loops = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -269,16 +386,20 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
                "bottom_sum": float(sum(b.seconds for b in bottom.values())),
                "total": time.perf_counter() - t_all}
     return HierLayout(top=top, graph=graph, bottom=bottom, members=members, loops=loops,
-                      timings=timings)
+                      timings=timings, loop_lengths=lengths)
 
 
 def flat_layout(motion_headings, appearance=None, params: ForceParams | None = None, rng=None,
-                time_limit=None, loop: LoopParams | None = None) -> Layout:
+                time_limit=None, loop: LoopParams | None = None, aspect_of_frame=None,
+                max_gap=3) -> Layout:
     """Non-hierarchical layout of all frames at once with the same force model (Fig. 9).
 
     motion_headings (n-1,) radians: frame i -> i+1 edges; appearance (n, p) or None for loop
     candidates; time_limit (seconds) overrides ``params.anneal.time_limit``; a layout stopped
-    by it has ``capped`` True.
+    by it has ``capped`` True.  With ``aspect_of_frame`` and ``loop.method="passes"`` the
+    loop pairs (and rest lengths) are those of the hierarchical layout, every aspect's
+    cross-pass candidates in frame indices, so that both layouts solve the same loop
+    closures; otherwise the candidates of the one frame sequence (``"sequence"``).
     """
     params = ForceParams() if params is None else params
     loop = LoopParams() if loop is None else loop
@@ -289,5 +410,20 @@ def flat_layout(motion_headings, appearance=None, params: ForceParams | None = N
         params = replace(params, anneal=replace(params.anneal, time_limit=float(time_limit)))
     edges = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)
     app = None if appearance is None else _appearance_rows(appearance, 0, np.arange(n), n)
-    lp = _loops_for(app, edges, np.arange(n), loop)
-    return layout(n, edges, hd, lp, params, as_generator(rng))
+    lengths = None
+    if aspect_of_frame is not None and loop.method == "passes":
+        lab, _ = _check_sequence(aspect_of_frame, hd)
+        pairs, lens = [], []
+        for aspect in np.unique(lab[lab >= 0]).tolist():
+            mem = np.flatnonzero(lab == aspect)
+            e, _ = bottom_graph(mem, hd, max_gap)
+            lp, ll = loops_and_lengths(None if app is None else app[mem], e, mem, loop)
+            pairs.append(mem[lp])
+            lens.append(np.zeros(len(lp)) if ll is None else ll)
+        lp = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+        if len(lp) and loop.rest_lengths:
+            lengths = np.concatenate(lens)
+    else:
+        lp = _loops_for(app, edges, np.arange(n),
+                        replace(loop, method="sequence") if loop.method == "passes" else loop)
+    return layout(n, edges, hd, lp, params, as_generator(rng), loop_lengths=lengths)
