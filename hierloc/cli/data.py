@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -32,12 +34,20 @@ def cmd_simulate(args) -> int:
         raise HierlocError(f"--catadioptric is --camera catadioptric; it conflicts with "
                            f"--camera {camera}")
     run = simulate(args.world, seed=args.seed, size=args.size, camera=camera,
-                   kidnaps=args.kidnaps, capture=args.capture)
+                   kidnaps=args.kidnaps, capture=args.capture,
+                   train_occluders=args.train_occluders, relight=args.relight)
     run.write(args.out)
     n_train = int((run.split == "train").sum())
     print(f"wrote {args.out}: world {args.world}, {len(run.split)} frames "
           f"({n_train} train, {len(run.split) - n_train} test), capture {args.capture}, "
           f"seed {args.seed}")
+    cond = run.meta.get("conditions", {})
+    if cond:
+        occ = cond.get("train_occluders")
+        print("conditions  " + "; ".join(
+            ([f"passers-by over {occ['fraction']:g} of {len(occ['frames'])} training frames"]
+             if occ else []) + ([f"test run relit {cond['relight']['mode']}"]
+                                if "relight" in cond else [])))
     return 0
 
 
@@ -48,6 +58,20 @@ def cmd_import_video(args) -> int:
                      progress=sys.stderr.isatty())
     print(f"wrote {args.out}: {n} frames from {args.video}")
     return 0
+
+
+def _fraction(name: str):
+    """An argparse ``type`` for a fraction option ``name`` in [0, 1)."""
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and 0.0 <= v < 1.0):
+            raise argparse.ArgumentTypeError(f"{name} must be a fraction in [0, 1), got {v:g}")
+        return v
+
+    return conv
 
 
 def register(sub) -> None:
@@ -86,7 +110,8 @@ def register(sub) -> None:
         epilog=("examples:\n"
                 "  hierloc simulate office office-run\n"
                 "  hierloc simulate campus campus-run --seed 3 --kidnaps 3 --catadioptric\n"
-                "  hierloc simulate indoor-1 indoor-360 --camera equirectangular"))
+                "  hierloc simulate indoor-1 indoor-360 --camera equirectangular\n"
+                "  hierloc simulate office office-harsh --train-occluders 0.3 --relight side"))
     c.add_argument("world", help="a named world (office, outdoor, campus, rooms) or a generated "
                                  "one, FAMILY-N with FAMILY indoor, outdoor or mixed and N any "
                                  "integer (indoor-3, outdoor-105, mixed--2)")
@@ -114,6 +139,17 @@ def register(sub) -> None:
                         "every ~1 m along the same routes; tour: a few panoramas per room or "
                         "area at random positions and headings, in no order and without "
                         "odometry (default %(default)s)")
+    c.add_argument("--train-occluders", type=_fraction("--train-occluders"), default=0.0,
+                   metavar="F",
+                   help="passers-by in the training run: 30%% of the training frames, in "
+                        "episodes of 3-8 frames, each covered over the fraction F in [0, 1) "
+                        "of its pixels by people walking past (default 0: none)")
+    c.add_argument("--relight", choices=("none", "dim", "side", "sunset"), default="none",
+                   help="the test run at another time of day, lighting fixed in the world: "
+                        "dim (everything x0.6), side (a low light from one azimuth: x(1 - "
+                        "0.35 cos) by the world direction of view, surfaces shaded again), "
+                        "sunset (both, x0.7(1 - 0.4 cos)); the light's azimuth comes from "
+                        "--seed (default %(default)s)")
     c.set_defaults(func=cmd_simulate)
 
     c = sub.add_parser(
@@ -133,8 +169,9 @@ def register(sub) -> None:
                    help="dataset folder to write (replaced if it is a dataset hierloc wrote)")
     c.add_argument("--every", type=int_at_least("--every", 1), default=1, metavar="N",
                    help="keep every N-th frame, N >= 1 (default %(default)s: every frame)")
-    c.add_argument("--calibration", type=Path, default=None, metavar="JSON",
-                   help="JSON file with the catadioptric calibration: center [cx, cy], "
+    c.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                   help="the camera's calibration: a catadioptric JSON file (center [cx, cy], "
                         "radius_inner, radius_outer in pixels, azimuth_zero in radians, "
-                        "clockwise (docs/DATASET.md); default: the frames are panoramas")
+                        "clockwise) or an OCamCalib calib_results.txt, copied into the dataset "
+                        "(docs/DATASET.md, 'Camera models'); default: the frames are panoramas")
     c.set_defaults(func=cmd_import_video)

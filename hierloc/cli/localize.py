@@ -23,7 +23,9 @@ def cmd_localize(args) -> int:
     perturb = occlusion(args.occlusion, args.occlusion_fill, np.random.default_rng(s_occ))
     res = localize_dataset(args.model, args.dataset, args.method, split=args.split,
                            seed=args.seed, limit=args.limit, output=args.output,
-                           progress=sys.stderr.isatty(), perturb=perturb)
+                           progress=sys.stderr.isatty(), perturb=perturb,
+                           illumination=None if args.illumination == "model"
+                           else args.illumination)
     print(format_summary(res, args.method))
     return 0
 
@@ -49,7 +51,9 @@ def register(sub) -> None:
             "al., Sect. 3.2), 'hierarchy' picks the aspect whose eigenspace reconstructs it "
             "best and then the nearest training frame inside it, 'filter' tracks the aspect "
             "over time with the odometry (a Bayesian filter that also flags kidnapping; on "
-            "appearance alone when the dataset has no odometry).  "
+            "appearance alone when the dataset has no odometry), 'spinning' matches the view "
+            "against every training view at every rotation in the eigenspace of spinning images "
+            "without the compass (Jogan et al., Sect. 3.1).  "
             "Writes OUT.csv with the columns frame, aspect, matched_frame, heading (radians), "
             "confidence, and for the filter aspect_posterior and kidnapped.  When the dataset "
             "and the model have ground truth, prints the share of correct aspects and the "
@@ -63,9 +67,16 @@ def register(sub) -> None:
                    help="dataset folder whose frames are localized (same camera as the model)")
     c.add_argument("--split", choices=("train", "test"), default="test",
                    help="the frames localized: train or test (default %(default)s)")
-    c.add_argument("--method", choices=("global", "global-robust", "hierarchy", "filter"),
+    c.add_argument("--method", choices=("global", "global-robust", "hierarchy", "filter",
+                                        "spinning"),
                    default="hierarchy",
-                   help="global, global-robust, hierarchy or filter (default %(default)s)")
+                   help="global, global-robust, hierarchy, filter or spinning (default "
+                        "%(default)s)")
+    c.add_argument("--illumination", choices=("model", "none", "filtered"), default="model",
+                   help="model: what the model records (hierloc build --illumination); "
+                        "filtered: fit every view's light robustly on the filtered view and "
+                        "divide it out first; none: localize the views as they are (default "
+                        "%(default)s)")
     c.add_argument("--occlusion", type=_fraction, default=0.0, metavar="F",
                    help="cover the fraction F in [0, 1) of each image with random rectangles "
                         "before localizing it (default %(default)s)")

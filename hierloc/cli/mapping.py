@@ -53,12 +53,20 @@ def cmd_build(args) -> int:
     from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
 
+    if getattr(args, "online", False) and getattr(args, "dask", None) is not None:
+        raise HierlocError("--dask runs parts of the batch build; it does not go with --online")
     if getattr(args, "online", False):
         from hierloc.cli.online import cmd_build_online
         from hierloc.hmap import HierarchicalMap
 
         rc = cmd_build_online(args)
-        for w in HierarchicalMap.load(args.output).warnings:
+        m = HierarchicalMap.load(args.output)
+        if args.illumination != "none":
+            from hierloc.localize.illumination import record_illumination
+
+            record_illumination(m, args.illumination)
+            m.save(args.output)
+        for w in m.warnings:
             print(f"warning: {w}", file=sys.stderr)
         return rc
     if getattr(args, "trace", None) is not None:
@@ -69,9 +77,21 @@ def cmd_build(args) -> int:
     ds = read_dataset(args.dataset, size=args.size, split=args.split,
                       progress=sys.stderr.isatty())
     params = BuildParams(flat=args.flat)
-    m = build_map(ds, params, seed=args.seed, workers=args.workers,
-                  progress=sys.stderr.isatty())
+    dask = getattr(args, "dask", None)
+    if dask is None:
+        m = build_map(ds, params, seed=args.seed, workers=args.workers,
+                      progress=sys.stderr.isatty())
+    else:
+        from hierloc.evaluate.executor import DaskExecutor
+
+        with DaskExecutor(dask, workers=args.workers) as ex:
+            m = build_map(ds, params, seed=args.seed, workers=args.workers,
+                          progress=sys.stderr.isatty(), executor=ex)
     m.info["split"] = args.split
+    if args.illumination != "none":
+        from hierloc.localize.illumination import record_illumination
+
+        record_illumination(m, args.illumination)
     m.save(args.output)
     print(summarize_map(m), flush=True)
     for w in m.warnings:
@@ -164,7 +184,9 @@ def register(sub) -> None:
             "Sect. 3.3)."),
         epilog=("examples:\n"
                 "  hierloc build office-run -o office.hmap --workers 2\n"
-                "  hierloc build office-run --online -o office-online.hmap --trace trace.csv"))
+                "  hierloc build office-run -o office.hmap --dask local --workers 2\n"
+                "  hierloc build office-run --online -o office-online.hmap --trace trace.csv\n"
+                "  hierloc build office-run -o office-lit.hmap --illumination filtered"))
     c.add_argument("dataset", type=Path, help="dataset folder to learn the map from")
     c.add_argument("-o", "--output", type=Path, required=True, metavar="MODEL.hmap",
                    help="model file to write; the name ends in .hmap")
@@ -177,8 +199,16 @@ def register(sub) -> None:
                    help="one flat force-model layout of all frames instead of the hierarchy, "
                         "for comparison (Štivec et al., Sect. 2.3); stopped after 60 s")
     c.add_argument("--workers", type=int_at_least("--workers", 1), default=1,
-                   help="processes for the bottom-level layouts, one aspect per task "
-                        "(default %(default)s; not used with --online)")
+                   help="processes for the bottom-level layouts, one aspect per task, and "
+                        "(2 or more) the compass check beside the build (default "
+                        "%(default)s; with --dask local: the cluster's worker processes; "
+                        "not used with --online)")
+    c.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run the independent parts of the build (the compass check, the "
+                        "bottom-level layouts) on a Dask cluster: a scheduler address "
+                        "(tcp://host:8786) or 'local' for a LocalCluster of --workers "
+                        "processes; the model is the same, byte for byte (docs/dask.md; "
+                        "default: this machine)")
     c.add_argument("--size", type=_size, default=(48, 192), metavar="HxW",
                    help="working panorama size in pixels, height x width (default 48x192)")
     c.add_argument("--online", action="store_true",
@@ -187,6 +217,12 @@ def register(sub) -> None:
     c.add_argument("--trace", type=Path, default=None, metavar="TRACE.csv",
                    help="with --online: write one row per frame: frame, aspect, revisit_of "
                         "(the earlier frame recognized as the same place, or -1), seconds")
+    c.add_argument("--illumination", choices=("none", "filtered"), default="none",
+                   help="filtered: record a filter bank (derivatives of Gaussians and the image "
+                        "itself) in the model; localize then fits every view's light robustly "
+                        "on the filtered view and eigenimages and divides it out before "
+                        "localizing (Jogan et al., Sect. 3.2); the model itself stays "
+                        "unfiltered (default %(default)s)")
     c.set_defaults(func=cmd_build)
 
     c = sub.add_parser(

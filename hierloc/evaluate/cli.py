@@ -138,21 +138,62 @@ def cmd_kidnapped(args) -> int:
 
 
 def cmd_layout(args) -> int:
-    from hierloc.evaluate.layout import LayoutParams, run_layout, write_layout_figure
-    from hierloc.evaluate.report import layout_sections
+    from hierloc.evaluate.layout import (
+        LayoutParams,
+        quality_sections,
+        run_layout,
+        run_layout_quality,
+        timing_sections,
+        write_layout_figure,
+        write_quality_figures,
+    )
 
+    if len(args.paths) > 2:
+        raise HierlocError(f"evaluate layout takes MODEL DATASET (or DATASET alone for the "
+                           f"timing), got {len(args.paths)} paths")
     out = _check_out(args.output)
     params = LayoutParams(time_limit=args.time_limit, seed=args.seed, split=args.split)
-    with _executor(args) as ex:
-        rep = run_layout(args.dataset, params, executor=ex, progress=_say)
-    _write_report(out, rep, "Layout timing", write_layout_figure, layout_sections)
+    if len(args.paths) == 1:                # the dataset alone: the Fig. 9 timing
+        with _executor(args) as ex:
+            rep = run_layout(args.paths[0], params, executor=ex, progress=_say)
+        _write_report(out, rep, "Layout timing", write_layout_figure, timing_sections)
+        _summary_timing(rep)
+        print(f"wrote {out}/report.md, report.html, report.json and fig9_layout_timing.png")
+        return 0
+    model, dataset = args.paths
+    rep, hmap, truth = run_layout_quality(model, dataset)
+    if args.timing:
+        with _executor(args) as ex:
+            rep["timing"] = run_layout(dataset, params, executor=ex, progress=_say)
+    _write_report(out, rep, "Layout quality",
+                  lambda r, tmp: write_quality_figures(r, tmp, hmap, truth), quality_sections)
+    s = rep["summary"]
+
+    def f(v):
+        return "n/a" if v is None else f"{v:.3f}"
+
+    print(f"top level    residual {f(s['top_residual'])}")
+    print(f"bottom level residual {f(s['bottom_residual_median'])} median aspect, "
+          f"{f(s['bottom_residual_weighted'])} weighted by members; "
+          f"{s['aspects_one_piece']} of {s['aspects']} aspects in one piece")
+    print(f"converged    {s['layouts_converged'] if s['layouts_converged'] is not None else 'n/a'}"
+          f" of {s['layouts']} layouts")
+    print(f"merges       {s['merged']}, precision {f(s['merge_precision'])}, recall "
+          f"{f(s['merge_recall'])} of {s['cross_pass_pairs']} cross-pass pairs")
+    if args.timing:
+        _summary_timing(rep["timing"])
+    print(f"wrote {out}/report.md, report.html, report.json and the figures")
+    return 0
+
+
+def _summary_timing(rep):
     s = rep["summary"]
     how = "capped" if s["flat_capped"] else s["flat_stopped"]
-    print(f"hierarchical layout {s['hierarchical_layout_seconds']:.2f} s, flat layout "
-          f"{s['flat_layout_seconds']:.2f} s ({how})"
-          f"; flat / hierarchical {'>= ' if s['flat_capped'] else ''}{s['ratio']:.1f}")
-    print(f"wrote {out}/report.md, report.html, report.json and fig9_layout_timing.png")
-    return 0
+    low = ">= " if s["ratio_is_lower_bound"] else ""
+    print(f"hierarchical layout {s['hierarchical_layout_seconds']:.2f} s "
+          f"({s['hierarchical_cpu_seconds']:.2f} s on one core), flat layout "
+          f"{s['flat_layout_seconds']:.2f} s ({how}); flat / hierarchical {low}{s['ratio']:.1f}"
+          f" ({low}{s['ratio_cpu']:.1f} on one core)")
 
 
 def cmd_homing(args) -> int:
@@ -195,8 +236,8 @@ def register(sub) -> None:
 
     methods = ", ".join(METHODS)
     e = sub.add_parser(
-        "evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout timing, homing, "
-                          "trajectory errors",
+        "evaluate", help="evaluations: occlusion sweep, kidnapped robot, layout quality and "
+                          "timing, homing, trajectory errors",
         description=(
             "Run one evaluation of the papers' experiments and write its folder: the figures, "
             f"{_REPORT}.  The folder is written atomically and replaces only an earlier "
@@ -206,7 +247,7 @@ def register(sub) -> None:
         epilog=("examples:\n"
                 "  hierloc evaluate occlusion office.hmap office-run -o office-sweep\n"
                 "  hierloc evaluate kidnapped office.hmap office-run -o office-kidnapped\n"
-                "  hierloc evaluate layout office-run -o office-layout\n"
+                "  hierloc evaluate layout office.hmap office-run -o office-layout\n"
                 "  hierloc evaluate homing rooms -o rooms-homing"))
     esub = e.add_subparsers(dest="evaluation", metavar="EVALUATION",  # same parser class
                             help="the evaluation to run; 'hierloc evaluate EVALUATION "
@@ -289,30 +330,46 @@ def register(sub) -> None:
     c.set_defaults(func=cmd_kidnapped)
 
     c = esub.add_parser(
-        "layout", help="Štivec et al., Sect. 2.3, Fig. 9: hierarchical against flat layout",
+        "layout", help="Štivec et al., Sect. 2.3: layout quality, and Fig. 9 timing",
         description=(
-            "Time the stages of map building on one split (Štivec et al., Sect. 2.3, Fig. 9): "
+            "Layout quality of a map against the ground truth of the dataset it was built "
+            "from (Štivec et al., Sect. 2.3): every layout fitted to the true positions by the "
+            "best similarity (reflection allowed) and its residual divided by the true "
+            "spread (0 the same shape, about 1 none), for the top level (aspects against "
+            "their members' centroids) and every aspect's bottom level (median and weighted "
+            "by members); the connected pieces of every aspect; whether each layout "
+            "converged; the merges' precision against true revisits (<= 0.5 m) and their "
+            "recall of the cross-pass frame pairs within 0.25 m.  Writes layouts.png (every "
+            f"layout over its aligned ground truth) and {_REPORT}.  With --timing, or with a "
+            "DATASET alone, also times the stages of map building (Sect. 2.3, Fig. 9): "
             "visual compass, multiple eigenspaces, then the force-model layout both ways, "
             "hierarchical (top level, then one bottom-level layout per aspect, spread over "
-            "the executor) and flat (one layout of all frames, run until stable or "
-            "--time-limit and then reported as capped).  Writes fig9_layout_timing.png (the "
-            f"stages on a time axis) and {_REPORT}; prints the two layout times and their "
-            "ratio."),
+            "the executor) and flat (one layout of all frames), both under the build's "
+            "stopping rule, the flat one also under a wall-clock cap; writes "
+            "fig9_layout_timing.png and prints the ratio of the two layout times."),
         epilog=("examples:\n"
-                "  hierloc evaluate layout office-run -o office-layout\n"
-                "  hierloc evaluate layout campus-run -o campus-layout --time-limit 60 "
+                "  hierloc evaluate layout office.hmap office-run -o office-layout\n"
+                "  hierloc evaluate layout office.hmap office-run -o office-layout --timing\n"
+                "  hierloc evaluate layout campus-run -o campus-timing --time-limit 60 "
                 "--workers 2"))
-    c.add_argument("dataset", type=Path, help="dataset folder whose split is laid out")
+    c.add_argument("paths", nargs="+", type=Path, metavar="[MODEL] DATASET",
+                   help="the model file (.hmap) and the dataset folder it was built from "
+                        "(ground truth needed); a dataset folder alone gives the timing only")
     c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
                    help="evaluation folder to write")
+    c.add_argument("--timing", action="store_true",
+                   help="also time the hierarchical and the flat layouts (Fig. 9) on DATASET")
     c.add_argument("--time-limit", type=_float("--time-limit", 0.0), default=None,
                    metavar="SECONDS",
-                   help="cap of the flat layout in seconds, > 0 (default 100 x the "
-                        "hierarchical layout time, within [10, 300])")
+                   help="wall-clock cap of every layout of the timing in seconds, > 0 "
+                        "(default: the flat layout only, at 100 x the hierarchical layout "
+                        "time within [10, 300])")
     c.add_argument("--split", choices=("train", "test"), default="train",
-                   help="the frames laid out: train or test (default %(default)s)")
+                   help="the frames laid out by the timing: train or test (default "
+                        "%(default)s)")
     c.add_argument("--seed", type=_int("--seed", 0), default=0,
-                   help="seed of every stage; an integer >= 0 (default %(default)s)")
+                   help="seed of every stage of the timing; an integer >= 0 (default "
+                        "%(default)s)")
     _exec_opts(c, 2)
     c.set_defaults(func=cmd_layout)
 

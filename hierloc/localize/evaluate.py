@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 from hierloc._util import HierlocError
 from hierloc.angles import wrap_angle
 from hierloc.data.dataset import has_heading
+from hierloc.localize.params import METHODS
 
 __all__ = ["true_aspects", "aspect_margins", "position_errors", "heading_errors", "score",
            "kidnap_report", "estimates_arrays", "reidentify", "turned_heading",
@@ -267,8 +268,7 @@ def turned_heading(heading, k, width: int):
     return wrap_angle(np.asarray(heading, dtype=np.float64) + a)
 
 
-def reidentify(hmap, images, methods=("global", "global-robust", "hierarchy", "filter"),
-               rng=0, params=None) -> dict:
+def reidentify(hmap, images, methods=METHODS, rng=0, params=None) -> dict:
     """Re-identification of the map's own training panoramas by every method.
 
     ``images`` (n, H, W): the training panoramas the map was built from, in the map's working

@@ -64,13 +64,15 @@ def write_localize_csv(path, dataset_rows, estimates, method: str) -> Path:
 def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
                      split: str | None = "test", seed: int = 0, limit: int | None = None,
                      output=None, progress: bool = False,
-                     params: LocalizeParams | None = None, perturb=None) -> dict:
+                     params: LocalizeParams | None = None, perturb=None,
+                     illumination: str | None = None) -> dict:
     """Localize a dataset's frames in a model file; the ``hierloc localize`` command.
 
     Returns ``{"estimates", "rows", "score" (None without ground truth or map truth),
     "warning", "output"}``.  ``seed`` seeds the localizer.  ``perturb``: None, or a function
     ``(frame index, image) -> image`` applied to every query (:meth:`Localizer.run`; the
     command line's ``--occlusion`` is :class:`hierloc.evaluate.perturb.Occlusion`).
+    ``illumination``: :class:`Localizer`'s (None: what the model records).
     """
     from hierloc.data import read_dataset
     from hierloc.hmap import HierarchicalMap
@@ -82,7 +84,8 @@ def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
                       progress=progress)
     hmap.check_dataset(ds)
     s_loc = np.random.SeedSequence(int(seed)).spawn(2)[0]
-    loc = Localizer(hmap, method, rng=np.random.default_rng(s_loc), params=params)
+    loc = Localizer(hmap, method, rng=np.random.default_rng(s_loc), params=params,
+                    illumination=illumination)
     est = loc.run(ds, limit=limit, progress=progress, perturb=perturb)
     rows = np.asarray(ds.index[: len(est)], dtype=np.int64)
     summary = None

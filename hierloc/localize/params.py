@@ -32,8 +32,9 @@ from hierloc.subspace.robust_fast import ProjectionParams
 __all__ = ["METHODS", "AlignParams", "HierarchyParams", "HeadingTrackParams", "TeleportParams",
            "FilterParams", "LocalizeParams"]
 
-#: the localization methods (Štivec et al. Sect. 3.2 and the Bayesian tracker)
-METHODS = ("global", "global-robust", "hierarchy", "filter")
+#: the localization methods (Štivec et al. Sect. 3.2, the Bayesian tracker, and the eigenspace
+#: of spinning images of Jogan et al. Sect. 3.1)
+METHODS = ("global", "global-robust", "hierarchy", "filter", "spinning")
 
 
 @dataclass(frozen=True)

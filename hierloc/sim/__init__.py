@@ -18,9 +18,11 @@ numbers, report on others), or your own
 
     run = simulate("indoor-3", seed=0, capture="sparse")   # frames ~1 m apart
     run = simulate("mixed--2", capture="tour")            # a few panoramas per region
+    run = simulate("office", train_occluders=0.3, relight="side")  # sim.conditions
 """
 
 from hierloc.sim.catalog import get_world, world_names
+from hierloc.sim.conditions import OCCLUDER_SHARE, RELIGHTS, simulate
 from hierloc.sim.families import FAMILIES, family_world, parse_world_name
 from hierloc.sim.paths import (
     CAPTURES,
@@ -29,7 +31,6 @@ from hierloc.sim.paths import (
     SimRun,
     dead_reckon,
     route_poses,
-    simulate,
     tour_positions,
     wrap_angle,
 )
@@ -55,6 +56,8 @@ from hierloc.sim.world import (
 
 __all__ = [
     "CAPTURES",
+    "OCCLUDER_SHARE",
+    "RELIGHTS",
     "FAMILIES",
     "family_world",
     "parse_world_name",
