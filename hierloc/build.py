@@ -42,24 +42,30 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from hierloc._util import HierlocError, as_generator, params_dict
+from hierloc._util import HierlocError, as_generator, one_blas_thread, params_dict
 from hierloc.aspects import AspectParams, build_aspects
 from hierloc.compass import CompassParams, align_sequence, odometry_motion, wrap_angle
 from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
-from hierloc.subspace import fit_eigenspace
+from hierloc.localize.spinning import build_spinning
+from hierloc.subspace import Eigenspace, fit_eigenspace
+from hierloc.subspace.eigenspace import fix_signs
 from hierloc.subspace.robust import EigenspaceStack
 from hierloc.subspace.robust_fast import ProjectionParams, inlier_errors, robust_project
-from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout
+from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout, same_place
 from hierloc.topology import hierarchical_layout as _hier_layout
 
-__all__ = ["BuildParams", "MIN_FRAMES", "build_map", "compass_consistency", "map_warnings",
-           "motion_headings", "aspect_errors", "own_errors"]
+__all__ = ["BuildParams", "MIN_FRAMES", "build_map", "compass_consistency", "global_eigenspace",
+           "map_warnings", "motion_headings", "aspect_errors", "own_errors"]
 
 MIN_FRAMES = 6            # fewer cannot seed two hypotheses of seed_size = 3 images
 FEW_FRAMES = 10           # below this a map is built, with a warning
 MAX_TRANSITIONAL = 0.5    # more than this fraction of transitional frames: a warning
 MAX_COMPASS_DISAGREEMENT = 0.2   # more than this fraction of frames off: a warning
 SPREAD_FACTOR = 5.0       # theta1: one aspect leaving its frames' residuals above this
+GLOBAL_EXACT = 3000       # frames up to which the global eigenspace is the batch PCA
+GLOBAL_SUBSAMPLE = 2000   # frames of the start of the global eigenspace of a longer run
+GLOBAL_ITERATIONS = 3     # block power iterations over all frames from that start
+ROW_CHUNK = 1024          # rows per chunk when the images are streamed
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,26 @@ def _align(images, params: CompassParams, rng, odometry):
     return align_sequence(images, params, rng, odometry_dtheta=dtheta, travel_azimuth=travel)
 
 
+def _backward_pass(images, odometry, params: CompassParams, rng) -> tuple[np.ndarray, bool]:
+    """The compass over the reversed sequence (:func:`compass_consistency`): its headings in
+    the forward order and whether its Procedure 1 converged.  A picklable task; one BLAS
+    thread, so that it gives the same numbers wherever it runs."""
+    with one_blas_thread():
+        back = _align(np.asarray(images)[::-1], params, rng,
+                      None if odometry is None else np.asarray(odometry)[::-1])
+    return np.asarray(back.headings[::-1], np.float64), bool(back.converged)
+
+
+def _consistency(headings, back_headings, back_converged: bool,
+                 tolerance_deg: float) -> dict:
+    d = wrap_angle(np.asarray(headings, np.float64) - np.asarray(back_headings, np.float64))
+    e = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
+    deg = np.degrees(e)
+    return {"compass_disagreement": float(np.mean(deg > tolerance_deg)),
+            "compass_disagreement_deg": float(np.median(deg)),
+            "compass_backward_converged": bool(back_converged)}
+
+
 def compass_consistency(images, headings, odometry, params: CompassParams, rng,
                         tolerance_deg: float = 10.0) -> dict:
     """How well a second compass pass over the reversed sequence reproduces ``headings``.
@@ -126,14 +152,96 @@ def compass_consistency(images, headings, odometry, params: CompassParams, rng,
     ``compass_disagreement_deg`` (the median ``|e_i|``, degrees) and
     ``compass_backward_converged`` (Procedure 1 of the reversed pass).
     """
-    back = _align(np.asarray(images)[::-1], params, rng,
-                  None if odometry is None else np.asarray(odometry)[::-1])
-    d = wrap_angle(np.asarray(headings, np.float64) - back.headings[::-1])
-    e = np.abs(wrap_angle(d - np.angle(np.mean(np.exp(1j * d)))))
-    deg = np.degrees(e)
-    return {"compass_disagreement": float(np.mean(deg > tolerance_deg)),
-            "compass_disagreement_deg": float(np.median(deg)),
-            "compass_backward_converged": bool(back.converged)}
+    back, converged = _backward_pass(images, odometry, params, rng)
+    return _consistency(headings, back, converged, tolerance_deg)
+
+
+def _row_mean(X: np.ndarray) -> np.ndarray:
+    total = np.zeros(X.shape[1])
+    for a in range(0, X.shape[0], ROW_CHUNK):
+        total += np.asarray(X[a:a + ROW_CHUNK], np.float64).sum(axis=0)
+    return total / X.shape[0]
+
+
+def _project(X: np.ndarray, mean: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``(X - mean) @ V`` in chunks of ``ROW_CHUNK`` rows (no float64 copy of ``X``)."""
+    out = np.zeros((X.shape[0], V.shape[1]))
+    for a in range(0, X.shape[0], ROW_CHUNK):
+        out[a:a + ROW_CHUNK] = (np.asarray(X[a:a + ROW_CHUNK], np.float64) - mean) @ V
+    return out
+
+
+def global_eigenspace(X: np.ndarray, dim: int) -> Eigenspace:
+    """The global eigenspace of the images ``X`` (n, D) with ``dim`` eigenimages (Štivec et
+    al. Sect. 3.2's baseline, and the reference the localizer aligns queries to).
+
+    Up to ``GLOBAL_EXACT`` frames the batch PCA (:func:`hierloc.subspace.fit_eigenspace`).
+    A longer run: the top ``dim`` eigenimages of an evenly spaced subsample of
+    ``GLOBAL_SUBSAMPLE`` frames as the start, ``GLOBAL_ITERATIONS`` block power iterations
+    ``V <- orth(C^T C V)`` over all centred frames C, then the Rayleigh-Ritz rotation (the
+    eigenvectors of ``(C V)^T (C V)``): eigenvalues ``/ n`` as in the batch PCA, the training
+    coefficients ``C V``.  Every pass over C is streamed in chunks, so it costs O(n D dim)
+    time and O(D dim) memory besides the images, where the batch PCA of n > D frames needs
+    the (D, D) covariance and its eigendecomposition; deterministic (no random start)."""
+    X = np.asarray(X).reshape(X.shape[0], -1)
+    n, D = X.shape
+    if n <= GLOBAL_EXACT:
+        return fit_eigenspace(X, dim=dim)
+    dim = int(min(dim, n - 1, D))
+    mean = _row_mean(X)
+    sub = np.unique(np.round(np.linspace(0, n - 1, GLOBAL_SUBSAMPLE)).astype(np.int64))
+    Zs = np.asarray(X[sub], np.float64) - mean
+    w, V = np.linalg.eigh(Zs @ Zs.T)
+    k = int(min(dim, np.count_nonzero(w > 1e-12 * max(float(w[-1]), 1e-300))))
+    V = (Zs.T @ V[:, ::-1][:, :k]) / np.sqrt(w[::-1][:k])
+    del Zs
+    for _ in range(GLOBAL_ITERATIONS):
+        V, _ = np.linalg.qr(V)
+        W = np.zeros_like(V)
+        for a in range(0, n, ROW_CHUNK):
+            Z = np.asarray(X[a:a + ROW_CHUNK], np.float64) - mean
+            W += Z.T @ (Z @ V)
+        V = W
+    V, _ = np.linalg.qr(V)
+    B = _project(X, mean, V)
+    lam, R = np.linalg.eigh(B.T @ B)
+    lam, R = np.clip(lam[::-1], 0.0, None), R[:, ::-1]
+    U, coeffs = fix_signs(V @ R, (B @ R).T)
+    if k < dim:   # a subsample of lower rank: complete as the batch PCA does
+        from hierloc.subspace.eigenspace import complete_basis
+
+        U = complete_basis(U, dim - k)
+        coeffs = np.concatenate([coeffs, _project(X, mean, U[:, k:]).T], axis=0)
+        lam = np.concatenate([lam, np.zeros(dim - k)])
+    return Eigenspace(mean, U, lam / n, coeffs)
+
+
+class _Pending:
+    """A task started on an executor (``result()`` waits), or run here at once."""
+
+    def __init__(self, fn, args, executor=None, workers: int = 1):
+        self._pool = self._future = None
+        client = getattr(executor, "client", None)
+        if client is not None:
+            big = [client.scatter(a) if isinstance(a, np.ndarray) and a.nbytes > 1 << 20
+                   else a for a in args]
+            self._future = client.submit(fn, *big, pure=False)
+        elif executor is None and workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(max_workers=1)
+            self._future = self._pool.submit(fn, *args)
+        else:
+            self._value = fn(*args)
+
+    def result(self):
+        if self._future is None:
+            return self._value
+        try:
+            return self._future.result()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
 
 
 def _fmt_frac(v: float) -> str:
@@ -252,8 +360,21 @@ def own_errors(X: np.ndarray, spaces, members) -> np.ndarray:
 
 
 def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers: int = 1,
-              progress: bool = True) -> HierarchicalMap:
-    """Build the hierarchical map of a dataset's frames (one split, capture order)."""
+              progress: bool = True, executor=None) -> HierarchicalMap:
+    """Build the hierarchical map of a dataset's frames (one split, capture order).
+
+    ``workers`` > 1: the reversed compass pass of the consistency check runs in a second
+    process while the build goes on, and the bottom-level layouts in ``workers`` processes.
+    ``executor`` (a :class:`hierloc.evaluate.executor.DaskExecutor`, or anything with
+    ``map``): the independent parts run there instead, the reversed compass pass and the
+    bottom-level layouts.  Every part draws from
+    its own seeded stream and BLAS runs on one thread throughout, so the map is the same,
+    byte for byte, wherever the parts run."""
+    with one_blas_thread():
+        return _build_map(dataset, params, seed, workers, progress, executor)
+
+
+def _build_map(dataset, params, seed, workers, progress, executor) -> HierarchicalMap:
     params = BuildParams() if params is None else params
     if dataset.images is None or len(dataset) == 0:
         raise HierlocError(f"{dataset.root}: no images to build a map from")
@@ -280,11 +401,11 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
 
     t_all = time.perf_counter()
     t0 = stage("compass")
+    # the reversed pass of the consistency check does not depend on the forward one: it
+    # runs beside the build (another process, or the executor) and is compared at the end
+    backward = _Pending(_backward_pass, (images, dataset.odometry, params.compass, r_check),
+                        executor, workers) if params.compass_check else None
     comp = _align(images, params.compass, r_compass, dataset.odometry)
-    check = {}
-    if params.compass_check:
-        check = compass_consistency(images, comp.headings, dataset.odometry, params.compass,
-                                    r_check, params.compass_tolerance_deg)
     done("compass", t0)
 
     t0 = stage("aspects")
@@ -294,38 +415,45 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
     X = comp.aligned.reshape(n, -1)
     t0 = stage("global eigenspace")
     total_dim = int(min(max(1, int(asp.dims.sum()), params.min_global_dim), n - 1))
-    glob = fit_eigenspace(X, dim=total_dim)
+    glob = global_eigenspace(X, total_dim)
     done("global eigenspace", t0)
 
     t0 = stage("layout")
     motion = motion_headings(comp.headings, dataset.odometry)
     aof = asp.aspect_of_frame
-    # loop-closing candidates compare members in their aspect's eigenspace (measured on the
-    # office run: 41 candidates, 98% within 0.5 m, against 3 from the global eigenspace)
-    appearance = {a: np.asarray(asp.eigenspaces[a].coeffs).T for a in range(asp.n_aspects)}
+    # loop-closing candidates compare frames in the global eigenspace, whose dimension is
+    # the sum of the aspects' (evaluation/layout_ablation.py: more of its candidates
+    # lie within 0.5 m than in an aspect's own two or three dimensions)
+    appearance = np.asarray(glob.coeffs, np.float64).T
     A = asp.n_aspects
     top_pos = np.zeros((A, 2))
     bottoms: list[BottomLevel] = []
     layout_info: dict = {}
     if not params.flat:
         hl = _hier_layout(aof, motion, appearance, params.force, r_layout, workers=workers,
-                          loop=params.loop, max_gap=params.max_gap)
+                          loop=params.loop, max_gap=params.max_gap, executor=executor)
         top_pos[hl.graph.nodes] = hl.top.positions
         top_edges, top_head = hl.graph.edges, hl.graph.headings
         for a in range(A):
             mem = np.flatnonzero(aof == a)
             e, hd = bottom_graph(mem, motion, params.max_gap)
             lay = hl.bottom[a]
-            bottoms.append(BottomLevel(lay.positions, e, hd, lay.merged, hl.loops[a]))
+            # stored: the pairs that claim one place (topology.same_place; the longer ties
+            # are recomputed from the global coefficients by topology.bottom_springs)
+            bottoms.append(BottomLevel(lay.positions, e, hd, lay.merged,
+                                       same_place(hl.loops[a], hl.loop_lengths.get(a))))
         layout_info = {"top_converged": bool(hl.top.converged),
                        "bottom_converged": int(sum(b.converged for b in hl.bottom.values())),
+                       "layout_converged": {"top": bool(hl.top.converged), "bottom": [
+                           bool(hl.bottom[a].converged) for a in range(A)]},
                        **{f"layout_{k}": float(v) for k, v in hl.timings.items()}}
         top_graph = hl.graph
     else:
         from hierloc.topology import top_level_graph
 
-        fl = flat_layout(motion, np.asarray(glob.coeffs, np.float64).T, params.force, r_layout,
-                         time_limit=params.flat_time_limit, loop=params.loop)
+        fl = flat_layout(motion, appearance, params.force, r_layout,
+                         time_limit=params.flat_time_limit, loop=params.loop,
+                         aspect_of_frame=aof, max_gap=params.max_gap)
         top_graph = top_level_graph(aof, motion)
         top_edges, top_head = top_graph.edges, top_graph.headings
         for a in range(A):
@@ -346,6 +474,15 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
                            params.calibration_frames)
     own = own_errors(X, asp.eigenspaces, asp.members)
     done("calibration", t0)
+    # the eigenspace of spinning images (Jogan et al. Sect. 3.1) for localize --method spinning
+    t0 = time.perf_counter()
+    spinning = build_spinning(images, comp.shifts).to_arrays()
+    timings["spinning"] = time.perf_counter() - t0
+    check = {}
+    if backward is not None:
+        t0 = time.perf_counter()
+        check = _consistency(comp.headings, *backward.result(), params.compass_tolerance_deg)
+        timings["compass_check_wait"] = time.perf_counter() - t0
     bar.close()
     timings["total"] = time.perf_counter() - t_all
     for k, v in asp.timings.items():
@@ -386,6 +523,7 @@ def build_map(dataset, params: BuildParams | None = None, seed: int = 0, workers
         # kept for figures and evaluation only; nothing above read it
         truth=None if dataset.poses is None else np.asarray(dataset.poses, float),
     )
+    hmap.spinning = spinning
     hmap.warnings = map_warnings(hmap)
     return hmap
 

@@ -63,7 +63,8 @@ class BottomLevel:
     edges: np.ndarray            # (m, 2) indices into members (consecutive members)
     headings: np.ndarray         # (m,) preferred edge directions (rad, map frame)
     merged: np.ndarray           # (q, 2) indices into members merged by loop closing
-    loop_pairs: np.ndarray       # (r, 2) loop-closing candidates (indices into members)
+    loop_pairs: np.ndarray       # (r, 2) loop pairs claiming one place (indices into members;
+    #                              the layout's longer ties: hierloc.topology.bottom_springs)
 
 
 @dataclass
@@ -90,6 +91,9 @@ class HierarchicalMap:
     timings: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)   # dataset name, split, seed, ...
     warnings: list = field(default_factory=list)  # "<cause>; <what to try>" per problem
+    # the eigenspace of spinning images (Jogan et al. Sect. 3.1): the "spinning/..." arrays of
+    # hierloc.localize.spinning.SpinningModel.to_arrays, None for a map built without it
+    spinning: dict | None = None
 
     # ------------------------------------------------------------------ queries
     @property
@@ -224,6 +228,22 @@ class HierarchicalMap:
             "warnings": [str(w) for w in self.warnings],
         }
 
+    @property
+    def loop_checks(self) -> list[dict]:
+        """The loop checks applied to this map (``hierloc check-loops --apply``), oldest
+        first: what each changed (``info["loop_checks"]``; empty for a map as built)."""
+        info = self.info if isinstance(self.info, dict) else {}
+        checks = info.get("loop_checks")
+        return list(checks) if isinstance(checks, list) else []
+
+    def record_loop_check(self, record: dict) -> None:
+        """Append ``record`` (JSON-ready: the merges undone, the closures added, the aspects
+        laid out again) to ``info["loop_checks"]``, which ``hierloc info --json`` shows and
+        the model file keeps."""
+        if not isinstance(self.info, dict):
+            self.info = {}
+        self.info["loop_checks"] = self.loop_checks + [dict(record)]
+
     def merged_frames(self) -> np.ndarray:
         """Merged (loop-closed) bottom-level node pairs as frame rows, (q, 2)."""
         out = [a.members[np.asarray(bl.merged, dtype=int).reshape(-1, 2)]
@@ -247,6 +267,8 @@ class HierarchicalMap:
             arr["own_errors"] = self.own_errors
         if self.truth is not None:
             arr["truth"] = self.truth
+        if self.spinning:
+            arr.update(self.spinning)
         for a, bl in zip(self.aspects, self.bottom, strict=True):
             p = f"aspect{a.id:04d}/"
             for k in ("members", "mean", "basis", "eigenvalues", "coeffs"):
@@ -362,6 +384,7 @@ class HierarchicalMap:
             truth=arrays.get("truth"), params=_current_params(doc["params"]), info=doc["info"],
             timings=_read_timings(path, doc_bytes, doc.get("timings", {})),
             warnings=_read_warnings(doc),
+            spinning={k: v for k, v in arrays.items() if k.startswith("spinning/")} or None,
         )
 
 

@@ -60,9 +60,12 @@ class Aspects:
 
 
 def build_aspects(images, params: AspectParams | None = None, rng=None) -> Aspects:
-    """Visual aspects of aligned panoramas ``images`` (n, H, W), in capture order."""
+    """Visual aspects of aligned panoramas ``images`` (n, H, W), in capture order; float32
+    panoramas are used as they are (no float64 copy of the whole run)."""
     try:
-        arr = np.asarray(images, dtype=np.float64)
+        arr = np.asarray(images)
+        if not np.issubdtype(arr.dtype, np.floating) or arr.dtype.itemsize < 4:
+            arr = np.asarray(images, dtype=np.float64)
     except (TypeError, ValueError):
         raise HierlocError(f"build_aspects: expected an (n, H, W) array of aligned panoramas, "
                            f"got {type(images).__name__}") from None

@@ -31,12 +31,27 @@ Growth of one hypothesis (members S, dimension p)
    always absorb one more image, but it costs a whole eigenimage, which one image does not pay
    for).  Otherwise the hypothesis is final.
 
-Cost: every image, or every ``seed_stride``-th (a documented regular subset), seeds a
-hypothesis; growing one costs O(size * knn * k * p) (front only, chunks grow geometrically),
-so the whole growth is O(n), apart from the O(n^2 D) Gram matrix of the global eigenspace and
-the nearest-neighbour graph (one matrix product).  A growth state (S, p) that an earlier
-hypothesis already passed through leads to the same final hypothesis (growth is
-deterministic), so it is looked up instead of grown again.
+Seeds
+-----
+The ``seed_stride``-th images (a documented regular subset; 1 = every image as in the
+paper) seed hypotheses in capture order, but only where the appearance is new: an image
+already a member of ``SEED_COVER`` (3) grown hypotheses seeds none.  On a drive that passes a
+place again, the hypotheses grown on the first pass already take in the later passes of the
+place, so a later pass seeds nothing, and the number of hypotheses grows with the places of
+the run, not with its passes (ten laps of outdoor-0, 10,391 frames: 116 seeds grow, the
+other 5,080 images of the stride are already encoded; one lap, 1,038 frames: 111).  Three
+hypotheses per image leave the MDL selection alternatives at every place: with one, the
+selected eigenspaces follow where the seeds happened to fall, and a place passed twice is
+more often split between the passes.  A growth state (S, p)
+that an earlier hypothesis already passed through leads to the same final hypothesis (growth
+is deterministic), so it is looked up instead of grown again.
+
+Cost: growing a hypothesis of m members costs O(m^2 D) for the inner products of its members
+and growth front (:class:`_LocalGram`) and, per refit, O(m^2) for the Lanczos iteration of its
+top eigenpairs (:func:`_eigh_top`); chunks grow geometrically, so the refits per hypothesis
+grow with log m.  The neighbour graph is exact without the n x n distance matrix
+(:func:`_exact_knn`).  So the whole stage costs O(n D) per pass over the images and memory
+O(n knn) besides them: no (n, n) matrix is ever held.
 
 Final clusters (the loop closing at the top level)
 --------------------------------------------------
@@ -60,14 +75,17 @@ eigenspace least bad for all of them.  There a neighbour's
 squared error counts at most ``theta1 sigma^2``, the growth's own acceptance threshold: an
 eigenspace that does not encode a neighbour learns nothing from it.
 
-Gram space (default)
---------------------
-With ``space="gram"`` every step is computed exactly in pixel space from the n x n Gram
-matrix of the centred images (computed once, O(n^2 D)): the PCA of the members from their
-centred Gram matrix K = V diag(w) V^T, and the projection of any image onto the eigenimages
-U = Zc^T V w^(-1/2) from its inner products with the members.  A step then costs
-O(size^3 + size * candidates), independent of D, and gives the same hypotheses as
-``space="pixels"`` to rounding (tested).
+Gram space (default, streamed)
+------------------------------
+With ``space="gram"`` every step is computed exactly in pixel space from inner products of
+the centred images: the PCA of the members from their centred Gram matrix K = V diag(w) V^T,
+and the projection of any image onto the eigenimages U = Zc^T V w^(-1/2) from its inner
+products with the members.  The inner products are computed when a hypothesis first asks for
+them, from the images themselves (:class:`_LocalGram`), so the images are streamed rather
+than copied: float32 rows stay float32, each row taken is centred in float64 when it is used
+(:func:`stream_workspace`).  The final clusters are fitted and scored from the rows, in
+chunks (:class:`_RowModels`).  A step costs O(size^2 + size * candidates), independent of D,
+and gives the same hypotheses as ``space="pixels"`` to rounding (tested).
 
 Coefficient space
 -----------------
@@ -86,6 +104,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.aspects.noise import rotation_change, sensor_noise
@@ -103,7 +122,33 @@ __all__ = [
     "make_workspace",
     "multiple_eigenspaces",
     "noise_scale",
+    "stream_workspace",
 ]
+
+#: A seed image already encoded by this many grown hypotheses seeds none (the appearance
+#: is not new there; module docstring, "Seeds").
+SEED_COVER = 3
+#: Rows per chunk when the images are streamed (a chunk of 48 x 192 panoramas in float64 is
+#: 75 MB).
+ROW_CHUNK = 1024
+#: Frames (evenly spaced) of the subsample behind the lower-bound basis of the neighbour
+#: search and the median distance over pairs.
+SUBSAMPLE = 1024
+#: Dimension of the lower-bound basis of the exact neighbour search.
+BOUND_DIM = 64
+#: A neighbour more than this many frames earlier is a frame of an earlier pass
+#: (:func:`_route_order`).
+ROUTE_WINDOW = 50
+#: Member sets of at least this size are fitted by the top-p eigenpairs alone
+#: (``scipy.linalg.eigh`` with ``subset_by_index``) instead of the full decomposition.
+SUBSET_EIGH = 48
+#: Images whose inner products the growth keeps at most (:class:`_LocalGram`; 3,072 rows
+#: of 48 x 192 float64 and their Gram matrix: 300 MB).
+LOCAL_FRAMES = 3072
+#: A final cluster of at most this many images keeps its Gram matrix for the next refit.
+GRAM_KEEP = 4096
+#: ... and of at least this size by the Lanczos iteration (:func:`_eigh_top`).
+LANCZOS_EIGH = 200
 
 
 # --------------------------------------------------------------------------- input
@@ -126,6 +171,30 @@ def _as_matrix(X) -> np.ndarray:
     return A
 
 
+def _as_rows(X) -> np.ndarray:
+    """The images as an (n, D) array of floats without a copy when they already are one
+    (float32 rows are streamed as they are); the checks of :func:`_as_matrix`, in chunks."""
+    try:
+        A = np.asarray(X)
+        if not np.issubdtype(A.dtype, np.floating) or A.dtype.itemsize < 4:
+            A = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise HierlocError(f"multiple_eigenspaces: expected a numeric (n, D) array of image "
+                           f"vectors, got {type(X).__name__}") from None
+    if A.ndim != 2:
+        raise HierlocError(f"multiple_eigenspaces: expected an (n, D) array of image vectors, "
+                           f"got shape {A.shape}")
+    n, D = A.shape
+    if n < 2 or D < 1:
+        raise HierlocError(f"multiple_eigenspaces: expected at least 2 images of at least 1 "
+                           f"pixel, got shape {A.shape}")
+    bad = sum(int(np.count_nonzero(~np.isfinite(A[idx]))) for idx in _chunks(n))
+    if bad:
+        raise HierlocError(f"multiple_eigenspaces: {bad} pixel(s) are NaN or infinite; images "
+                           f"must be finite")
+    return A
+
+
 # --------------------------------------------------------------------------- workspace
 @dataclass(frozen=True, eq=False)
 class WorkSpace:
@@ -137,16 +206,39 @@ class WorkSpace:
     origin : (D,) the global mean.   basis : (D, k) orthonormal, or None (pixel space:
     identity).   dist2 : (n, n) exact squared pixel distances.   D : pixels per image.
     energy : fraction of the variance kept.
+
+    A streamed workspace (:func:`stream_workspace`, ``space="gram"`` of
+    :func:`multiple_eigenspaces`) holds no (n, n) matrix: ``Y``, ``e2``, ``G`` and ``dist2``
+    are None, and it keeps instead ``X`` (n, D) the images themselves (not copied), ``dG``
+    (n,) the squared norms of the centred images, ``nn`` (n, k) every image's k nearest other
+    images (exact pixel distance, ties to the lower index) with ``nn_d2`` their squared
+    distances, ``seq_d2`` (n - 1,) the squared distances of consecutive frames and
+    ``pairs_d2`` the median squared distance over the pairs of an evenly spaced subsample of
+    at most ``SUBSAMPLE`` frames (all pairs when n <= ``SUBSAMPLE``).
     """
 
-    Y: np.ndarray
-    e2: np.ndarray
+    Y: np.ndarray | None
+    e2: np.ndarray | None
     origin: np.ndarray
     basis: np.ndarray | None
-    dist2: np.ndarray
+    dist2: np.ndarray | None
     D: int
     energy: float
     G: np.ndarray | None = None
+    X: np.ndarray | None = None
+    dG: np.ndarray | None = None
+    nn: np.ndarray | None = None
+    nn_d2: np.ndarray | None = None
+    seq_d2: np.ndarray | None = None
+    pairs_d2: float | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.X.shape[0] if self.X is not None else self.dist2.shape[0])
+
+    @property
+    def streamed(self) -> bool:
+        return self.X is not None
 
     def lift(self, mean: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel-space mean (D,) and orthonormal basis (D, p) of a hypothesis (mean, U)."""
@@ -186,6 +278,218 @@ def make_workspace(X: np.ndarray, space: str = "coefficients",
     return WorkSpace(Y, e2, origin, basis, dist2, D, kept)
 
 
+# --------------------------------------------------------------------------- streaming
+def _chunks(n: int, size: int = ROW_CHUNK):
+    for a in range(0, n, size):
+        yield np.arange(a, min(n, a + size))
+
+
+def _rows(X: np.ndarray, origin: np.ndarray, idx) -> np.ndarray:
+    """The images ``idx`` centred on ``origin``, float64 (a copy of just those rows)."""
+    idx = np.asarray(idx)
+    if idx.size and idx.ndim == 1 and idx[-1] - idx[0] == idx.size - 1 and \
+            (idx.size < 3 or np.all(np.diff(idx) == 1)):
+        Z = X[int(idx[0]):int(idx[-1]) + 1].astype(np.float64)    # a slice: no gather
+    else:
+        Z = np.asarray(X[idx], dtype=np.float64)
+    Z -= origin
+    return Z
+
+
+def _eigh_top(K: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``p`` largest eigenvalues (descending) and their eigenvectors of the symmetric
+    positive semi-definite ``K``, to rounding: the full decomposition below ``SUBSET_EIGH``
+    rows; only those eigenpairs (``scipy.linalg.eigh`` with ``subset_by_index``) up to
+    ``LANCZOS_EIGH`` rows; above, the Lanczos iteration (``scipy.sparse.linalg.eigsh``,
+    machine-precision tolerance, the start vector of ones, so deterministic), falling back to
+    the subset decomposition if it does not converge.  For the few hundred rows of a
+    hypothesis over several passes the Lanczos iteration is ten times faster (800 rows: 3 ms
+    against 30 ms)."""
+    s = K.shape[0]
+    p = int(min(p, s))
+    if p <= 0:
+        return np.zeros(0), np.zeros((s, 0))
+    if s < SUBSET_EIGH:
+        w, V = np.linalg.eigh(K)
+        return w[::-1][:p], V[:, ::-1][:, :p]
+    if s >= LANCZOS_EIGH and 4 * p < s:
+        from scipy.sparse.linalg import ArpackError, ArpackNoConvergence, eigsh
+
+        try:
+            w, V = eigsh(K, k=p, which="LA", v0=np.ones(s), tol=0)
+            order = np.argsort(-w, kind="stable")
+            return w[order], V[:, order]
+        except (ArpackNoConvergence, ArpackError):
+            pass
+    w, V = sla.eigh(K, subset_by_index=[s - p, s - 1], driver="evr" if s > 300 else "evx",
+                    check_finite=False)
+    return w[::-1], V[:, ::-1]
+
+
+def _exact_knn(X, origin, dG, k: int, basis: np.ndarray, block: int = 64
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Every image's ``k`` nearest other images by exact squared pixel distance, ties to the
+    lower index (the order of a stable sort of the full distance matrix), without the full
+    matrix.
+
+    With ``y = B^T c`` the coordinates in an orthonormal basis ``B`` (D, m) and ``r = ||c -
+    B y||`` the norm of the rest, ``||c_i - c_j||^2 >= ||y_i - y_j||^2 + (r_i - r_j)^2``: a lower
+    bound from m numbers per image.  Every image first gets its candidates, the ``4 k + 8``
+    images of least bound; the images are then taken in blocks of similar ones (sorted by
+    the route coordinate of :func:`_route_order` on the candidates, so that a block holds
+    one stretch of the route on all its passes and the blocks' candidates coincide), and a
+    block gets the exact distances ``dG_i + dG_j - 2 c_i . c_j`` to its candidates (one
+    product of the block with the union of its candidates).  A row is done when its k-th
+    exact distance is at most the least bound of the images it did not score; otherwise its
+    candidates are doubled.  Returns (indices (n, k), squared distances (n, k))."""
+    n = dG.size
+    k = int(min(k, n - 1))
+    nn = np.zeros((n, k), dtype=np.int64)
+    d2nn = np.zeros((n, k))
+    if k <= 0:
+        return nn, d2nn
+    Yb = np.zeros((n, basis.shape[1]))
+    for idx in _chunks(n):
+        Yb[idx] = _rows(X, origin, idx) @ basis
+    yy = np.einsum("ij,ij->i", Yb, Yb)
+    rn = np.sqrt(np.maximum(dG - yy, 0.0))
+    tol = 1e-9 * (float(dG.max()) + 1e-300)
+    m0 = int(min(n - 1, 4 * k + 8))
+
+    def bounds(rows):
+        lb = yy[rows, None] + yy[None, :] - 2.0 * (Yb[rows] @ Yb.T) \
+            + (rn[rows, None] - rn[None, :]) ** 2
+        lb[np.arange(rows.size), rows] = np.inf
+        return lb
+
+    cand = np.zeros((n, m0), dtype=np.int64)
+    nxt = np.full(n, np.inf)
+    for b0 in range(0, n, 256):
+        rows = np.arange(b0, min(n, b0 + 256))
+        lb = bounds(rows)
+        if m0 >= n - 1:
+            cand[rows] = np.argsort(lb, axis=1, kind="stable")[:, :m0]
+        else:
+            part = np.argpartition(lb, m0, axis=1)
+            c = part[:, :m0]
+            o = np.argsort(np.take_along_axis(lb, c, axis=1), axis=1, kind="stable")
+            cand[rows] = np.take_along_axis(c, o, axis=1)
+            nxt[rows] = lb[np.arange(rows.size), part[:, m0]]
+    order = _route_order(cand)
+    for b0 in range(0, n, block):
+        rows = np.sort(order[b0:b0 + block])
+        C, N = cand[rows], nxt[rows]
+        m = m0
+        pending = np.arange(rows.size)
+        while pending.size:
+            U = np.unique(C[pending])
+            Zr = _rows(X, origin, rows[pending])
+            d2 = dG[rows[pending], None] + dG[U][None, :] - 2.0 * (Zr @ _rows(X, origin, U).T)
+            np.maximum(d2, 0.0, out=d2)
+            cp = C[pending]
+            dc = np.take_along_axis(d2, np.searchsorted(U, cp), axis=1)
+            dc[cp == rows[pending][:, None]] = np.inf
+            o = np.lexsort((cp, dc), axis=1)[:, :k]
+            top, dtop = np.take_along_axis(cp, o, axis=1), np.take_along_axis(dc, o, axis=1)
+            ok = dtop[:, -1] <= N[pending] - tol
+            nn[rows[pending[ok]]] = top[ok]
+            d2nn[rows[pending[ok]]] = dtop[ok]
+            pending = pending[~ok]
+            if pending.size:        # more candidates for the rows not yet certain
+                m = min(n - 1, 2 * m)
+                lb = bounds(rows[pending])
+                if m >= n - 1:
+                    C2 = np.argsort(lb, axis=1, kind="stable")[:, : n - 1]
+                    N2 = np.full(pending.size, np.inf)
+                else:
+                    part = np.argpartition(lb, m, axis=1)
+                    C2 = part[:, :m]
+                    N2 = lb[np.arange(pending.size), part[:, m]]
+                C = np.zeros((rows.size, C2.shape[1]), dtype=np.int64)
+                C[pending] = C2
+                N = np.full(rows.size, np.inf)
+                N[pending] = N2
+    return nn, d2nn
+
+
+def _route_order(nn: np.ndarray, window: int | None = None) -> np.ndarray:
+    """The frames in the order of their route coordinate, ties by index: a frame with a
+    neighbour in ``nn`` (rows sorted by distance) more than ``window`` frames earlier (an
+    earlier pass of its place) takes the coordinate of the nearest such neighbour, any other
+    frame its own index; so every stretch of the route comes with all its passes together."""
+    window = ROUTE_WINDOW if window is None else int(window)
+    n = nn.shape[0]
+    r = np.arange(n)
+    for i in range(n):
+        row = nn[i]
+        back = row[(row >= 0) & (row < i - window)]
+        if back.size:
+            r[i] = r[back[0]]
+    return np.lexsort((np.arange(n), r))
+
+
+def stream_workspace(X: np.ndarray, knn: int) -> WorkSpace:
+    """The streamed workspace of the images ``X`` (n, D) (:class:`WorkSpace`): the global
+    mean and the squared norms of the centred images in chunks of ``ROW_CHUNK`` rows; the
+    squared distances of consecutive frames; a lower-bound basis, the top ``BOUND_DIM``
+    eigenimages of an evenly spaced subsample of at most ``SUBSAMPLE`` frames, and from it
+    the exact ``knn`` nearest neighbours (:func:`_exact_knn`).  Memory O(n D) for the images
+    the caller holds plus O(SUBSAMPLE^2 + n knn); time O(n D) plus the neighbour search,
+    O(n^2 BOUND_DIM) bounds and exact distances to a few dozen candidates per image."""
+    n, D = X.shape
+    origin = np.zeros(D)
+    for idx in _chunks(n):
+        origin += np.asarray(X[idx], dtype=np.float64).sum(axis=0)
+    origin /= n
+    dG = np.zeros(n)
+    seq = np.zeros(max(n - 1, 0))
+    last = None
+    for idx in _chunks(n):
+        Z = _rows(X, origin, idx)
+        dG[idx] = np.einsum("ij,ij->i", Z, Z)
+        if last is not None:
+            seq[idx[0] - 1] = dG[idx[0] - 1] + dG[idx[0]] - 2.0 * float(last @ Z[0])
+        if Z.shape[0] > 1:
+            seq[idx[:-1]] = dG[idx[:-1]] + dG[idx[1:]] - 2.0 * np.einsum("ij,ij->i", Z[:-1],
+                                                                         Z[1:])
+        last = Z[-1]
+    seq = np.maximum(seq, 0.0)
+    sub = np.unique(np.round(np.linspace(0, n - 1, min(n, SUBSAMPLE))).astype(np.int64))
+    Zs = _rows(X, origin, sub)
+    Gs = Zs @ Zs.T
+    ds = np.diag(Gs).copy()
+    iu = np.triu_indices(sub.size, 1)
+    d2s = np.maximum(ds[:, None] + ds[None, :] - 2.0 * Gs, 0.0)[iu]
+    pairs = float(np.median(d2s)) if d2s.size else 0.0
+    w, V = np.linalg.eigh(Gs)
+    w, V = w[::-1], V[:, ::-1]
+    good = w > 1e-10 * max(float(w[0]) if w.size else 0.0, 1e-300)
+    m = int(min(BOUND_DIM, np.count_nonzero(good)))
+    basis = (Zs.T @ V[:, :m]) / np.sqrt(w[:m]) if m else np.zeros((D, 0))
+    if m:
+        basis, _ = np.linalg.qr(basis)
+    del Zs, Gs
+    nn, nn_d2 = _exact_knn(X, origin, dG, knn, basis)
+    return WorkSpace(None, None, origin, None, None, D, 1.0, None, X, dG, nn, nn_d2, seq,
+                     pairs)
+
+
+def _sequence_d2(ws: WorkSpace) -> np.ndarray:
+    if ws.streamed:
+        return ws.seq_d2
+    n = ws.dist2.shape[0]
+    return ws.dist2[np.arange(n - 1), np.arange(1, n)]
+
+
+def _set_variance(ws: WorkSpace) -> float:
+    """Per-pixel variance of the set, ``sum_ij ||x_i - x_j||^2 / (2 n^2 D)`` (= the mean
+    squared norm of the centred images over D)."""
+    if ws.streamed:
+        return float(ws.dG.sum() / (ws.n * ws.D))
+    n = ws.dist2.shape[0]
+    return float(ws.dist2.sum() / (2.0 * n * n * ws.D))
+
+
 def estimate_noise(ws: WorkSpace, mode: str = "sequence") -> float:
     """Per-pixel noise variance sigma^2 from the distances between the images.
 
@@ -196,18 +500,19 @@ def estimate_noise(ws: WorkSpace, mode: str = "sequence") -> float:
     (and 1e-30), so identical images do not give zero thresholds.  The default of the
     builder, bounded by the images' own statistics, is :func:`noise_scale`.
     """
-    n = ws.dist2.shape[0]
     if mode == "sequence":
-        d = ws.dist2[np.arange(n - 1), np.arange(1, n)]
+        d = _sequence_d2(ws)
     elif mode == "neighbours":
-        big = ws.dist2 + np.diag(np.full(n, np.inf))
-        d = big.min(axis=1)
+        if ws.streamed:
+            d = ws.nn_d2[:, 0]
+        else:
+            n = ws.dist2.shape[0]
+            d = (ws.dist2 + np.diag(np.full(n, np.inf))).min(axis=1)
     else:
         raise HierlocError(f"estimate_noise: mode must be 'sequence' or 'neighbours', "
                            f"got {mode!r}")
     s2 = 0.5 * float(np.median(d)) / ws.D
-    var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))  # per-pixel variance of the set
-    return max(s2, 1e-12 * var, 1e-30)
+    return max(s2, 1e-12 * _set_variance(ws), 1e-30)
 
 
 def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None = None
@@ -218,7 +523,8 @@ def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None =
     ``"neighbours"``: :func:`estimate_noise`.  ``"bounded"`` (default) with the panoramas
     ``images`` (n, H, W) first asks whether consecutive frames are views of one place: with
     ``s_seq`` the frame-to-frame change (half the median per-pixel squared distance of
-    consecutive frames) and ``s_all`` the same over all pairs of frames::
+    consecutive frames) and ``s_all`` the same over all pairs of frames (of an evenly spaced
+    subsample of ``SUBSAMPLE`` frames on a longer run, :func:`stream_workspace`)::
 
         sigma^2 = s_seq   if s_seq <= sequence_fraction * s_all    (a continuous drive)
                   s_rot   otherwise                                (a sparse capture, a tour)
@@ -261,13 +567,14 @@ def noise_scale(ws: WorkSpace, params: AspectParams, images: np.ndarray | None =
         return estimate_noise(ws, noise.estimate), st
     s2 = st["sigma2_sequence"] = estimate_noise(ws, "sequence")
     st["noise_source"] = "sequence"
-    n = ws.dist2.shape[0]
-    iu = np.triu_indices(n, 1)
-    st["sigma2_pairs"] = 0.5 * float(np.median(ws.dist2[iu])) / ws.D
+    if ws.streamed:
+        st["sigma2_pairs"] = 0.5 * float(ws.pairs_d2) / ws.D
+    else:
+        iu = np.triu_indices(ws.dist2.shape[0], 1)
+        st["sigma2_pairs"] = 0.5 * float(np.median(ws.dist2[iu])) / ws.D
     rot = st.get("sigma2_rotation")
     if rot is not None and s2 > noise.sequence_fraction * st["sigma2_pairs"]:
-        var = float(ws.dist2.sum() / (2.0 * n * n * ws.D))
-        s2, st["noise_source"] = max(rot, 1e-12 * var, 1e-30), "rotation"
+        s2, st["noise_source"] = max(rot, 1e-12 * _set_variance(ws), 1e-30), "rotation"
     return s2, st
 
 
@@ -296,12 +603,12 @@ def _fix(U: np.ndarray) -> np.ndarray:
     return U * sg
 
 
-def _fit_exact(Zc: np.ndarray, p: int) -> np.ndarray:
-    """Top-p principal directions of the centred rows Zc, by the smaller Gram matrix."""
+def _fit_exact(Zc: np.ndarray, p: int, K: np.ndarray | None = None) -> np.ndarray:
+    """Top-p principal directions of the centred rows Zc, by the smaller Gram matrix (``K``:
+    that Gram matrix ``Zc Zc^T`` when the caller has it already)."""
     s, k = Zc.shape
     if s <= k:
-        w, V = np.linalg.eigh(Zc @ Zc.T)
-        w, V = w[::-1][:p], V[:, ::-1][:, :p]
+        w, V = _eigh_top(Zc @ Zc.T if K is None else K, p)
         U = Zc.T @ V
         nrm = np.linalg.norm(U, axis=0)
         good = nrm > 1e-12 * max(1.0, float(nrm.max(initial=0.0)))
@@ -335,29 +642,33 @@ def _err2(Y, e2, idx, mean, U) -> np.ndarray:
     return np.maximum(r, 0.0) + e2[idx]
 
 
-def _kfit(G: np.ndarray, S: np.ndarray, p: int):
+def _kfit(G: np.ndarray, S: np.ndarray, p: int, Gss: np.ndarray | None = None):
     """Exact pixel-space PCA of the members S from the Gram matrix G alone.
 
     With the centred member Gram K = H G[S, S] H = V diag(w) V^T, the eigenimages are
     U = Zc^T V w^(-1/2); an image's projection is then V^T w^(-1/2) k with k its centred
     inner products with the members.  Returns the model (S, V w^(-1/2), row means, mean).
+    ``Gss``: ``G[S, S]`` when the caller has it.
     """
-    Gss = G[np.ix_(S, S)]
+    if Gss is None:
+        Gss = G[np.ix_(S, S)]
     rm = Gss.mean(axis=1)
     tm = float(rm.mean())
     if p == 0:
         return S, np.zeros((S.size, 0)), rm, tm
     K = Gss - rm[:, None] - rm[None, :] + tm
-    w, V = np.linalg.eigh(K)
-    w, V = w[::-1][:p], V[:, ::-1][:, :p]
+    w, V = _eigh_top(K, p)
     good = w > 1e-12 * max(float(w[0]), 1e-300)
     return S, V[:, good] / np.sqrt(w[good]), rm, tm
 
 
-def _kerr2(G: np.ndarray, dG: np.ndarray, model, J: np.ndarray) -> np.ndarray:
-    """Squared pixel errors of images J in a Gram-space model: one product for all."""
+def _kerr2(G: np.ndarray, dG: np.ndarray, model, J: np.ndarray,
+           Gsj: np.ndarray | None = None) -> np.ndarray:
+    """Squared pixel errors of images J in a Gram-space model: one product for all
+    (``Gsj``: ``G[S, J]`` when the caller has it)."""
     S, Vs, rm, tm = model
-    Gsj = G[np.ix_(S, J)]
+    if Gsj is None:
+        Gsj = G[np.ix_(S, J)]
     cm = Gsj.mean(axis=0)
     r = dG[J] - 2.0 * cm + tm
     if Vs.shape[1]:
@@ -375,21 +686,89 @@ def _lift_kernel(ws: WorkSpace, model):
     return ws.origin + mc, _fix(U)
 
 
+class _LocalGram:
+    """Inner products of the centred images, computed when first asked for and kept:
+    ``G[np.ix_(S, J)]`` as from the full Gram matrix, at the cost of the rows of ``S`` and
+    ``J`` only.  A growing hypothesis asks for its members and its growth front, so one
+    hypothesis of m images met costs O(m^2 D); the images stay held for the hypotheses that
+    follow (neighbouring seeds grow over the same images) until more than ``LOCAL_FRAMES``
+    would be, when all are dropped (:meth:`ensure`), so no (n, n) matrix is ever held."""
+
+    def __init__(self, X: np.ndarray, origin: np.ndarray):
+        self.X, self.origin = X, origin
+        n, D = X.shape
+        self.slot = np.full(n, -1, dtype=np.int64)
+        self.frames = np.zeros(0, dtype=np.int64)
+        self.Z = np.zeros((0, D))
+        self.K = np.zeros((0, 0))
+        self.size = 0
+
+    def reset(self) -> None:
+        self.slot[self.frames[: self.size]] = -1
+        self.size = 0
+
+    def ensure(self, idx: np.ndarray) -> None:
+        new = np.unique(idx[self.slot[idx] < 0])
+        if new.size == 0:
+            return
+        if self.size + new.size > LOCAL_FRAMES:       # start again from what is asked for
+            self.reset()
+            new = np.unique(idx)
+        L, m = self.size, new.size
+        if L + m > self.Z.shape[0]:
+            cap = max(2 * self.Z.shape[0], L + m, 64)
+            Z = np.zeros((cap, self.Z.shape[1]))
+            Z[:L] = self.Z[:L]
+            K = np.zeros((cap, cap))
+            K[:L, :L] = self.K[:L, :L]
+            fr = np.zeros(cap, dtype=np.int64)
+            fr[:L] = self.frames[:L]
+            self.Z, self.K, self.frames = Z, K, fr
+        self.Z[L:L + m] = _rows(self.X, self.origin, new)
+        Kn = self.Z[L:L + m] @ self.Z[:L + m].T
+        self.K[L:L + m, :L + m] = Kn
+        self.K[:L, L:L + m] = Kn[:, :L].T
+        self.frames[L:L + m] = new
+        self.slot[new] = np.arange(L, L + m)
+        self.size = L + m
+
+    def __getitem__(self, key):
+        S, J = (np.asarray(k).reshape(-1) for k in key)
+        self.ensure(np.concatenate([S, J]))
+        return self.K[np.ix_(self.slot[S], self.slot[J])]
+
+    def rows(self, S: np.ndarray) -> np.ndarray:
+        """The centred image rows of frames ``S`` (all held)."""
+        return self.Z[self.slot[S]]
+
+
 class _Grower:
-    def __init__(self, ws: WorkSpace, params: AspectParams, sigma2: float):
+    def __init__(self, ws: WorkSpace, params: AspectParams, sigma2: float,
+                 nn: np.ndarray | None = None):
         self.Y, self.e2, self.D = ws.Y, ws.e2, ws.D
         self.G = ws.G
-        if ws.G is not None:
+        self.local = None
+        if ws.streamed:
+            self.local = self.G = _LocalGram(ws.X, ws.origin)
+            self.dG = ws.dG
+        elif ws.G is not None:
             self.dG = np.diag(ws.G).copy()
         self.p = params
         self.sigma2 = sigma2
         self.th1 = params.theta1 * sigma2 * ws.D  # thresholds on squared (summed) errors
         self.th2 = params.theta2 * sigma2 * ws.D
-        n = ws.Y.shape[0]
+        n = ws.n
+        self.n = n
         kk = min(params.knn, n - 1)
-        d = ws.dist2 + np.diag(np.full(n, np.inf))
-        # stable argsort: ties broken by index, so the graph is deterministic
-        self.nn = np.argsort(d, axis=1, kind="stable")[:, :kk]
+        if nn is not None:
+            self.nn = nn                        # rows may end in -1 (no neighbour)
+        elif ws.streamed:
+            self.nn = ws.nn[:, :kk]
+        else:
+            d = ws.dist2 + np.diag(np.full(n, np.inf))
+            # stable argsort: ties broken by index, so the graph is deterministic
+            self.nn = np.argsort(d, axis=1, kind="stable")[:, :kk]
+        self._padded = bool(self.nn.size and self.nn.min() < 0)
         self.memo: dict[bytes, int] = {}
         self.n_fits = 0
         self.n_fits_members = 0
@@ -397,11 +776,19 @@ class _Grower:
         self.n_raises = [0, 0]  # tried, accepted
 
     def fit(self, S, p):
+        if self.local is not None:
+            # the members' inner products are kept for their own errors, asked for next
+            self._members = (S, self.G[np.ix_(S, S)])
+            return _kfit(self.G, S, p, self._members[1])
         if self.G is not None:
             return _kfit(self.G, S, p)
         return _fit(self.Y, S, p)
 
     def err2(self, model, idx):
+        if self.local is not None:
+            held = getattr(self, "_members", None)
+            same = held is not None and held[0] is model[0] and idx is model[0]
+            return _kerr2(self.G, self.dG, model, idx, held[1] if same else None)
         if self.G is not None:
             return _kerr2(self.G, self.dG, model, idx)
         return _err2(self.Y, self.e2, idx, *model)
@@ -410,11 +797,19 @@ class _Grower:
         return savings(len(S), p, float(err2.sum()), self.D, self.sigma2, self.p)
 
     def _front(self, S: np.ndarray) -> np.ndarray:
-        n = self.Y.shape[0]
-        mark = np.zeros(n, bool)
-        mark[self.nn[S].ravel()] = True
+        mark = np.zeros(self.n, bool)
+        nb = self.nn[S].ravel()
+        mark[nb[nb >= 0] if self._padded else nb] = True
         mark[S] = False
         return np.flatnonzero(mark)
+
+    def lift(self, model) -> tuple[np.ndarray, np.ndarray]:
+        """A local-Gram model (``_kfit``) as (mean, U) of the centred images (the form of
+        :class:`_RowModels`), while its members' rows are held."""
+        S, Vs, _, _ = model
+        Z = self.local.rows(S)
+        mc = Z.mean(axis=0)
+        return mc, _fix((Z - mc).T @ Vs)
 
     def _try_chunks(self, S, p, passing):
         """Add the best chunk of ``passing`` (sorted best first) that keeps the tests."""
@@ -447,7 +842,8 @@ class _Grower:
         """Grow from ``seed``; returns (hypothesis or None, index of an identical earlier
         hypothesis or -1)."""
         prm = self.p
-        S = np.unique(np.concatenate([[seed], self.nn[seed, :prm.seed_size - 1]]))
+        first = self.nn[seed, :prm.seed_size - 1]
+        S = np.unique(np.concatenate([[seed], first[first >= 0]]))
         p = min(prm.seed_dim, S.size - 1)
         model = self.fit(S, p)
         err = self.err2(model, S)
@@ -487,23 +883,24 @@ class _Grower:
                 break
             S, p, model, err = T, p + 1, model2, err2
             self.n_raises[1] += 1
+        if self.local is not None:
+            model = self.lift(model)
         h = Hypothesis(S, p, model, err, self.savings(S, p, err), seed)
         self._path = path
         return h, -1
 
 
-def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
-    """Grow every ``seed_stride``-th image into a hypothesis; identical ones are merged.
-
-    Returns (hypotheses, stats dict).
-    """
-    g = _Grower(ws, params, sigma2)
-    n = ws.Y.shape[0]
-    seeds = np.arange(0, n, params.seed_stride)
+def _grow_seeds(g: _Grower, seeds: np.ndarray) -> tuple[list[Hypothesis], dict]:
+    """Grow the ``seeds`` in order; a seed already a member of ``SEED_COVER`` grown
+    hypotheses seeds none; identical hypotheses are merged."""
     hyps: list[Hypothesis] = []
     by_members: dict[bytes, int] = {}
-    n_invalid = n_memo = 0
+    cover = np.zeros(g.n, dtype=np.int64)
+    n_invalid = n_memo = n_skip = 0
     for s in seeds:
+        if SEED_COVER and cover[s] >= SEED_COVER:
+            n_skip += 1
+            continue
         h, hit = g.grow(int(s))
         if hit >= 0:
             n_memo += 1
@@ -517,60 +914,185 @@ def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
             idx = len(hyps)
             by_members[key] = idx
             hyps.append(h)
+            cover[h.members] += 1
         for k in g._path:
             g.memo[k] = idx
-    stats = {
-        "n_seeds": int(seeds.size),
+    stats = {"n_seeds": int(len(seeds) - n_skip), "n_seeds_skipped": n_skip,
+             "n_invalid_seeds": n_invalid, "n_memo_hits": n_memo, "n_fits": g.n_fits,
+             "n_fits_members": g.n_fits_members, "n_failed_fits": g.n_failed_fits,
+             "n_raises_tried": g.n_raises[0], "n_raises_accepted": g.n_raises[1]}
+    return hyps, stats
+
+
+def grow_hypotheses(ws: WorkSpace, params: AspectParams, sigma2: float):
+    """Grow every ``seed_stride``-th image, where no hypothesis encodes it yet, into a
+    hypothesis; identical ones are merged.
+
+    Returns (hypotheses, stats dict).
+    """
+    g = _Grower(ws, params, sigma2)
+    hyps, stats = _grow_seeds(g, np.arange(0, ws.n, params.seed_stride))
+    members = stats.pop("n_fits_members", 0)
+    stats.update({
         "n_hypotheses": len(hyps),
-        "n_invalid_seeds": n_invalid,
-        "n_memo_hits": n_memo,
-        "n_fits": g.n_fits,
-        "mean_fit_size": g.n_fits_members / max(g.n_fits, 1),
-        "n_failed_fits": g.n_failed_fits,
-        "n_raises_tried": g.n_raises[0],
-        "n_raises_accepted": g.n_raises[1],
+        "mean_fit_size": members / max(stats.get("n_fits", 0), 1),
         "mean_size": float(np.mean([h.members.size for h in hyps])) if hyps else 0.0,
         "mean_dim": float(np.mean([h.dim for h in hyps])) if hyps else 0.0,
-    }
+    })
     return hyps, stats
 
 
 # --------------------------------------------------------------------------- final clusters
-def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.ndarray,
-                        k: int, rounds: int, cap: float | None = None
+class _RowModels:
+    """Eigenspaces of the centred images in pixel space, ``(mean (D,), U (D, p))``, fitted
+    and scored from the image rows, streamed ``ROW_CHUNK`` rows at a time (the final
+    clusters of a streamed workspace).  ``fit``: the exact PCA of the members
+    (:func:`_fit_exact`); ``err2_many``: the squared errors of images in several models at
+    once, one product of each chunk with the stacked means and bases."""
+
+    def __init__(self, ws: WorkSpace):
+        self.X, self.origin, self.dG, self.D, self.n = ws.X, ws.origin, ws.dG, ws.D, ws.n
+        self._gram: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def rows(self, idx) -> np.ndarray:
+        return _rows(self.X, self.origin, idx)
+
+    def fit(self, S, p, near: np.ndarray | None = None):
+        """The exact PCA of the members ``S``; ``near``: the members of an earlier fit
+        whose inner products are kept (those of the images in both are reused, only the
+        added images' are computed: a final cluster changes by a few images a round)."""
+        S = np.asarray(S, dtype=np.int64)
+        Z = self.rows(S)
+        mean = Z.mean(axis=0)
+        if p == 0:
+            return mean, np.zeros((self.D, 0))
+        old = None if near is None else self._gram.pop(np.asarray(near, np.int64).tobytes(),
+                                                        None)
+        if old is None:
+            K = Z @ Z.T
+        else:
+            F, Kf = old
+            pos = np.searchsorted(F, S)
+            pos = np.minimum(pos, F.size - 1)
+            kept = F[pos] == S
+            K = np.empty((S.size, S.size))
+            k = np.flatnonzero(kept)
+            K[np.ix_(k, k)] = Kf[np.ix_(pos[k], pos[k])]
+            a = np.flatnonzero(~kept)
+            if a.size:
+                Ka = Z[a] @ Z.T
+                K[a, :] = Ka
+                K[:, a] = Ka.T
+        if S.size <= GRAM_KEEP:
+            self._gram[S.tobytes()] = (S, K)
+        r = K.mean(axis=1)
+        Kc = K - r[:, None] - r[None, :] + float(r.mean())
+        return mean, _fit_exact(Z - mean, p, Kc)
+
+    def err2(self, model, idx) -> np.ndarray:
+        return self.err2_many([model], idx)[:, 0]
+
+    def err2_many(self, models, idx=None) -> np.ndarray:
+        idx = np.arange(self.n) if idx is None else np.asarray(idx, dtype=np.int64)
+        out = np.zeros((idx.size, len(models)))
+        if not models or idx.size == 0:
+            return out
+        cols = [np.column_stack([m[0], m[1]]) for m in models]
+        off = np.r_[0, np.cumsum([c.shape[1] for c in cols])]
+        M = np.concatenate(cols, axis=1)                                  # (D, sum(p + 1))
+        mm = np.array([float(m[0] @ m[0]) for m in models])
+        um = [m[1].T @ m[0] for m in models]
+        oM = self.origin @ M
+        for a in range(0, idx.size, ROW_CHUNK):
+            sel = idx[a:a + ROW_CHUNK]
+            if sel[-1] - sel[0] == sel.size - 1:     # consecutive rows: a slice, uncentred
+                P = self.X[int(sel[0]):int(sel[-1]) + 1].astype(np.float64) @ M - oM
+            else:
+                P = self.rows(sel) @ M
+            zz = self.dG[sel]
+            for j in range(len(models)):
+                r = zz - 2.0 * P[:, off[j]] + mm[j]
+                if off[j + 1] - off[j] > 1:
+                    q = P[:, off[j] + 1:off[j + 1]] - um[j]
+                    r = r - np.einsum("ij,ij->i", q, q)
+                out[a:a + sel.size, j] = np.maximum(r, 0.0)
+        return out
+
+
+def consistent_clusters(g: _Grower, models: list, dims: np.ndarray, dist2: np.ndarray | None,
+                        k: int, rounds: int, cap: float | None = None,
+                        nb: np.ndarray | None = None, members: list | None = None,
+                        trace: list | None = None
                         ) -> tuple[list, np.ndarray, np.ndarray, int, np.ndarray]:
     """Neighbourhood-consistent final clusters (module docstring).
 
-    ``g``: the grower (its exact fit / error in the working space), ``models`` and ``dims``:
-    the selected eigenspaces, ``dist2``: (n, n) squared pixel distances, ``k`` neighbours,
-    ``cap``: largest squared (summed) error a neighbour contributes (None: no cap).
-    Returns ``(models, dims, labels (n,) into them, rounds run, (n, A) squared errors of
-    every image in the returned models)``.
+    ``g``: the grower, or :class:`_RowModels` (its exact fit / error in the working space),
+    ``models`` and ``dims``: the selected eigenspaces, ``dist2``: (n, n) squared pixel
+    distances, or None with ``nb`` (n, >= k) every image's nearest other images in order of
+    distance, ``k`` neighbours, ``cap``: largest squared (summed) error a neighbour
+    contributes (None: no cap).  An eigenspace whose images did not change is not refitted
+    (a fit is a function of its images and dimension); ``members``: the images of the given
+    models, which a :class:`_RowModels` refit starts from.  ``trace``: a list that gets the
+    number of images that changed cluster in every round.  Returns ``(models, dims, labels
+    (n,) into them, rounds run, (n, A) squared errors of every image in the returned
+    models)``.
     """
-    n = dist2.shape[0]
+    if nb is None:
+        n = dist2.shape[0]
+        k = int(min(k, n - 1))
+        nb = np.argsort(dist2 + np.diag(np.full(n, np.inf)), axis=1, kind="stable")[:, :k]
+    else:
+        n = nb.shape[0]
+        k = int(min(k, n - 1, nb.shape[1]))
+        nb = nb[:, :k]
     everyone = np.arange(n)
-    k = int(min(k, n - 1))
-    nb = np.argsort(dist2 + np.diag(np.full(n, np.inf)), axis=1, kind="stable")[:, :k]
-    E2 = np.column_stack([g.err2(m, everyone) for m in models])
+
+    def errors(ms):
+        if hasattr(g, "err2_many"):
+            return g.err2_many(ms, everyone)
+        return np.column_stack([g.err2(m, everyone) for m in ms]) if ms else np.zeros((n, 0))
+
+    E2 = errors(models)
     dims = np.asarray(dims, dtype=np.int64)
     labels = None
     done = 0
+    fitted: dict[bytes, tuple] = {}
+    near = getattr(g, "_gram", None) is not None
+    sets = list(members) if members is not None else [None] * len(models)
     while done < rounds:
         done += 1
         En = E2 if cap is None else np.minimum(E2, cap)
         cost = (E2 + En[nb].sum(axis=1)) / (k + 1)
-        lab = np.argmin(cost, axis=1)
-        used = np.unique(lab)
-        lab = np.searchsorted(used, lab)
+        raw = np.argmin(cost, axis=1)
+        if trace is not None:
+            trace.append(int(n if labels is None else np.count_nonzero(raw != labels)))
+        used = np.unique(raw)
+        lab = np.searchsorted(used, raw)
         if labels is not None and used.size == len(models) and np.array_equal(lab, labels):
             break
         dims = dims[used]
-        models = []
+        prev = [sets[u] for u in used]
+        models, cols, todo, sets = [], [None] * used.size, [], []
         for j in range(used.size):
             S = np.flatnonzero(lab == j)
-            models.append(g.fit(S, int(min(dims[j], S.size - 1))))
+            sets.append(S)
+            p = int(min(dims[j], S.size - 1))
+            key = S.tobytes() + p.to_bytes(2, "little")
+            hit = fitted.get(key)
+            if hit is None:
+                hit = (g.fit(S, p, near=prev[j]) if near else g.fit(S, p), None)
+                todo.append(j)
+            models.append(hit[0])
+            cols[j] = hit[1]
+            fitted[key] = hit
+        new = errors([models[j] for j in todo])
+        for c, j in enumerate(todo):
+            cols[j] = new[:, c]
+            S = np.flatnonzero(lab == j)
+            p = int(min(dims[j], S.size - 1))
+            fitted[S.tobytes() + p.to_bytes(2, "little")] = (models[j], cols[j])
+        E2 = np.column_stack(cols) if cols else np.zeros((n, 0))
         dims = np.array([m[1].shape[1] for m in models], dtype=np.int64)
-        E2 = np.column_stack([g.err2(m, everyone) for m in models])
         labels = lab
     return models, dims, labels, done, E2
 
@@ -612,14 +1134,17 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
     of largest savings is kept (``stats["selection_fallback"]``), so that there is an
     eigenspace to assign the images to.  ``rng`` (seed or Generator) is accepted for the
     common interface; the algorithm itself is deterministic, so the same input gives the
-    same result bit for bit.
+    same result bit for bit.  With ``space="gram"`` (default) the images are streamed
+    (:func:`stream_workspace`; float32 rows are used as they are, never copied whole into
+    float64).
     """
     params = AspectParams() if params is None else params
     if not isinstance(params, AspectParams):
         raise HierlocError(f"multiple_eigenspaces: params must be AspectParams, got "
                            f"{type(params).__name__}")
     as_generator(rng)
-    A = _as_matrix(X)
+    streamed = params.space == "gram"
+    A = _as_rows(X) if streamed else _as_matrix(X)
     images = None
     if shape is not None:
         h, w = (int(v) for v in shape)
@@ -629,7 +1154,10 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
         images = A.reshape(A.shape[0], h, w)
     t = {}
     t0 = time.perf_counter()
-    ws = make_workspace(A, params.space, params.energy)
+    if streamed:
+        ws = stream_workspace(A, max(params.knn, params.assign.knn, 1))
+    else:
+        ws = make_workspace(A, params.space, params.energy)
     t["workspace"] = time.perf_counter() - t0
     sigma2, noise_stats = noise_scale(ws, params, images)
     t1 = time.perf_counter()
@@ -649,10 +1177,13 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
         chosen = [hyps[i] for i in sel]
         # order the eigenspaces by their first member (capture order)
         chosen.sort(key=lambda h: (int(h.members[0]), -h.members.size))
-        g = _Grower.__new__(_Grower)  # only for its fit/err dispatch
-        g.Y, g.e2, g.G = ws.Y, ws.e2, ws.G
-        if ws.G is not None:
-            g.dG = np.diag(ws.G).copy()
+        if streamed:
+            g = _RowModels(ws)
+        else:
+            g = _Grower.__new__(_Grower)  # only for its fit/err dispatch
+            g.Y, g.e2, g.G, g.local = ws.Y, ws.e2, ws.G, None
+            if ws.G is not None:
+                g.dG = np.diag(ws.G).copy()
         everyone = np.arange(n)
         final = [(h.model, h.members.copy()) for h in chosen]
         E2 = None
@@ -660,19 +1191,28 @@ def multiple_eigenspaces(X, params: AspectParams | None = None, rng=None,
             truncate = noise_stats.get("noise_source") == "rotation"
             cap = params.theta1 * sigma2 * ws.D if truncate else None
             stats["assign_truncated"] = truncate
+            changes: list[int] = []
             models, _, lab, rounds, E2 = consistent_clusters(
                 g, [h.model for h in chosen], np.array([h.dim for h in chosen]), ws.dist2,
-                params.assign.knn, params.assign.rounds, cap)
+                params.assign.knn, params.assign.rounds, cap, nb=ws.nn,
+                members=[h.members for h in chosen], trace=changes)
+            stats["assign_changes"] = changes
             final = [(m, np.flatnonzero(lab == j)) for j, m in enumerate(models)]
             stats["assign_rounds"] = rounds
             stats["n_selected"] = len(chosen)
+        if E2 is None and streamed:
+            E2 = g.err2_many([m for m, _ in final], everyone)
         spaces, members, cols = [], [], []
         for i, (model, mem) in enumerate(final):
-            if ws.G is not None:
-                mean, U = _lift_kernel(ws, model)
+            if streamed:
+                mean, U = ws.origin + model[0], model[1]
+                co = U.T @ (g.rows(mem) - model[0]).T
             else:
-                mean, U = ws.lift(*model)
-            co = U.T @ (A[mem] - mean).T
+                if ws.G is not None:
+                    mean, U = _lift_kernel(ws, model)
+                else:
+                    mean, U = ws.lift(*model)
+                co = U.T @ (A[mem] - mean).T
             ev = np.sum(co * co, axis=1) / mem.size
             spaces.append(Eigenspace(mean, U, ev, co))
             members.append(mem)

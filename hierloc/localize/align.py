@@ -447,6 +447,142 @@ class ViewMatcher:
         self._products = {np.dtype(t): (self._g_t.astype(t), self._b_t.astype(t))
                           for t in (np.float32, np.float64)}
         self._gap = np.full(n, np.nan)
+        self._search = None            # the index of :meth:`recognition`, built when asked
+
+    # ------------------------------------------------------------------ sub-linear search
+    def _pair_d2(self, j: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The squared bound of :meth:`gap` between stored frames ``j`` and ``k`` (arrays)."""
+        d2 = np.sum((self.g[j] - self.g[k]) ** 2, axis=1)
+        a, b = self.aspect[j], self.aspect[k]
+        ok = self._rho_ok[j] & self._rho_ok[k]
+        same = (a >= 0) & (a == b)
+        for i in np.flatnonzero(same):
+            aa = int(a[i])
+            pos = self.members[aa]
+            pj = np.searchsorted(pos, j[i])
+            pk = np.searchsorted(pos, k[i])
+            b2 = float(np.sum((self.c[aa][pj] - self.c[aa][pk]) ** 2))
+            b2 += (self.rho[j[i]] - self.rho[k[i]]) ** 2 * ok[i]
+            d2[i] = max(d2[i], b2)
+        both = (a < 0) & (b < 0) & self._has_rho
+        d2[both] = np.maximum(d2[both], (self.rho[j[both]] - self.rho[k[both]]) ** 2 * ok[both])
+        return d2
+
+    def _index(self):
+        """The search index of :meth:`recognition` (built once, O(n log n)): a k-d tree over
+        the first ``min(P, 8)`` global coefficients of the frames, and ``tau``, an upper
+        bound on every frame's :meth:`gap` (half its bound to the frame before or after it
+        in capture order, which is at least half its bound to the nearest frame)."""
+        if self._search is None:
+            from scipy.spatial import cKDTree
+
+            n = self.n
+            q = int(min(self.P, 8))
+            tree = cKDTree(self.g[:, :q]) if q and n else None
+            if n >= 2:
+                i = np.arange(n - 1)
+                d2 = self._pair_d2(i, i + 1)
+                ub = np.full(n, np.inf)
+                ub[:-1] = d2
+                ub[1:] = np.minimum(ub[1:], d2)
+                tau = 0.5 * float(np.sqrt(max(float(ub.max()), 0.0)))
+            else:
+                tau = np.inf
+            self._search = (tree, q, tau)
+        return self._search
+
+    def recognition(self, image) -> ViewMatch | None:
+        """:meth:`match` for recognition, without scoring every frame: the same
+        :class:`ViewMatch` whenever it is :attr:`~ViewMatch.recognized`, None otherwise (then
+        the match is no training view), at a cost that grows with the frames near the view,
+        not with the map.
+
+        A recognized match has a bound within its frame's :meth:`gap`, so within ``tau``,
+        the largest gap (:meth:`_index`); the global coefficients' part of the bound is at
+        least the distance of their first ``q`` coordinates.  So the k-d tree gives, for every
+        rotation, every frame that can lie within ``tau`` (a ball of radius ``tau`` in those
+        coordinates), their exact bounds decide the match among them (none within ``tau``:
+        no match is recognized), and the match's rotation and its neighbours are then scored
+        against every frame as :meth:`match` does, for its distances and sub-column
+        offset."""
+        y = np.asarray(image, dtype=np.float64)
+        return self._recognition(y, self.projections(y))
+
+    def recognition_many(self, images) -> list:
+        """:meth:`recognition` of every image of ``images`` (B, H, W), the projections and
+        the k-d tree's balls of all of them at once (:meth:`projections_many`)."""
+        Y = np.asarray(images, dtype=np.float64)
+        parts = self.projections_many(Y)
+        tree, q, tau = self._index()
+        if tree is None or not np.isfinite(tau):
+            return [self._recognition(y, p) for y, p in zip(Y, parts, strict=True)]
+        w = self.shape[1]
+        G = np.concatenate([p[0][:, :q] for p in parts], axis=0)
+        lists = tree.query_ball_point(G, r=tau * (1.0 + 1e-9) + 1e-12)
+        return [self._recognition(y, p, lists[b * w:(b + 1) * w])
+                for b, (y, p) in enumerate(zip(Y, parts, strict=True))]
+
+    def _recognition(self, y: np.ndarray, parts, lists=None) -> ViewMatch | None:
+        tree, q, tau = self._index()
+        if tree is None or not np.isfinite(tau):
+            vm = self.match(y)
+            return vm if vm.recognized else None
+        g, cs, e = parts
+        w = self.shape[1]
+        if lists is None:
+            lists = tree.query_ball_point(g[:, :q], r=tau * (1.0 + 1e-9) + 1e-12)
+        sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=w)
+        if not sizes.any():
+            return None
+        srot = np.repeat(np.arange(w), sizes)
+        fr = np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)])
+        d2 = self._bounds_at(parts, srot, fr)
+        keep = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
+        if not keep.any():
+            return None
+        srot, fr, d2 = srot[keep], fr[keep], d2[keep]
+        # ties as in match(): the first rotation, then the frames in _order
+        col = np.empty(self.n, dtype=np.int64)
+        col[self._order] = np.arange(self.n)
+        best = np.lexsort((col[fr], srot, d2))[0]
+        s = int(srot[best])
+        rows = np.array(sorted({(s - 1) % w, s, (s + 1) % w}))
+        D2 = self._squared(parts, rows=rows)
+        i = int(np.flatnonzero(rows == s)[0])
+        kk = int(np.argmin(D2[i]))
+        j = int(self._order[kk])
+        row = np.empty(self.n)
+        row[self._order] = np.sqrt(np.maximum(D2[i], 0.0))
+        dist = float(row[j])
+        identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
+        off = 0.0
+        if not identical:
+            at = {int(r): float(max(v, 0.0)) for r, v in zip(rows, D2[:, kk], strict=True)}
+            a, b, c = at[(s - 1) % w], at[s], at[(s + 1) % w]
+            den = a - 2.0 * b + c
+            off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
+        vm = ViewMatch(s, j, dist, self.gap(j), row, off, identical)
+        return vm if vm.recognized else None
+
+    def _bounds_at(self, parts, srot: np.ndarray, fr: np.ndarray) -> np.ndarray:
+        """The squared bounds (:meth:`distances`) of the pairs (rotation ``srot[i]``, frame
+        ``fr[i]``), computed for those pairs only."""
+        g, cs, e = parts
+        d2 = np.sum((g[srot] - self.g[fr]) ** 2, axis=1)
+        a = self.aspect[fr]
+        r = np.sqrt(e)
+        for aa in np.unique(a[a >= 0]):
+            sel = np.flatnonzero(a == aa)
+            pos = np.searchsorted(self.members[aa], fr[sel])
+            b2 = np.sum((cs[aa][srot[sel]] - self.c[aa][pos]) ** 2, axis=1)
+            b2 += (r[srot[sel], aa] - self.rho[fr[sel]]) ** 2 * self._rho_ok[fr[sel]]
+            d2[sel] = np.maximum(d2[sel], b2)
+        t = np.flatnonzero(a < 0)
+        if t.size and self._has_rho and self.A:
+            phi = r.min(axis=1)
+            t2 = (phi[srot[t]] - self.rho[fr[t]]) ** 2 * self._rho_ok[fr[t]]
+            d2[t] = np.maximum(d2[t], t2)
+        return d2
 
     # ------------------------------------------------------------------ projections
     def projections(self, image) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
@@ -459,9 +595,24 @@ class ViewMatcher:
         w = self.shape[1]
         Y = np.conj(np.fft.rfft(y, axis=-1)).T[:, :, None]                   # (F, H, 1)
         C = np.fft.irfft(np.matmul(self._spec, Y)[..., 0], n=w, axis=0)     # (W, K)
+        return self._parts(C, float(np.einsum("ij,ij->", y, y)))
+
+    def projections_many(self, images) -> list:
+        """:meth:`projections` of every image of ``images`` (B, H, W): one FFT and one
+        product per column frequency for all of them."""
+        Y = np.asarray(images, dtype=np.float64)
+        if Y.ndim != 3 or Y.shape[1:] != self.shape:
+            raise HierlocError(f"ViewMatcher: expected images (B, {self.shape[0]}, "
+                               f"{self.shape[1]}), got {Y.shape}")
+        w = self.shape[1]
+        S = np.conj(np.fft.rfft(Y, axis=-1)).transpose(2, 1, 0)              # (F, H, B)
+        C = np.fft.irfft(np.matmul(self._spec, S), n=w, axis=0)             # (W, K, B)
+        yy = np.einsum("bij,bij->b", Y, Y)
+        return [self._parts(C[:, :, b], float(yy[b])) for b in range(Y.shape[0])]
+
+    def _parts(self, C: np.ndarray, yy: float):
         P, A = self.P, self.A
         g = C[:, :P] - self._gm
-        yy = float(np.einsum("ij,ij->", y, y))
         e = yy - 2.0 * C[:, P:P + A] + self._mm                              # ||x_s - m_a||^2
         cs = []
         for a in range(A):

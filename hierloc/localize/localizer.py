@@ -32,6 +32,12 @@
 ``filter``
     the Bayesian tracker (:mod:`hierloc.localize.tracker`): Jogan et al.'s "probabilistic function
     for the momentary positional estimate" from short-range odometry.
+``spinning``
+    the eigenspace of spinning images (Jogan et al. Sect. 3.1, :mod:`hierloc.localize.spinning`):
+    no compass; the query's coefficients against every training view at every rotation, the
+    heading from the rotation of the best match; a distance robust to occluded blocks of the
+    image for a view that its plain match leaves partly unexplained.  It needs the map's
+    ``spinning`` arrays (``hierloc build``).
 
 Before any of them, a query is looked up among the map's own training views
 (:meth:`~hierloc.localize.model.MapModel.recognize`, ``LocalizeParams.recognize``): every rotation
@@ -75,16 +81,20 @@ class Localizer:
     Parameters
     ----------
     map : HierarchicalMap
-    method : one of ``global``, ``global-robust``, ``hierarchy``, ``filter``.
+    method : one of ``global``, ``global-robust``, ``hierarchy``, ``filter``, ``spinning``.
     rng : seed or numpy Generator (robust hypotheses, particles).  With a seed (or None),
         :meth:`reset` restarts the same stream, so two runs give the same result.
     params : :class:`LocalizeParams`.
+    illumination : ``none``, ``filtered`` or None (default: what the map records, ``hierloc build
+        --illumination``): ``filtered`` divides every view by its light's factor, fitted
+        robustly on the filtered view (:mod:`hierloc.localize.illumination`; Jogan et al. Sect.
+        3.2), before the method sees it.
 
     ``warning`` is None or a message (e.g. the filter running without odometry).
     """
 
     def __init__(self, map, method: str = "hierarchy", rng=None,
-                 params: LocalizeParams | None = None):
+                 params: LocalizeParams | None = None, illumination: str | None = None):
         from hierloc.hmap import HierarchicalMap
 
         if not isinstance(map, HierarchicalMap):
@@ -109,6 +119,10 @@ class Localizer:
         self._given = rng if isinstance(rng, np.random.Generator) else None
         self.warning: str | None = None
         self._tracker = None
+        self._spinning = self._spinning_query() if self.method == "spinning" else None
+        from hierloc.localize.illumination import corrector_for
+
+        self._light = corrector_for(map, illumination)
         self.reset()
 
     @property
@@ -118,6 +132,10 @@ class Localizer:
     def reset(self) -> None:
         """Forget the state (the filter's beliefs); restart the random stream of a seed."""
         self.rng = self._given if self._given is not None else as_generator(self._seed)
+        # the light's fit draws from its own stream: the method's stays that of a plain run
+        self._light_rng = np.random.default_rng(
+            [0 if isinstance(self._seed, (type(None), np.random.Generator)) else int(self._seed),
+             2803])
         self.warning = None
         self.projector.rng = self.rng
         self.projector.last_aligned = None
@@ -163,11 +181,15 @@ class Localizer:
         """
         img = self.check_image(image)
         od = self.check_odometry(odometry)
+        if self._light is not None:
+            img = self._light.correct(img, self._light_rng)
         if self.method == "filter":
             est = self._tracker.step(img, od)
             if self._tracker.warning is not None:
                 self.warning = self._tracker.warning
             return est
+        if self.method == "spinning":
+            return self._spin(img)
         m = self.model
         rec = m.recognize(img)
         if rec is not None:
@@ -181,6 +203,36 @@ class Localizer:
         else:
             c, heading = self._global_robust(img)
         return self._global(c, heading)
+
+    def _spinning_query(self):
+        """The map's eigenspace of spinning images, ready for queries."""
+        from hierloc.localize.spinning import SpinningModel, SpinningQuery
+
+        sm = SpinningModel.from_arrays(self.map.spinning or {}, self.map.image_shape,
+                                       int(self.map.frames.size))
+        if sm is None:
+            raise HierlocError("this map has no eigenspace of spinning images (an online map, "
+                               "or one built before maps stored it); rebuild it with `hierloc "
+                               "build` to use --method spinning")
+        return SpinningQuery(sm)
+
+    def _spin(self, img: np.ndarray) -> Estimate:
+        """``spinning``'s estimate (:class:`~hierloc.localize.spinning.SpinningQuery`): the
+        nearest training view over all rotations, its aspect (the nearest non-transitional
+        view's for a transitional one) and layout position, the heading from the rotation;
+        confidence ``1 - d1 / d2`` as ``global``'s."""
+        m = self.model
+        j, shift, d, _ = self._spinning.localize(img)
+        self.projector.last_aligned = np.roll(img, int(round(shift)), axis=1).reshape(-1)
+        nt = m.nontrans
+        k = j if m.aof[j] >= 0 else int(nt[np.argmin(d[nt])])
+        a = int(m.aof[k])
+        other = m.aof != a
+        d1, d2 = float(np.sqrt(d[j])), float(np.sqrt(d[other].min())) if other.any() else np.inf
+        conf = 1.0 - d1 / d2 if np.isfinite(d2) and d2 > 0 else 1.0
+        return Estimate(a, None, int(m.map.frames[j]),
+                        float(heading_from_shift(shift, self.shape[1])),
+                        m.layout[a][m.local[k]].copy(), False, float(np.clip(conf, 0.0, 1.0)))
 
     def _global_robust(self, img: np.ndarray) -> tuple[np.ndarray, float]:
         """Robust coefficients in the global eigenspace and the heading.
@@ -321,7 +373,7 @@ class Localizer:
 
     # ------------------------------------------------------------------ a dataset
     def run(self, dataset, limit: int | None = None, progress: bool = False,
-            perturb=None) -> list[Estimate]:
+            perturb=None, batch: bool = False) -> list[Estimate]:
         """Localize every frame of ``dataset`` (a :class:`hierloc.data.Dataset` with images) in
         order, after :meth:`reset`.
 
@@ -329,7 +381,12 @@ class Localizer:
         appearance alone and sets ``warning``).  ``limit``: only the first frames.
         ``perturb``: None, or a function ``(frame index, image) -> image`` applied to every
         query before it is localized (the evaluation's occlusion or lighting,
-        :mod:`hierloc.evaluate.perturb`).
+        :mod:`hierloc.evaluate.perturb`).  ``batch`` (``hierarchy`` and ``global*``, whose
+        frames do not depend on each other): the recognition of the map's own views
+        (:meth:`~hierloc.localize.align.ViewMatcher.recognition_many`) runs for a block of
+        ``BATCH`` frames at once, then every frame as :meth:`step` does, in order (the
+        random streams are drawn in the same order), with the same estimates; the filter
+        and ``spinning`` ignore it.
         """
         if getattr(dataset, "images", None) is None:
             raise HierlocError("run: the dataset has no images loaded")
@@ -352,7 +409,48 @@ class Localizer:
         if progress:
             it = tqdm(it, desc=f"localize ({self.method})", unit="frame", leave=False)
         with one_blas_thread():
+            if batch and self.method not in ("filter", "spinning"):
+                return self._run_batch(imgs, list(it), perturb)
             for k in it:
                 img = imgs[k] if perturb is None else perturb(k, imgs[k])
                 out.append(self.step(img, None if inc is None or k == 0 else inc[k]))
         return out
+
+    def run_batch(self, dataset, limit: int | None = None, progress: bool = False,
+                  perturb=None) -> list[Estimate]:
+        """:meth:`run` with ``batch=True``."""
+        return self.run(dataset, limit, progress, perturb, batch=True)
+
+    BATCH = 256   # frames whose recognition is computed at once by run(batch=True)
+
+    def _run_batch(self, imgs, frames: list, perturb) -> list[Estimate]:
+        m = self.model
+        out: list[Estimate] = []
+        for a in range(0, len(frames), self.BATCH):
+            block = frames[a:a + self.BATCH]
+            q = [self.check_image(imgs[k] if perturb is None else perturb(k, imgs[k]))
+                 for k in block]
+            if self._light is not None:        # in frame order, as step() draws them
+                q = [self._light.correct(img, self._light_rng) for img in q]
+            recs = m.views.recognition_many(np.stack(q)) if m.recognize_views else \
+                [None] * len(q)
+            for img, vm in zip(q, recs, strict=True):
+                out.append(self._step_known(img, vm))
+        return out
+
+    def _step_known(self, img: np.ndarray, vm) -> Estimate:
+        """:meth:`step` of ``hierarchy`` / ``global*`` with the view's recognition ``vm``
+        already found."""
+        m = self.model
+        rec = m.recognize(img, match=vm)
+        if rec is not None:
+            return self._recognized(rec)
+        if self.method == "hierarchy":
+            return self._hierarchy(img)
+        if self.method == "global":
+            aligned, _, heading = m.aligner.align(img)
+            x = aligned.reshape(-1)
+            c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
+        else:
+            c, heading = self._global_robust(img)
+        return self._global(c, heading)

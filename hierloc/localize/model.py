@@ -143,7 +143,7 @@ class MapModel:
                 self.match_level = float(np.quantile(e[nt, self.aof[nt]], al.match_accept))
 
     # ------------------------------------------------------------------ helpers
-    def recognize(self, img: np.ndarray) -> Recognized | None:
+    def recognize(self, img: np.ndarray, match=False) -> Recognized | None:
         """The training view the query ``img`` (H, W) is, or None.
 
         :class:`~hierloc.localize.align.ViewMatcher` finds the rotation and training frame of
@@ -156,11 +156,15 @@ class MapModel:
         or an occluded one, is not, and the methods localize it as before.  The compass
         condition keeps views of new places out: on a map whose eigenspaces hold little of
         its images the bounds are loose, a view of a new place meets some frame at some
-        rotation by chance, and only the image itself is certain without the compass."""
+        rotation by chance, and only the image itself is certain without the compass.
+        ``match``: the view's :meth:`ViewMatcher.recognition` when the caller has it already
+        (a ViewMatch or None; the default False: find it)."""
         if not self.recognize_views:
             return None
-        vm = self.views.match(img)
-        if not vm.recognized:
+        # the same match as ViewMatcher.match whenever it is recognized, at a cost that grows
+        # with the frames near the view rather than with the map (ViewMatcher.recognition)
+        vm = self.views.recognition(img) if match is False else match
+        if vm is None:
             return None
         w = self.shape[1]
         j = vm.frame
