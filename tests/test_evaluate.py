@@ -250,7 +250,7 @@ def test_commands_are_registered_without_conflict():
     import argparse
 
     from hierloc.cli import _Parser, build_parser
-    from hierloc.evaluate.cli import register, register_demo
+    from hierloc.cli.evaluate import register, register_demo
 
     args = build_parser().parse_args(["evaluate", "layout", "ds", "-o", "out"])
     assert args.func.__name__ == "cmd_layout" and args.time_limit is None

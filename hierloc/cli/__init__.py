@@ -19,13 +19,12 @@ import sys
 
 from hierloc._util import HierlocError
 from hierloc.cli.args import HelpFormatter, check_outputs
-from hierloc.evaluate.cli import register as register_evaluate
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES"]
 
 #: the modules of :mod:`hierloc.cli` whose ``register(sub)`` adds sub-commands, in the order of
-#: ``hierloc --help``; ``hierloc evaluate ...`` and ``demo`` come from :mod:`hierloc.evaluate.cli`
-COMMAND_MODULES = ("data", "importbag", "mapping", "localize", "loops", "trajectory")
+#: ``hierloc --help`` (``evaluate`` adds ``hierloc evaluate ...`` and ``demo``)
+COMMAND_MODULES = ("data", "importbag", "mapping", "localize", "loops", "trajectory", "evaluate")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,9 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name in COMMAND_MODULES:
         importlib.import_module(f"hierloc.cli.{name}").register(sub)
-
-    register_evaluate(sub)          # evaluate (occlusion, kidnapped, layout, homing) and demo
-
     return p
 
 

@@ -130,7 +130,7 @@ def register(sub) -> None:
 
 def register_evaluate(esub, write_report) -> None:
     """Add ``trajectory`` to the ``evaluate`` sub-command action ``esub``; ``write_report``
-    writes the evaluation folder (:func:`hierloc.evaluate.cli._write_report`)."""
+    writes the evaluation folder (:func:`hierloc.cli.evaluate._write_report`)."""
     c = esub.add_parser(
         "trajectory", help="ATE and RPE of a localization run, as evo computes them",
         description=(

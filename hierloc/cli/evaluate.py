@@ -1,7 +1,9 @@
 """The ``hierloc evaluate ...`` and ``hierloc demo`` commands (Štivec et al. Sec. 2.3, 3.2;
 Jogan et al. Sec. 4).
 
-``register(sub)`` is called by :func:`hierloc.cli.build_parser` with its sub-command action.
+``register(sub)`` is called by :func:`hierloc.cli.build_parser` with its sub-command action
+(this module is listed in :data:`hierloc.cli.COMMAND_MODULES`); the evaluations themselves
+live in :mod:`hierloc.evaluate`.
 Every command writes its folder atomically (a temporary folder renamed at the end) and turns
 bad input into one line on stderr and exit status 2 (``HierlocError``, handled by
 :func:`hierloc.cli.main`).
