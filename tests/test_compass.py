@@ -16,6 +16,7 @@ from hierloc.compass import (
     align_sequence,
     align_to,
     column_weights,
+    frame_increment,
     heading_from_shift,
     odometry_motion,
     refine_shifts,
@@ -552,10 +553,12 @@ def test_motion_prior_tracks_smooth_headings_sub_column():
     images, heading = smooth_turning_sequence(rng, 60)
     m = 8
     res = align_sequence(images, CompassParams(m_initial=m))
-    # after Procedure 1 (whose sub-column offsets drift by ~0.2 column per frame here)
+    # after Procedure 1 (whose sub-column offsets drift by ~0.2 column per frame here); the
+    # increments' parallax step adds ~0.05 column of noise per frame on these pure rotations
+    # (the planted family's changes from frame to frame look like slight vertical scalings)
     err = heading_err(res.headings[m:], heading[m:])
     col = 2 * np.pi / W
-    assert np.max(err) < 0.3 * col  # measured 0.26 column
+    assert np.max(err) < 0.6 * col  # measured 0.45 column
     # given exact odometry increments the filter is at least as good
     odo = align_sequence(images, CompassParams(m_initial=m), odometry_dtheta=np.diff(heading))
     assert np.max(heading_err(odo.headings[m:], heading[m:])) <= np.max(err) + 0.05 * col
@@ -664,7 +667,10 @@ def test_shift_kalman_edge_cases():
 
 def test_pure_rotation_sequence_recovered_exactly():
     """One place, turned on the spot by planted integer shifts (steps up to 60 deg and a
-    half turn): the defaults, with and without odometry, recover every rotation exactly."""
+    half turn): the defaults, with and without odometry, recover every rotation to within a
+    tenth of a column (the travel-weighted increments' sub-column refinement is off by up to
+    0.01 column per frame here, and A.1, exact on these images, is weighted as the
+    structure function of its disagreement with the increments says)."""
     rng = np.random.default_rng(71)
     base = 0.5 + 0.2 * smooth(rng)
     steps = rng.integers(-16, 17, 39)
@@ -675,7 +681,7 @@ def test_pure_rotation_sequence_recovered_exactly():
     for kw in ({}, {"odometry_dtheta": dtheta}):
         res = align_sequence(images, CompassParams(m_initial=8), **kw)
         rel = circ_diff(res.shifts - res.shifts[0], true - true[0], W)
-        np.testing.assert_allclose(rel, 0.0, atol=0.02)  # sub-column: within 0.02 column
+        np.testing.assert_allclose(rel, 0.0, atol=0.1)  # measured 0.06 column
         np.testing.assert_allclose(res.aligned, np.broadcast_to(res.aligned[0], images.shape))
 
 
@@ -753,3 +759,97 @@ def test_loop_pairs_are_revisits_of_one_place():
     turned = np.stack([np.roll(im, int(s), axis=1) for im, s in zip(images, turns, strict=True)])
     i2, j2 = _loop_pairs(turned, CompassParams())
     np.testing.assert_array_equal(np.sort(i * 1000 + j), np.sort(i2 * 1000 + j2))
+
+
+# ----------------------------------------------------------------------------- parallax
+
+
+def looming(img, v, f):
+    """Column ``j`` of the result: ``img``'s column ``j - f[j]`` (columns, circular) with its
+    rows scaled about the middle row by ``1 + v[j]`` (cubic interpolation)."""
+    from scipy.ndimage import map_coordinates
+
+    h, w = img.shape
+    y = np.arange(h) - 0.5 * (h - 1)
+    rows = 0.5 * (h - 1) + y[:, None] / (1.0 + v[None, :])
+    cols = np.arange(w)[None, :] - f[None, :] + 0.0 * rows
+    wide = np.concatenate([img, img, img], axis=1)
+    return map_coordinates(wide, [rows, cols + w], order=3, mode="nearest")
+
+
+def test_vertical_scale_recovers_planted_looming():
+    from hierloc.compass import vertical_scale
+
+    rng = np.random.default_rng(7)
+    a = smooth(rng, H, W, sig=(1.5, 2.0))
+    phi = 2 * np.pi * np.arange(W) / W
+    v_true = 0.05 * np.cos(phi)  # looming ahead, receding behind
+    v = vertical_scale(a, looming(a, v_true, np.zeros(W)))
+    assert np.max(np.abs(v - v_true)) <= 0.011  # the grid's step is 0.01; measured 0.008
+    np.testing.assert_array_equal(vertical_scale(a, a), 0.0)  # nothing looms
+
+
+def test_parallax_flow_of_a_planted_translation():
+    """Uniform inverse depth ``k``, travel towards 20 deg: ``v = k cos(phi - 20 deg)`` gives
+    the azimuthal flow ``k sin(phi - 20 deg)`` (columns) wherever |cos| >= 0.3."""
+    from hierloc.compass import parallax_flow
+
+    rng = np.random.default_rng(7)
+    a = smooth(rng, H, W, sig=(1.5, 2.0))
+    phi = 2 * np.pi * np.arange(W) / W
+    rel = phi - np.radians(20.0)
+    flow = parallax_flow(a, looming(a, 0.05 * np.cos(rel), np.zeros(W)))
+    expect = np.where(np.abs(np.cos(rel)) >= 0.3, 0.05 * np.sin(rel), 0.0) * W / (2 * np.pi)
+    assert np.median(np.abs(flow - expect)) < 0.03  # columns; measured 0.014
+    assert np.mean(np.abs(flow - expect) <= 0.1) >= 0.85  # measured 0.90 of the columns
+
+
+def test_parallax_taken_out_of_a_planted_translation():
+    """Near content on the left, far on the right, travel within 20 deg of straight ahead,
+    turned by up to 2 columns: the plain increment is biased by the parallax (the images
+    are the planted looming and azimuthal flow of one inverse depth per side), the default
+    one not."""
+    phi = 2 * np.pi * np.arange(W) / W
+    params, half = CompassParams(), 25.0 * W / 360.0
+    plain, corrected = [], []
+    for trial in range(10):
+        rng = np.random.default_rng(100 + trial)
+        a = smooth(rng, H, W, sig=(1.5, 2.0))
+        rel = phi - np.radians(rng.uniform(-20.0, 20.0))
+        inv_depth = np.where(np.sin(phi) > 0, 0.08, 0.02)
+        flow = np.sin(rel) * inv_depth * W / (2 * np.pi)
+        turn = rng.uniform(-2.0, 2.0)
+        b = fourier_roll(looming(a, np.cos(rel) * inv_depth, flow), -turn)
+        plain.append(frame_increment(a, b, params, 0, half, parallax=False)[0] - turn)
+        corrected.append(frame_increment(a, b, params, 0, half)[0] - turn)
+    assert np.mean(plain) < -0.08  # columns; measured -0.13
+    assert abs(np.mean(corrected)) < 0.3 * abs(np.mean(plain))  # measured +0.006
+
+
+def test_noise_levels_planted():
+    """White increments and an AR(1) A.1 error: ``r`` is the white-equivalent variance
+    ``s2 (1 + rho) / (1 - rho)``; ``q`` never exceeds a third of the lag-one structure."""
+    from hierloc.compass.tracking import _noise_levels
+
+    rng = np.random.default_rng(3)
+    n = 1500
+
+    def ar1(sd, rho, size):
+        e = np.zeros(size)
+        e[0] = rng.normal(0.0, sd)
+        for i in range(1, size):
+            e[i] = rho * e[i - 1] + rng.normal(0.0, sd * np.sqrt(1.0 - rho * rho))
+        return e
+
+    truth = np.cumsum(rng.normal(0.0, 1.0, n))
+    d = np.diff(truth) + rng.normal(0.0, 0.05, n - 1)
+    z = truth + ar1(2.0, 0.95, n)
+    q, r = _noise_levels(d, z)
+    assert 0.7 * 156.0 < r < 1.3 * 156.0  # 4 * 1.95 / 0.05; measured 144
+    d2 = np.diff(truth) + np.cumsum(rng.normal(0.0, 0.05, n - 1))  # drifting increments
+    z2 = truth + rng.normal(0.0, 0.3, n)
+    u = z2 - np.concatenate([[0.0], np.cumsum(d2)])
+    du = np.diff(u)
+    v1 = (1.4826 * np.median(np.abs(du - np.median(du)))) ** 2
+    q2, _ = _noise_levels(d2, z2)
+    assert q2 <= v1 / 3.0 * (1 + 1e-9)

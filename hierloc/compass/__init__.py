@@ -16,8 +16,9 @@ One module per stage:
   headings), :func:`align_to` (one query against an eigenspace);
 * :mod:`hierloc.compass.tracking`: the heading tracking: the one-variable Kalman filter of the
   compass shift (:class:`ShiftKalman`, shared by the batch compass, the online mapper and the
-  localizer's :class:`hierloc.bayes.HeadingFilter`), odometry increments, loop closures and
-  the batch fusion of the whole sequence;
+  localizer's :class:`hierloc.bayes.HeadingFilter`), odometry increments, the frame-to-frame
+  increments with the translational parallax taken out (:func:`vertical_scale`,
+  :func:`parallax_flow`), loop closures and the batch fusion of the whole sequence;
 * :mod:`hierloc.compass.params`: :class:`CompassParams` and :class:`CompassTrackingParams`;
 * :mod:`hierloc.compass.io`: :func:`write_headings_csv`.
 
@@ -43,7 +44,13 @@ from hierloc.compass.score import (
     turn_columns,
     windowed_shift,
 )
-from hierloc.compass.tracking import ShiftKalman, frame_increment, odometry_motion
+from hierloc.compass.tracking import (
+    ShiftKalman,
+    frame_increment,
+    odometry_motion,
+    parallax_flow,
+    vertical_scale,
+)
 
 __all__ = [
     "CompassParams",
@@ -58,11 +65,13 @@ __all__ = [
     "frame_increment",
     "heading_from_shift",
     "odometry_motion",
+    "parallax_flow",
     "refine_shifts",
     "rotation_residuals",
     "rotation_residuals_batch",
     "shift_from_heading",
     "turn_columns",
+    "vertical_scale",
     "upgrade_compass_dict",
     "windowed_shift",
     "wrap_angle",

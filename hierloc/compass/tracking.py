@@ -16,18 +16,36 @@ whole-image best shift by several degrees, correlated over tens of frames) while
 frames give increments with small error.  The same filter tracks the online mapper's heading
 (:mod:`hierloc.online.mapper`) and the localizer's (:class:`hierloc.bayes.HeadingFilter`).
 
+Increments without translational parallax
+-----------------------------------------
+Between two frames a translation moves near content in azimuth as well as the rotation does;
+the whole-image best shift then carries a bias whose sign flips with the direction of travel
+(near objects on the other side) and which loop closures cannot see: going out and coming back
+over the same stretch, the biases add up to a function of the place alone, so every pass
+through a place carries the same heading offset, and on the tune worlds this, not the A.1
+step, is what limits the compass without odometry.  A translation ``t`` towards the azimuth
+``phi_T`` also makes a point at horizontal distance ``r`` loom, its elevation growing by the factor
+``1 + t cos(phi - phi_T) / r``, with the same inverse depth as its azimuthal flow
+``t sin(phi - phi_T) / r``; :func:`vertical_scale` measures the looming of every column,
+:func:`parallax_flow` turns it into the azimuthal flow, and the increment (and a loop
+closure's relative rotation, whose two views are a few tenths of a metre apart) is measured on
+the image with that flow taken out (:func:`frame_increment`, :func:`_relative`).
+
 Batch fusion
 ------------
 The forward filter places every image in the eigenspace; the final headings are the robust
 least-squares solution (:func:`_solve`) of three kinds of measurement of the whole sequence:
 
-* the increments between consecutive frames (odometry, or image against image);
+* the increments between consecutive frames (odometry, or image against image; a sharp turn,
+  measured over the whole circle, counts as any other increment: its error is a fraction of a
+  degree, and a chain broken at every sharp turn leaves each stretch between turns an offset of
+  its own, set by the biased A.1 measurements);
 * the A.1 measurements against the incremental eigenspace (Procedure 1 for the first M frames);
 * loop closures: pairs of frames from different passes at one place, found by
   rotation-invariant signatures (the magnitudes of each row's column spectrum,
   :func:`_loop_pairs`), whose relative rotation is scored over all rotations by FFT.  Two
-  views from one place see near objects at the same azimuths, so these pairs carry no
-  translational parallax, whichever way the robot was travelling on either pass.
+  views from one place see near objects at nearly the same azimuths, so these pairs carry
+  little translational parallax, whichever way the robot was travelling on either pass.
 
 Without loops and with fixed noise this is the Rauch-Tung-Striebel smoother of the forward
 filter.  The noise levels come from the sequence itself (:func:`_noise_levels`): the structure
@@ -53,9 +71,17 @@ from hierloc.compass.score import (
     _finite,
     column_weights,
     refine_shifts,
+    windowed_shift,
 )
 
-__all__ = ["ShiftKalman", "frame_increment", "odometry_motion", "track"]
+__all__ = [
+    "ShiftKalman",
+    "frame_increment",
+    "odometry_motion",
+    "parallax_flow",
+    "track",
+    "vertical_scale",
+]
 
 
 # ----------------------------------------------------------------------------- the Kalman filter
@@ -216,7 +242,7 @@ def odometry_motion(odometry) -> tuple[np.ndarray, np.ndarray]:
 
 
 def frame_increment(
-    prev, image, params, column, half, following=None, preceding=None
+    prev, image, params, column, half, following=None, preceding=None, parallax: bool = True
 ) -> tuple[float, bool]:
     """Shift ``d`` (columns, wrapped) with ``np.roll(image, d) ~ prev``, all rotations by FFT.
 
@@ -227,6 +253,14 @@ def frame_increment(
     image) matches ``prev`` without one, or ``image`` matches ``preceding`` (the image before
     ``prev``) without one, one of the two is taken for an outlier (e.g. a half-turned
     reflection) and the window's best is kept.
+
+    ``parallax`` (default True): the sub-column increment is measured again on ``image``
+    rolled by the best integer shift and warped by :func:`parallax_flow`, within 3 columns of
+    that shift (:func:`_without_parallax`): a translation moves near content in azimuth as well
+    as in elevation, and the azimuthal part, left in, biases the increment by an amount whose
+    sign flips with the direction of travel and which no loop closure can see (module
+    docstring).  False: the best shift refined by a parabola, as for A.1.  The batch compass
+    and the online mapper (:mod:`hierloc.online.mapper`) use the default.
     """
     w = image.shape[1]
     weights = column_weights(w, "travel", params.weight_floor,
@@ -238,17 +272,120 @@ def frame_increment(
         r = sc._score(img[None], np.array([int(column)]))[0]
         b = int(np.argmin(np.where(dist <= half, r, np.inf)))
         turn = abs(wrap_shift(b, w)) > half - 1.0 or float(np.min(r)) < 0.5 * float(r[b])
-        return r, b, turn
+        return sc, r, b, turn
 
-    r, b, turn = best(image, prev)
+    sc, r, b, turn = best(image, prev)
     if turn and abs(wrap_shift(b, w)) <= half - 1.0:
         if following is not None:
-            turn = best(following, prev)[2]
+            turn = best(following, prev)[3]
         if turn and preceding is not None:
-            turn = best(image, preceding)[2]
+            turn = best(image, preceding)[3]
     if turn:
         b = int(np.argmin(r))
-    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), not turn
+    d = float(wrap_shift(b + refine_shifts(r, b)[0], w))
+    if parallax:
+        d = _without_parallax(prev, image, sc, int(column), b, d)
+    return d, not turn
+
+
+def _without_parallax(ref, image, scorer, column, b, d) -> float:
+    """The shift ``d`` of ``image`` onto ``ref`` measured again with the translational parallax
+    taken out: ``image`` rolled by its best integer shift ``b`` is warped by
+    :func:`parallax_flow` and scored by ``scorer`` (``ref``'s, weights rolled to ``column``
+    of ``image``) within ``+-3`` columns of ``b``; ``d`` itself when the image has fewer than
+    4 rows or the best of that window lies on its edge."""
+    w = image.shape[1]
+    if image.shape[0] < _MIN_ROWS_PARALLAX:
+        return d
+    rolled = np.roll(image, b, axis=1)
+    warped = _column_warp(rolled, parallax_flow(ref, rolled))
+    cols = None if scorer._weights is None else np.array([(column + b) % w])
+    fine, _, _ = windowed_shift(scorer._score(warped[None], cols)[0], (0.0, _PARALLAX_WINDOW))
+    return float(wrap_shift(b + fine, w)) if np.isfinite(fine) else d
+
+
+#: rows needed to measure a vertical scale (fewer: no parallax correction)
+_MIN_ROWS_PARALLAX = 4
+#: vertical expansion rates tried per column (a step of 0.01: 1% of the elevation per frame)
+_SCALE_GRID = np.linspace(-0.2, 0.2, 41)
+#: columns averaged in the vertical scale: W // this (odd)
+_SCALE_SMOOTH = 64
+#: the scales are clipped to this many times their median magnitude over the columns
+_SCALE_CLIP = 3.0
+#: columns of the parallax-free refinement window around the uncorrected best shift
+_PARALLAX_WINDOW = 3.0
+#: smallest |cos(azimuth - direction of travel)| at which the azimuthal flow is predicted
+_MIN_COS_PARALLAX = 0.3
+
+
+def vertical_scale(prev, image) -> np.ndarray:
+    """Vertical expansion rate ``v (W,)`` of every column of ``image`` against ``prev``.
+
+    ``image`` (already turned onto ``prev``) is compared with ``prev`` after scaling its rows
+    about the middle row, ``y' = y (1 + v)`` (rows evenly spaced in elevation, DATASET.md, with
+    the horizon taken to be in the middle, as in a symmetric elevation band such as the
+    simulator's and the equirectangular default; small elevations), for ``v`` in -0.2..0.2 by
+    steps of 0.01; ``v``
+    is the grid value with the least squared difference of the column, averaged over
+    ``max(1, W // 64)`` neighbouring columns (odd), and every ``v`` is clipped to 3 times the
+    median ``|v|`` of the image pair (the scale of a column whose content moved sideways by
+    more than its texture allows is noise, and the clip keeps it from dominating).  A
+    translation ``t`` towards the azimuth ``phi_T`` makes a point at horizontal distance ``r``
+    and azimuth ``phi`` loom by ``v = t cos(phi - phi_T) / r`` (``tan(beta) = Z / r``).
+    """
+    a = np.asarray(prev, dtype=np.float64)
+    b = np.asarray(image, dtype=np.float64)
+    h, w = a.shape
+    y = np.arange(h) - 0.5 * (h - 1)
+    rows = 0.5 * (h - 1) + y[None, :] * (1.0 + _SCALE_GRID[:, None])  # (G, H)
+    valid = (rows >= 0.0) & (rows <= h - 1.0)
+    r0 = np.clip(np.floor(rows).astype(int), 0, h - 2)
+    f = (rows - r0)[:, :, None]
+    diff = (b[r0] * (1.0 - f) + b[r0 + 1] * f - a[None]) * valid[:, :, None]  # (G, H, W)
+    sse = np.einsum("ghw,ghw->gw", diff, diff) / np.maximum(valid.sum(axis=1), 1)[:, None]
+    k = max(1, w // _SCALE_SMOOTH) | 1
+    if k > 1:
+        sse = sum(np.roll(sse, s, axis=1) for s in range(-(k // 2), k // 2 + 1)) / k
+    v = _SCALE_GRID[np.argmin(sse, axis=0)]
+    lim = _SCALE_CLIP * float(np.median(np.abs(v)))
+    return np.clip(v, -lim, lim)
+
+
+def parallax_flow(prev, image) -> np.ndarray:
+    """Azimuthal flow of translational parallax ``f (W,)`` (columns) of ``image`` against
+    ``prev`` (``image`` already turned onto ``prev``).
+
+    A translation ``t`` towards ``phi_T`` moves a point at horizontal distance ``r`` by
+    ``t sin(phi - phi_T) / r`` in azimuth and makes it loom by ``v = t cos(phi - phi_T) / r``
+    (:func:`vertical_scale`): one inverse depth ``t / r = v / cos(phi - phi_T)`` scales both,
+    so ``f = sin(phi - phi_T) t / r`` needs no depth.  ``phi_T`` is the direction in which
+    ``v`` peaks, from the least-squares fit ``v ~ A cos(phi) + B sin(phi)``; ``t / r`` is
+    clipped at 0 (a negative inverse depth is noise) and taken as 0 where
+    ``|cos(phi - phi_T)| < 0.3`` (to the side of the motion, where ``v`` tells nothing of the
+    depth).  A rotation moves every column alike and makes nothing loom, so
+    :func:`frame_increment` measures it on ``image`` with ``f`` taken out.  Not in Štivec et
+    al.: a first-order flow model of a translating panoramic camera.
+    """
+    v = vertical_scale(prev, image)
+    w = v.size
+    phi = 2.0 * np.pi * np.arange(w) / w
+    basis = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    coef, *_ = np.linalg.lstsq(basis, v, rcond=None)
+    ca, cb = float(coef[0]), float(coef[1])
+    rel = phi - np.arctan2(cb, ca)
+    cos = np.cos(rel)
+    safe = np.abs(cos) >= _MIN_COS_PARALLAX
+    inv_depth = np.maximum(np.where(safe, v / np.where(safe, cos, 1.0), 0.0), 0.0)
+    return np.sin(rel) * inv_depth * w / (2.0 * np.pi)
+
+
+def _column_warp(image, flow) -> np.ndarray:
+    """``image`` with column ``j`` read at column ``j + flow[j]`` (linear, circular)."""
+    w = image.shape[1]
+    x = np.arange(w) + np.asarray(flow, dtype=np.float64)
+    x0 = np.floor(x).astype(int)
+    f = x - x0
+    return image[:, x0 % w] * (1.0 - f) + image[:, (x0 + 1) % w] * f
 
 
 def _descriptors(imgs: np.ndarray) -> np.ndarray:
@@ -309,55 +446,76 @@ def _loop_pairs(imgs: np.ndarray, params: CompassParams) -> tuple[np.ndarray, np
 
 def _relative(image, other, weights, column) -> tuple[float, float]:
     """Shift ``d`` (columns) with ``np.roll(image, d) ~ other`` over all rotations (FFT), and
-    its residual."""
+    its residual; the sub-column shift is measured with the translational parallax between
+    the two places taken out (:func:`_without_parallax`): the two views of a loop closure are
+    a few tenths of a metre apart, mostly sideways, and near objects in the travel-weighted
+    columns move with that baseline."""
     w = image.shape[1]
     sc = RotationScorer(other.ravel(), np.zeros((other.size, 0)), image.shape, False, weights)
     r = sc._score(image[None], None if weights is None else np.array([int(column)]))[0]
     b = int(np.argmin(r))
-    return float(wrap_shift(b + refine_shifts(r, b)[0], w)), float(r[b])
+    d = float(wrap_shift(b + refine_shifts(r, b)[0], w))
+    return _without_parallax(other, image, sc, int(column), b, d), float(r[b])
 
 
-def _noise_levels(d, z, valid_d) -> tuple[float, float] | None:
+def _noise_levels(d, z) -> tuple[float, float] | None:
     """Per-frame variances ``(q, r)`` of the increments and of the absolute measurements.
 
     With ``u = z - cumsum(d)`` the structure function ``V(L) = var(u[i+L] - u[i])`` (robust,
-    from the median absolute deviation) of a random walk of the increments plus an AR(1)
-    measurement error (variance ``s2``, lag-one correlation ``rho``) is
-    ``V(L) = q L + 2 s2 (1 - rho^L)``; it is fitted over lags ``1 .. n/4`` (least squares
-    in relative error, ``rho`` on a grid of correlation times ``1 / (1 - rho)`` from 1 to
-    1000 frames).  ``r = s2 (1 + rho) / (1 - rho)`` is the variance
-    of a white measurement with the same integrated autocorrelation, so that the fusion
-    averages a correlated error over as many frames as it stays correlated.  Returns None
-    when there are too few measurements.
+    from the median absolute deviation, lags ``1 .. n/4``) of a random walk of the
+    increments plus an AR(1) measurement error (variance ``s2``, lag-one correlation
+    ``rho``) is ``V(L) = q L + 2 s2 (1 - rho^L)``; it is fitted by least squares in relative
+    error (``rho`` on a grid of correlation times ``1 / (1 - rho)`` from 1 to 1000 frames),
+    with ``q`` at most ``V(1) / 3`` (one increment and the two measurements it joins, given
+    equal white variances; above that bound ``s2`` and ``rho`` are refitted with ``q`` at
+    it).  ``r = s2 (1 + rho) / (1 - rho)`` is the variance of a white measurement with the
+    same integrated autocorrelation, so that the fusion averages a correlated error over as
+    many frames as it stays correlated.  Why the bound: the image increments drift
+    coherently over tens of frames (parallax), which makes ``V`` grow faster than ``L``;
+    unbounded, the fit gives all of ``V`` to ``q`` and none to A.1, whose errors against an
+    eigenspace built from the sequence itself last for hundreds of frames, and the fusion
+    would follow A.1.  Odometry increments, white with a slow drift, fit below the bound.
+    Returns None when there are too few measurements.
     """
     n = len(z)
-    u = z - np.concatenate([[0.0], np.cumsum(np.where(valid_d, d, 0.0))])
-    # a frame after an unreliable increment starts a new segment (its jump is not a drift)
-    seg = np.concatenate([[0], np.cumsum(~valid_d)])
+    u = z - np.concatenate([[0.0], np.cumsum(d)])
     lags = np.unique(np.round(np.geomspace(1, max(2, n // 4), 14)).astype(int))
     vs, ls = [], []
     for lag in lags:
         a, b = u[lag:], u[:-lag]
-        ok = np.isfinite(a) & np.isfinite(b) & (seg[lag:] == seg[:-lag])
+        ok = np.isfinite(a) & np.isfinite(b)
         if ok.sum() < 20:
             continue
         dd = a[ok] - b[ok]
         mad = 1.4826 * np.median(np.abs(dd - np.median(dd)))
         vs.append(mad * mad)
         ls.append(lag)
-    if len(vs) < 3:
+    if len(vs) < 3 or ls[0] != 1:
         return None
     v, lg = np.asarray(vs), np.asarray(ls, dtype=float)
-    best = None
-    for rho in np.concatenate([[0.0], 1.0 - np.geomspace(0.5, 1e-3, 40)]):
-        a = np.stack([lg, 2.0 * (1.0 - rho**lg)], axis=1) / np.maximum(v, 1e-12)[:, None]
-        coef, *_ = np.linalg.lstsq(a, np.ones_like(v), rcond=None)
-        coef = np.maximum(coef, 0.0)
-        err = float(np.sum((a @ coef - 1.0) ** 2))
-        if best is None or err < best[0]:
-            best = (err, coef, rho)
-    _, (q, s2), rho = best
-    return float(q), float(s2 * (1.0 + rho) / (1.0 - rho))
+    q_max = v[0] / 3.0
+
+    def fit(q_fixed):
+        best = None
+        for rho in np.concatenate([[0.0], 1.0 - np.geomspace(0.5, 1e-3, 40)]):
+            x = 2.0 * (1.0 - rho**lg)
+            if q_fixed is None:
+                a = np.stack([lg, x], axis=1) / np.maximum(v, 1e-12)[:, None]
+                coef, *_ = np.linalg.lstsq(a, np.ones_like(v), rcond=None)
+                q, s2 = np.maximum(coef, 0.0)
+            else:
+                q = q_fixed
+                xs, rest = x / np.maximum(v, 1e-12), (v - q * lg) / np.maximum(v, 1e-12)
+                s2 = max(float(np.sum(xs * rest) / max(float(np.sum(xs * xs)), 1e-300)), 0.0)
+            err = float(np.sum(((q * lg + s2 * x) / np.maximum(v, 1e-12) - 1.0) ** 2))
+            if best is None or err < best[0]:
+                best = (err, float(q), float(s2), rho)
+        return best[1:]
+
+    q, s2, rho = fit(None)
+    if q > q_max:
+        q, s2, rho = fit(q_max)
+    return q, s2 * (1.0 + rho) / (1.0 - rho)
 
 
 def _solve(x0, d, q, z, r, li, lj, rho, r_loop, robust_iters: int = 4) -> np.ndarray:
@@ -367,19 +525,22 @@ def _solve(x0, d, q, z, r, li, lj, rho, r_loop, robust_iters: int = 4) -> np.nda
     + sum w_l (x_i - x_j - rho_ij)^2 / r_loop``; ``w`` are Cauchy weights
     ``1 / (1 + (e / 3 sigma)^2)`` of the previous solution's residuals ``e``, starting
     from ``x0`` (absolute measurements and loops may be wrong matches; the increments
-    are trusted as given, through ``q_i``).  Without loops and robust weights this is the
-    Rauch-Tung-Striebel smoother's solution.  A sparse symmetric system per iteration.
+    are trusted as given, through ``q_i``: a robust weight on an increment would make it
+    the link where the chain's accumulated disagreement with the other measurements is
+    discharged, splitting the sequence into segments with offsets of their own).  Without
+    loops and robust weights this is the Rauch-Tung-Striebel smoother's solution.  A sparse
+    symmetric system per iteration.
     """
     n = len(x0)
     zi = np.flatnonzero(np.isfinite(z))
     x = x0.copy()
     i1 = np.arange(1, n)
+    a_inc = 1.0 / np.broadcast_to(np.asarray(q, dtype=np.float64), (n - 1,))
     for _ in range(robust_iters + 1):
         ez = (x[zi] - z[zi]) / (3.0 * np.sqrt(r))
         wz = 1.0 / (1.0 + ez * ez)
         el = (x[li] - x[lj] - rho) / (3.0 * np.sqrt(r_loop))
         wl = 1.0 / (1.0 + el * el)
-        a_inc = 1.0 / q
         a_z = wz / r
         a_l = wl / r_loop
         rows = np.concatenate([i1, i1 - 1, i1, i1 - 1, zi, li, lj, li, lj, [0]])
@@ -404,8 +565,9 @@ def _fuse(imgs, params, cols, x_f, z, d, d_ok, dth, q, r, half) -> np.ndarray:
     The increments ``d`` (odometry, or image ``i`` against image ``i-1``), the absolute
     A.1 measurements ``z`` (Procedure 1 for the first M frames) and the relative rotations of
     frame pairs that revisit one place on different passes (:func:`_loop_pairs`, all
-    rotations of the one image scored against the other by FFT) are fused by robust least
-    squares (:func:`_solve`).  The variances of the increments and of A.1 come from the
+    rotations of the one image scored against the other by FFT, :func:`_relative`) are fused
+    by robust least squares (:func:`_solve`); every increment, a sharp turn's too, has the
+    variance ``q`` (module docstring).  The variances of the increments and of A.1 come from the
     sequence itself (:func:`_noise_levels`; the forward filter's ``q`` and ``r`` when it has
     too few measurements), that of the loops from their mutual consistency
     (:func:`_loop_noise`).  The frame-0 reference of the forward pass is kept.
@@ -424,12 +586,12 @@ def _fuse(imgs, params, cols, x_f, z, d, d_ok, dth, q, r, half) -> np.ndarray:
             )
     r_z = r
     q_ok = q
-    est = _noise_levels(d, z, d_ok)
+    est = _noise_levels(d, z)
     if est is not None:
         floor = (0.02 * (w / 360.0)) ** 2  # (0.02 deg)^2 in columns^2
         q_ok = max(est[0], floor)
-        r_z = float(np.clip(est[1], 0.01 * r, half * half))
-    qi = np.where(d_ok, q_ok, half * half)
+        # A.1 is never trusted less than a heading uniform on the circle (variance W^2 / 12)
+        r_z = float(np.clip(est[1], 0.01 * r, w * w / 12.0))
     rho = np.zeros(0)
     li, lj = _loop_pairs(imgs, params)
     if li.size:
@@ -447,7 +609,7 @@ def _fuse(imgs, params, cols, x_f, z, d, d_ok, dth, q, r, half) -> np.ndarray:
     x0 = x_f.copy()
     if m < n:
         x0[:m] = x_f[m] - np.cumsum(d[:m][::-1])[::-1]
-    x = _solve(x0, d, qi, z, r_z, li, lj, rho, r_loop)
+    x = _solve(x0, d, q_ok, z, r_z, li, lj, rho, r_loop)
     return x - (x[0] - x_f[0])
 
 
