@@ -418,6 +418,14 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
     glob = global_eigenspace(X, total_dim)
     done("global eigenspace", t0)
 
+    # the reversed compass pass has run beside the stages so far; it is waited for here, so
+    # that the bottom-level layouts find every worker free
+    check = {}
+    if backward is not None:
+        t0 = time.perf_counter()
+        check = _consistency(comp.headings, *backward.result(), params.compass_tolerance_deg)
+        timings["compass_check_wait"] = time.perf_counter() - t0
+
     t0 = stage("layout")
     motion = motion_headings(comp.headings, dataset.odometry)
     aof = asp.aspect_of_frame
@@ -478,11 +486,6 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
     t0 = time.perf_counter()
     spinning = build_spinning(images, comp.shifts).to_arrays()
     timings["spinning"] = time.perf_counter() - t0
-    check = {}
-    if backward is not None:
-        t0 = time.perf_counter()
-        check = _consistency(comp.headings, *backward.result(), params.compass_tolerance_deg)
-        timings["compass_check_wait"] = time.perf_counter() - t0
     bar.close()
     timings["total"] = time.perf_counter() - t_all
     for k, v in asp.timings.items():

@@ -451,44 +451,64 @@ class ViewMatcher:
 
     # ------------------------------------------------------------------ sub-linear search
     def _pair_d2(self, j: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """The squared bound of :meth:`gap` between stored frames ``j`` and ``k`` (arrays)."""
+        """The squared bound of :meth:`gap` between stored frames ``j`` and ``k`` (arrays),
+        element by element the arithmetic of :meth:`gap`."""
         d2 = np.sum((self.g[j] - self.g[k]) ** 2, axis=1)
         a, b = self.aspect[j], self.aspect[k]
         ok = self._rho_ok[j] & self._rho_ok[k]
         same = (a >= 0) & (a == b)
-        for i in np.flatnonzero(same):
-            aa = int(a[i])
+        for aa in np.unique(a[same]):
+            sel = np.flatnonzero(same & (a == aa))
             pos = self.members[aa]
-            pj = np.searchsorted(pos, j[i])
-            pk = np.searchsorted(pos, k[i])
-            b2 = float(np.sum((self.c[aa][pj] - self.c[aa][pk]) ** 2))
-            b2 += (self.rho[j[i]] - self.rho[k[i]]) ** 2 * ok[i]
-            d2[i] = max(d2[i], b2)
+            cj = self.c[aa][np.searchsorted(pos, j[sel])]
+            ck = self.c[aa][np.searchsorted(pos, k[sel])]
+            b2 = np.sum((ck - cj) ** 2, axis=1)
+            b2 = b2 + (self.rho[k[sel]] - self.rho[j[sel]]) ** 2 * ok[sel]
+            d2[sel] = np.maximum(d2[sel], b2)
         both = (a < 0) & (b < 0) & self._has_rho
-        d2[both] = np.maximum(d2[both], (self.rho[j[both]] - self.rho[k[both]]) ** 2 * ok[both])
+        d2[both] = np.maximum(d2[both], (self.rho[k[both]] - self.rho[j[both]]) ** 2 * ok[both])
         return d2
+
+    def _gap_near(self, j: int) -> float:
+        """:meth:`gap` of frame ``j`` from the frames near it only: its nearest frame by the
+        bound lies within twice the upper bound of its gap (:meth:`_index`), so within that
+        radius of its first global coordinates (the k-d tree's ball)."""
+        j = int(j)
+        if not np.isnan(self._gap[j]):
+            return float(self._gap[j])
+        tree, q, tau, ub = self._index()
+        if tree is None or not np.isfinite(ub[j]):
+            return self.gap(j)
+        cand = np.asarray(tree.query_ball_point(self.g[j, :q], r=2.0 * ub[j] * (1.0 + 1e-9)
+                                                + 1e-12), dtype=np.int64)
+        cand = cand[cand != j]
+        if cand.size == 0:
+            return self.gap(j)
+        d2 = self._pair_d2(np.full(cand.size, j), cand)
+        self._gap[j] = 0.5 * float(np.sqrt(max(float(d2.min()), 0.0)))
+        return float(self._gap[j])
 
     def _index(self):
         """The search index of :meth:`recognition` (built once, O(n log n)): a k-d tree over
-        the first ``min(P, 8)`` global coefficients of the frames, and ``tau``, an upper
+        the first ``q = min(P, 8)`` global coefficients of the frames, ``ub`` (n,) an upper
         bound on every frame's :meth:`gap` (half its bound to the frame before or after it
-        in capture order, which is at least half its bound to the nearest frame)."""
+        in capture order, which is at least half its bound to the nearest frame) and ``tau``
+        their largest.  Returns ``(tree, q, tau, ub)``."""
         if self._search is None:
             from scipy.spatial import cKDTree
 
             n = self.n
             q = int(min(self.P, 8))
             tree = cKDTree(self.g[:, :q]) if q and n else None
+            ub = np.full(n, np.inf)
             if n >= 2:
                 i = np.arange(n - 1)
                 d2 = self._pair_d2(i, i + 1)
-                ub = np.full(n, np.inf)
                 ub[:-1] = d2
                 ub[1:] = np.minimum(ub[1:], d2)
-                tau = 0.5 * float(np.sqrt(max(float(ub.max()), 0.0)))
-            else:
-                tau = np.inf
-            self._search = (tree, q, tau)
+                ub = 0.5 * np.sqrt(np.maximum(ub, 0.0))
+            tau = float(ub.max()) if n else np.inf
+            self._search = (tree, q, tau, ub)
         return self._search
 
     def recognition(self, image) -> ViewMatch | None:
@@ -502,8 +522,9 @@ class ViewMatcher:
         least the distance of their first ``q`` coordinates.  So the k-d tree gives, for every
         rotation, every frame that can lie within ``tau`` (a ball of radius ``tau`` in those
         coordinates), their exact bounds decide the match among them (none within ``tau``:
-        no match is recognized), and the match's rotation and its neighbours are then scored
-        against every frame as :meth:`match` does, for its distances and sub-column
+        no match is recognized), its frame's gap comes from the frames near that frame
+        (:meth:`_gap_near`), and only a recognized match's rotation and its neighbours are
+        scored against every frame as :meth:`match` does, for its distances and sub-column
         offset."""
         y = np.asarray(image, dtype=np.float64)
         return self._recognition(y, self.projections(y))
@@ -513,7 +534,7 @@ class ViewMatcher:
         the k-d tree's balls of all of them at once (:meth:`projections_many`)."""
         Y = np.asarray(images, dtype=np.float64)
         parts = self.projections_many(Y)
-        tree, q, tau = self._index()
+        tree, q, tau, _ = self._index()
         if tree is None or not np.isfinite(tau):
             return [self._recognition(y, p) for y, p in zip(Y, parts, strict=True)]
         w = self.shape[1]
@@ -523,7 +544,7 @@ class ViewMatcher:
                 for b, (y, p) in enumerate(zip(Y, parts, strict=True))]
 
     def _recognition(self, y: np.ndarray, parts, lists=None) -> ViewMatch | None:
-        tree, q, tau = self._index()
+        tree, q, tau, _ = self._index()
         if tree is None or not np.isfinite(tau):
             vm = self.match(y)
             return vm if vm.recognized else None
@@ -546,6 +567,8 @@ class ViewMatcher:
         col[self._order] = np.arange(self.n)
         best = np.lexsort((col[fr], srot, d2))[0]
         s = int(srot[best])
+        if np.sqrt(max(float(d2[best]), 0.0)) > self._gap_near(int(fr[best])) * (1.0 + 1e-9):
+            return None                 # the match is this pair, and it is not within the gap
         rows = np.array(sorted({(s - 1) % w, s, (s + 1) % w}))
         D2 = self._squared(parts, rows=rows)
         i = int(np.flatnonzero(rows == s)[0])
@@ -561,7 +584,7 @@ class ViewMatcher:
             a, b, c = at[(s - 1) % w], at[s], at[(s + 1) % w]
             den = a - 2.0 * b + c
             off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
-        vm = ViewMatch(s, j, dist, self.gap(j), row, off, identical)
+        vm = ViewMatch(s, j, dist, self._gap_near(j), row, off, identical)
         return vm if vm.recognized else None
 
     def _bounds_at(self, parts, srot: np.ndarray, fr: np.ndarray) -> np.ndarray:
