@@ -378,16 +378,16 @@ def test_simulate_cli_cameras(tmp_path, capfd):
 
 
 def test_camera_twins_localize_alike(tmp_path):
-    """The rooms world, 120 training and 30 test frames, one seed: each camera's map from its
+    """The rooms world, 120 training and 90 test frames, one seed: each camera's map from its
     own training frames localizes its own test frames; the OCamCalib description of the
     mirror images and the equirectangular twin of the panoramas get the correct aspect of
-    their twin within 2 test frames, and every camera at least 85%."""
+    their twin within 3 test frames, and every camera at least 85%."""
     from hierloc.build import build_map
     from hierloc.localize import Localizer, score
 
     rate = {}
     for camera in ("panoramic", "catadioptric", "ocamcalib", "equirectangular"):
-        folder = simulate("rooms", seed=0, n_train=120, n_test=30, camera=camera).write(
+        folder = simulate("rooms", seed=0, n_train=120, n_test=90, camera=camera).write(
             tmp_path / camera)
         hmap = build_map(read_dataset(folder, split="train"), seed=0, progress=False)
         test = read_dataset(folder, split="test")
@@ -396,5 +396,5 @@ def test_camera_twins_localize_alike(tmp_path):
             rate[camera, method] = score(hmap, est, test.poses)["correct_aspect_rate"]
     assert min(rate.values()) >= 0.85, rate
     for method in ("hierarchy", "filter"):
-        assert abs(rate["ocamcalib", method] - rate["catadioptric", method]) <= 2 / 30, rate
-        assert abs(rate["equirectangular", method] - rate["panoramic", method]) <= 2 / 30, rate
+        assert abs(rate["ocamcalib", method] - rate["catadioptric", method]) <= 3 / 90, rate
+        assert abs(rate["equirectangular", method] - rate["panoramic", method]) <= 3 / 90, rate
