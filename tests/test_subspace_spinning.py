@@ -74,3 +74,23 @@ def test_errors():
         sp.match(np.zeros((3, 5)))
     with pytest.raises(HierlocError):
         sp.match(np.zeros((3, 4)), method="nearest")
+
+
+def test_fit_in_chunks_equals_fit_at_once(monkeypatch):
+    """The scatter matrices summed over chunks of images (bounded memory) give the same
+    eigenspace as one pass over all images, and a float32 stack the same as float64; the
+    direct PCA of all rotations of the images is the reference."""
+    imgs = np.random.default_rng(11).random((23, 4, 10))
+    whole = SpinningEigenspace.fit(imgs, dim=12)
+    monkeypatch.setattr(SpinningEigenspace, "CHUNK", 5)
+    parts = SpinningEigenspace.fit(imgs, dim=12)
+    single = SpinningEigenspace.fit(imgs.astype(np.float32), dim=12)
+    es = fit_eigenspace(all_rotations(imgs), dim=min(23 * 10 - 1, 40))
+    for sp in (parts, single):
+        np.testing.assert_array_equal(sp.freqs, whole.freqs)
+        np.testing.assert_allclose(sp.spectrum, whole.spectrum, rtol=1e-6)
+        assert np.allclose(np.abs(sp.train_coeffs), np.abs(whole.train_coeffs), atol=1e-5)
+        np.testing.assert_allclose(sp.mean_rows, whole.mean_rows, rtol=1e-6)
+    assert np.allclose(parts.spectrum, es.eigenvalues[:parts.spectrum.size], rtol=1e-9)
+    q = imgs[3] + 0.01
+    assert np.allclose(parts.distances(q), whole.distances(q), atol=1e-9)

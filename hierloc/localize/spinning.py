@@ -185,7 +185,7 @@ def build_spinning(images, shifts, dim: int = SPINNING_DIM) -> SpinningModel:
     """The :class:`SpinningModel` of training ``images`` (n, H, W) as captured, with their
     compass ``shifts`` (n,) (columns; the view at the map heading is ``np.roll(image, shift,
     axis=1)``) and ``dim`` real eigenimages (capped at what the images span)."""
-    X = np.asarray(images, dtype=np.float64)
+    X = images if isinstance(images, np.ndarray) else np.asarray(images, dtype=np.float64)
     if X.ndim != 3:
         raise HierlocError(f"build_spinning: expected images (n, H, W), got shape {X.shape}")
     n, R, N = X.shape
@@ -202,7 +202,10 @@ def build_spinning(images, shifts, dim: int = SPINNING_DIM) -> SpinningModel:
                           np.asarray(sp.multiplicity, np.int64),
                           np.asarray(sp.eigenvalues, np.float64), sp.train_coeffs * phase,
                           t - r, np.zeros(n))
-    model.errors = model.plain_errors(X, sp.train_coeffs)
+    step = SpinningEigenspace.CHUNK                 # in chunks: bounded memory on long runs
+    model.errors = np.concatenate([
+        model.plain_errors(np.asarray(X[a:a + step], np.float64), sp.train_coeffs[a:a + step])
+        for a in range(0, n, step)])
     return model
 
 

@@ -51,18 +51,23 @@ class SpinningEigenspace:
         self.shape = None
 
     # ------------------------------------------------------------------ fitting
+    CHUNK = 512     # images transformed at once by :meth:`fit` (bounded memory)
+
     @classmethod
     def fit(cls, images, dim: int | None = None) -> SpinningEigenspace:
         """Build from ``images`` (M, H, W); keep the ``dim`` real eigenimages of largest
         eigenvalue (None: all with non-zero eigenvalue).  A conjugate pair counts as two; if
         only one dimension is left for a pair, the next single-frequency component is taken
-        instead, so ``dim`` may end one below the request."""
-        X = np.asarray(images, dtype=np.float64)
+        instead, so ``dim`` may end one below the request.
+
+        With M >= R the scatter matrices C_k are summed over chunks of :attr:`CHUNK` images
+        and the coefficients are computed chunk by chunk, so the memory besides ``images``
+        is O(CHUNK R W + K R^2) whatever M (the float64 spectra of 12,000 images of 48 x 192
+        alone are 0.9 GB)."""
+        X = images if isinstance(images, np.ndarray) else np.asarray(images, dtype=np.float64)
         if X.ndim != 3 or X.shape[0] == 0 or X.shape[1] == 0 or X.shape[2] < 2:
             raise HierlocError(f"SpinningEigenspace.fit: expected images (M, H, W) with M >= 1,"
                                f" W >= 2, got shape {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise HierlocError("SpinningEigenspace.fit: images contain NaN or infinite pixels")
         M, R, N = X.shape
         D = R * N
         if dim is not None:
@@ -73,21 +78,38 @@ class SpinningEigenspace:
             if dim > limit:
                 raise HierlocError(f"SpinningEigenspace.fit: dim must be <= {limit} for {M} "
                                    f"images of {R}x{N}, got {dim}")
+        chunks = [slice(a, min(a + cls.CHUNK, M)) for a in range(0, M, cls.CHUNK)]
+        row_sum = np.zeros(R)                                 # sum_j Xf_j[:, 0] (real)
+        for sl in chunks:
+            part = np.asarray(X[sl], dtype=np.float64)
+            if not np.all(np.isfinite(part)):
+                raise HierlocError("SpinningEigenspace.fit: images contain NaN or infinite "
+                                   "pixels")
+            row_sum += part.sum(axis=(0, 2))
         self = cls()
         self.shape = (R, N)
         K = N // 2 + 1
-        Xf = np.fft.rfft(X, axis=2)                           # (M, R, K)
-        self.mean_rows = Xf[:, :, 0].real.mean(axis=0) / N    # (R,)
-        Xf[:, :, 0] -= Xf[:, :, 0].mean(axis=0, keepdims=True)
-        F = np.ascontiguousarray(Xf.transpose(2, 1, 0))       # (K, R, M)
+        dc = row_sum / M                                      # mean of Xf[:, :, 0]
+        self.mean_rows = dc / N                               # (R,)
+
+        def spectra(sl):                                      # centred half-spectra (m, R, K)
+            Xf = np.fft.rfft(np.asarray(X[sl], dtype=np.float64), axis=2)
+            Xf[:, :, 0] -= dc
+            return Xf
+
         if M < R:
+            Xf = spectra(slice(0, M))
+            F = np.ascontiguousarray(Xf.transpose(2, 1, 0))   # (K, R, M)
             G = np.matmul(np.conj(np.swapaxes(F, 1, 2)), F)   # (K, M, M)
             w, Q = np.linalg.eigh(G)
             wpos = np.clip(w, 0.0, None)
             with np.errstate(divide="ignore", invalid="ignore"):
                 V = np.matmul(F, Q) / np.sqrt(np.where(wpos > 0, wpos, 1.0))[:, None, :]
         else:
-            C = np.matmul(F, np.conj(np.swapaxes(F, 1, 2)))   # (K, R, R)
+            C = np.zeros((K, R, R), complex)
+            for sl in chunks:
+                F = np.ascontiguousarray(spectra(sl).transpose(2, 1, 0))   # (K, R, m)
+                C += np.matmul(F, np.conj(np.swapaxes(F, 1, 2)))           # (K, R, R)
             w, V = np.linalg.eigh(C)
             wpos = np.clip(w, 0.0, None)
         # candidates over all frequencies
@@ -116,7 +138,8 @@ class SpinningEigenspace:
         self.multiplicity = mult[chosen].astype(np.int64)
         self.dim = int(self.multiplicity.sum())
         self.n_images = M
-        self.train_coeffs = self._coeffs_from_fft(Xf)         # (M, c), centred already
+        self.train_coeffs = np.concatenate([self._coeffs_from_fft(spectra(sl))
+                                            for sl in chunks])  # (M, c), centred already
         self._onehot = np.zeros((self.freqs.size, K))
         self._onehot[np.arange(self.freqs.size), self.freqs] = 1.0
         self._train_energy = (self.multiplicity * np.abs(self.train_coeffs) ** 2).sum(axis=1)
