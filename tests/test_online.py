@@ -360,3 +360,25 @@ def test_same_seed_same_map_and_errors():
         OnlineParams(store_dtype="int8")
     with pytest.raises(HierlocError, match=r"^OnlineParams\.revisit must be a RevisitParams"):
         OnlineParams(revisit={"gap": 20})
+
+
+def test_online_layout_springs_get_the_rest_lengths_of_the_batch_build():
+    """The revisits the mapper recognized join the batch candidates with the rest length
+    appearance suggests (distance over the median consecutive distance), duplicates keep the
+    shortest, self-pairs go, and without rest lengths none are invented."""
+    from hierloc.online.mapper import _with_revisits
+
+    app = np.array([[0.0], [1.0], [2.0], [3.0], [0.5]])     # consecutive steps of 1
+    edges = np.array([[0, 1], [1, 2], [2, 3], [3, 4]])
+    pairs, lengths = np.array([[4, 0]]), np.array([0.7])
+    extra = np.array([[0, 4], [3, 1], [2, 2]])
+    pr, ln = _with_revisits(pairs, lengths, extra, app, edges)
+    np.testing.assert_array_equal(pr, [[0, 4], [1, 3]])
+    # median consecutive distance: |1-0|, |2-1|, |3-2|, |0.5-3| -> 1.0
+    np.testing.assert_allclose(ln, [0.5, 2.0])               # min(0.7, 0.5); |3 - 1| / 1
+    pr, ln = _with_revisits(pairs, None, extra, app, edges)
+    np.testing.assert_array_equal(pr, [[0, 4], [1, 3]])
+    assert ln is None
+    pr, ln = _with_revisits(np.zeros((0, 2), np.int64), None, np.zeros((0, 2), np.int64),
+                            app, edges)
+    assert pr.shape == (0, 2) and ln is None

@@ -974,7 +974,7 @@ class OnlineMapper:
     def relayout(self, final: bool = False):
         """Re-anneal the bottom-level layouts of the aspects that changed."""
         from hierloc.topology import layout as anneal
-        from hierloc.topology.hierarchy import _loops_for
+        from hierloc.topology.hierarchy import loops_and_lengths
 
         p = self.params
         for a in sorted(self.aspects):
@@ -985,22 +985,49 @@ class OnlineMapper:
             e = np.asarray(A.edges, np.int64).reshape(-1, 2)
             h = np.asarray(A.heads, float)
             app = A.inc.coeffs_[:A.p].T if A.p else None
-            lp = _loops_for(app, e, np.asarray(A.members), p.loop)
+            lp, ll = loops_and_lengths(app, e, np.asarray(A.members), p.loop)
             extra = np.asarray(A.loops, np.int64).reshape(-1, 2)
-            loops = np.concatenate([lp, extra]) if len(extra) else lp
-            if len(loops):
-                loops = np.unique(np.sort(loops, axis=1), axis=0)
-                loops = loops[loops[:, 0] != loops[:, 1]]
+            loops, lengths = _with_revisits(lp, ll, extra, app, e)
             rng = np.random.default_rng(np.random.SeedSequence(
                 int(self.rng.integers(0, 2**63 - 1)), spawn_key=(1, int(a))))
             if n == 1:
                 A.layout = {"positions": np.zeros((1, 2)), "merged": np.zeros((0, 2), np.int64),
                             "loops": np.zeros((0, 2), np.int64)}
             else:
-                lay = anneal(n, e, h, loops, p.force, rng, initial=np.asarray(A.pos, float))
+                lay = anneal(n, e, h, loops, p.force, rng, initial=np.asarray(A.pos, float),
+                             loop_lengths=lengths)
                 A.layout = {"positions": lay.positions, "merged": lay.merged, "loops": loops}
                 A.pos = lay.positions.tolist()
             A.dirty = False
+
+
+def _with_revisits(pairs, lengths, extra, app, edges):
+    """The loop-closing springs of one online layout: the batch build's candidates
+    ``pairs`` with their rest ``lengths`` (:func:`hierloc.topology.hierarchy.loops_and_lengths`;
+    None: no rest lengths) and the revisits the mapper recognized, ``extra`` (k, 2), whose
+    rest length is the one appearance suggests (:func:`~hierloc.topology.anneal.pair_lengths`),
+    as for the candidates.  Pairs are sorted, de-duplicated (the shortest length kept) and
+    self-pairs dropped.  Returns (pairs (m, 2), lengths (m,) or None)."""
+    from hierloc.topology.anneal import pair_lengths
+
+    pr = np.asarray(pairs, np.int64).reshape(-1, 2)
+    ln = None if lengths is None else np.asarray(lengths, float).reshape(-1)
+    if len(extra):
+        pr = np.concatenate([pr, extra])
+        if ln is not None:
+            ex = pair_lengths(app, edges, extra) if app is not None else np.zeros(len(extra))
+            ln = np.concatenate([ln, ex])
+    if len(pr) == 0:
+        return pr, None
+    pr = np.sort(pr, axis=1)
+    keep = pr[:, 0] != pr[:, 1]
+    pr = pr[keep]
+    uniq, inv = np.unique(pr, axis=0, return_inverse=True)
+    if ln is None:
+        return uniq, None
+    out = np.full(len(uniq), np.inf)
+    np.minimum.at(out, inv.reshape(-1), ln[keep])
+    return uniq, out
 
 
 def _with_power(cp):
