@@ -149,3 +149,25 @@ def test_top_level_help_lists_every_command():
     top = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     for listed in top._choices_actions:
         assert f"{listed.dest} {_norm(listed.help)}" in page
+
+
+def test_parser_method_names_are_the_localizers():
+    """The method names the parsers offer are the localizer's, and building the parser of a
+    command without a model (``check``) imports neither the localization nor the model
+    modules (a fresh interpreter: ``hierloc check`` of a bad dataset answers fast)."""
+    from hierloc.cli.args import METHODS as cli_methods
+    from hierloc.localize.params import METHODS
+
+    assert cli_methods == METHODS
+    loc = next(sub for path, sub in _walk(build_parser()) if path == ("localize",))
+    method = next(a for a in loc._actions if a.dest == "method")
+    assert tuple(method.choices) == METHODS
+    code = ("import sys; from hierloc.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in sys.modules if m.startswith(('hierloc.localize', "
+            "'hierloc.hmap', 'hierloc.compass'))))")
+    import hierloc
+
+    root = os.path.dirname(os.path.dirname(hierloc.__file__))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONPATH": root})
+    assert out.stdout.strip() == "[]", out.stdout

@@ -15,7 +15,13 @@ from pathlib import Path
 
 from hierloc._util import HierlocError, check_replaceable, parse_size
 
-__all__ = ["HelpFormatter", "int_at_least", "float_above", "check_outputs"]
+__all__ = ["HelpFormatter", "METHODS", "int_at_least", "float_above", "check_outputs"]
+
+#: the names of :data:`hierloc.localize.params.METHODS` for the parsers' choices and help,
+#: here so that building the parser does not import the localization modules (``hierloc check``
+#: of a bad dataset is refused in well under a second); ``tests/test_cli_help.py`` checks that
+#: the two agree
+METHODS = ("global", "global-robust", "hierarchy", "filter", "spinning")
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from hierloc.hmap import HierarchicalMap
-
 __all__ = ["load_map", "summarize_dataset", "summarize_map"]
 
 
 def load_map(path):
-    """Load a ``.hmap`` model file (:meth:`hierloc.hmap.HierarchicalMap.load`)."""
+    """Load a ``.hmap`` model file (:meth:`hierloc.hmap.HierarchicalMap.load`); imported
+    here, so that commands without a model (``check``) do not load the model's modules."""
+    from hierloc.hmap import HierarchicalMap
+
     return HierarchicalMap.load(path)
 
 

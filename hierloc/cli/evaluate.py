@@ -234,7 +234,7 @@ _REPORT = ("report.md, report.html (figures embedded) and report.json (every plo
 
 def register(sub) -> None:
     """Add ``evaluate`` (occlusion, kidnapped, layout, homing) and ``demo`` to ``sub``."""
-    from hierloc.localize import METHODS
+    from hierloc.cli.args import METHODS
 
     methods = ", ".join(METHODS)
     e = sub.add_parser(
