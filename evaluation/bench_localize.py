@@ -2,7 +2,9 @@
 
 Štivec et al. Sect. 3.2 localizes every momentary view; the budget here is >= 200 frames/s for
 ``hierarchy`` and >= 100 frames/s for ``filter``.  ``run(quick)`` returns a dict (printed as
-JSON): frames/s per method on a simulated office map, plus the measured speed-ups of the
+JSON): frames/s per method on a simulated office map (the five methods, and ``hierarchy`` and
+``filter`` with ``--illumination filtered``, the cost of Jogan et al.'s lighting correction),
+plus the measured speed-ups of the
 optimized parts (fast robust projection vs ``EigenspaceStack.robust``; the pixel-subsampled
 trimmed re-scoring of compass candidates vs full resolution).
 
@@ -68,16 +70,28 @@ def run(quick: bool = False, map_path=None, data_path=None) -> dict:
     out = {"image_shape": list(hmap.image_shape), "n_aspects": hmap.n_aspects,
            "aspect_dims": [a.dim for a in hmap.aspects], "frames": n, "repeats": repeats,
            "fps": {}, "fps_median": {}}
-    for method in ("global", "global-robust", "hierarchy", "filter"):
-        loc = Localizer(hmap, method, rng=0)
+    # the five methods, then hierarchy and filter with the filtered illumination correction
+    # (hierloc build --illumination filtered; Jogan et al. Sect. 3.2) on the same views
+    runs = [(m, m, None) for m in ("global", "global-robust", "hierarchy", "filter",
+                                   "spinning")]
+    runs += [(f"{m}+filtered", m, "filtered") for m in ("hierarchy", "filter")]
+    for name, method, light in runs:
+        if method == "spinning" and not hmap.spinning:
+            continue                        # a map stored without the spinning eigenspace
+        if light is not None:
+            from hierloc.localize.illumination import record_illumination
+
+            record_illumination(hmap, light)
+        loc = Localizer(hmap, method, rng=0, illumination=light)
         loc.run(sub, limit=5)
         times = []
         for _ in range(repeats):
             t = time.perf_counter()
             loc.run(sub)
             times.append(time.perf_counter() - t)
-        out["fps"][method] = n / min(times)
-        out["fps_median"][method] = n / float(np.median(times))
+        out["fps"][name] = n / min(times)
+        out["fps_median"][name] = n / float(np.median(times))
+    hmap.info.pop("illumination", None)
     # the optimized parts, against the reference implementations
     loc = Localizer(hmap, "hierarchy", rng=0)
     m = loc.model
