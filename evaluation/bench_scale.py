@@ -13,7 +13,10 @@ worlds 100-109):
 
 Every build runs in a child process (``python bench_scale.py --child ...``), so that its peak
 resident memory (``VmHWM`` of ``/proc/self/status``, the images it loads included) is its
-own; wall and CPU seconds per stage come from the map's ``timings``.  The cost exponent is
+own (``peak_child_mb``: the largest of its worker processes, e.g. the reversed compass pass
+run beside the stages with ``--workers 2``; the two together bound the build's memory); wall
+seconds per stage come from the map's ``timings``, CPU seconds are the build process's and
+its ended workers'.  The cost exponent is
 the least-squares slope of log(seconds) over log(frames), and the one from the smallest to
 the largest run, ``log(t_L / t_S) / log(n_L / n_S)`` (1 = linear).  The simulated runs are
 cached as ``.npz`` in ``--cache``.
@@ -110,6 +113,15 @@ def _vmhwm_mb() -> float:
     return float("nan")
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's ended child processes (the build's
+    worker pool), which ``time.process_time`` does not count."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def child(path: Path, workers: int, dask: str | None, model: Path | None) -> dict:
     """One build in this (child) process: seconds, CPU seconds, peak memory, stages."""
     from hierloc.build import build_map
@@ -120,17 +132,22 @@ def child(path: Path, workers: int, dask: str | None, model: Path | None) -> dic
         from hierloc.evaluate.executor import DaskExecutor
 
         ex = DaskExecutor(dask, workers=workers)
-    t, c = time.perf_counter(), time.process_time()
+    t, c, k = time.perf_counter(), time.process_time(), _children_cpu()
     try:
         m = build_map(ds, seed=0, workers=workers, progress=False, executor=ex)
     finally:
         if ex is not None:
             ex.close()
     wall, cpu = time.perf_counter() - t, time.process_time() - c
+    cpu += _children_cpu() - k              # the worker processes' share, once they ended
     if model is not None:
         m.save(model)
     aof = np.asarray(m.aspect_of_frame)
+    import resource
+
+    kid_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     return {"frames": len(ds), "seconds": wall, "cpu_seconds": cpu, "peak_mb": _vmhwm_mb(),
+            "peak_child_mb": kid_mb,
             "images_mb": ds.images.nbytes / 2**20, "aspects": int(m.n_aspects),
             "transitional_share": float(np.mean(aof < 0)),
             "stages": {k: round(float(v), 2) for k, v in m.timings.items()},
