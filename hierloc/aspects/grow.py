@@ -153,30 +153,23 @@ LANCZOS_EIGH = 200
 
 # --------------------------------------------------------------------------- input
 def _as_matrix(X) -> np.ndarray:
-    try:
-        A = np.asarray(X, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise HierlocError(f"multiple_eigenspaces: expected a numeric (n, D) array of image "
-                           f"vectors, got {type(X).__name__}") from None
-    if A.ndim != 2:
-        raise HierlocError(f"multiple_eigenspaces: expected an (n, D) array of image vectors, "
-                           f"got shape {A.shape}")
-    n, D = A.shape
-    if n < 2 or D < 1:
-        raise HierlocError(f"multiple_eigenspaces: expected at least 2 images of at least 1 "
-                           f"pixel, got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
-        raise HierlocError(f"multiple_eigenspaces: {int(np.count_nonzero(~np.isfinite(A)))} "
-                           f"pixel(s) are NaN or infinite; images must be finite")
-    return A
+    """The images as a float64 (n, D) array, checked (:func:`_checked_rows`)."""
+    return _checked_rows(X, stream=False)
 
 
 def _as_rows(X) -> np.ndarray:
     """The images as an (n, D) array of floats without a copy when they already are one
-    (float32 rows are streamed as they are); the checks of :func:`_as_matrix`, in chunks."""
+    (float32 rows are streamed as they are), checked in chunks (:func:`_checked_rows`)."""
+    return _checked_rows(X, stream=True)
+
+
+def _checked_rows(X, stream: bool) -> np.ndarray:
+    """``X`` as an (n, D) array of at least 2 finite images of at least 1 pixel, else one
+    :class:`HierlocError` naming the problem; float64 unless ``stream`` keeps a float array
+    of 4 or more bytes per value as it is (finiteness then checked chunk by chunk)."""
     try:
         A = np.asarray(X)
-        if not np.issubdtype(A.dtype, np.floating) or A.dtype.itemsize < 4:
+        if not stream or not np.issubdtype(A.dtype, np.floating) or A.dtype.itemsize < 4:
             A = np.asarray(X, dtype=np.float64)
     except (TypeError, ValueError):
         raise HierlocError(f"multiple_eigenspaces: expected a numeric (n, D) array of image "
@@ -188,7 +181,10 @@ def _as_rows(X) -> np.ndarray:
     if n < 2 or D < 1:
         raise HierlocError(f"multiple_eigenspaces: expected at least 2 images of at least 1 "
                            f"pixel, got shape {A.shape}")
-    bad = sum(int(np.count_nonzero(~np.isfinite(A[idx]))) for idx in _chunks(n))
+    if stream:
+        bad = sum(int(np.count_nonzero(~np.isfinite(A[idx]))) for idx in _chunks(n))
+    else:
+        bad = int(np.count_nonzero(~np.isfinite(A)))
     if bad:
         raise HierlocError(f"multiple_eigenspaces: {bad} pixel(s) are NaN or infinite; images "
                            f"must be finite")

@@ -432,6 +432,26 @@ def _merge_into(groups, new_pairs):
     return lab[groups]
 
 
+def _distance_matrix(appearance, precomputed: bool) -> np.ndarray:
+    """(n, n) Euclidean distances between the rows of ``appearance`` (n, p), or, with
+    ``precomputed``, ``appearance`` itself checked to be a symmetric (n, n) matrix; one
+    :class:`HierlocError` for a bad shape or a non-finite value."""
+    a = np.asarray(appearance, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] < 1:
+        raise HierlocError(f"appearance must be an (n, p) array or (n, n) distance matrix, "
+                           f"got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise HierlocError("appearance contains NaN or infinite values")
+    n = a.shape[0]
+    if precomputed:
+        if a.shape != (n, n) or not np.allclose(a, a.T):
+            raise HierlocError(f"a precomputed distance matrix must be square and symmetric, "
+                               f"got shape {a.shape}")
+        return a
+    sq = np.einsum("ij,ij->i", a, a)
+    return np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * a @ a.T, 0.0))
+
+
 def loop_candidates(appearance, consecutive_pairs=None, factor=0.5, min_separation=2,
                     percentile=10.0, precomputed=False, order=None, best_only=True):
     """Loop-closure candidate pairs from appearance (Štivec et al., Section 2.3, "Loop closing").
@@ -446,27 +466,14 @@ def loop_candidates(appearance, consecutive_pairs=None, factor=0.5, min_separati
     best_only: keep, for each node, only its most similar qualifying partner.
     Returns (k, 2) int64 pairs i < j (node indices), sorted.
     """
-    a = np.asarray(appearance, dtype=np.float64)
-    if a.ndim != 2 or a.shape[0] < 1:
-        raise HierlocError(f"appearance must be an (n, p) array or (n, n) distance matrix, "
-                           f"got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise HierlocError("appearance contains NaN or infinite values")
+    dist = _distance_matrix(appearance, precomputed)
     if not (np.isfinite(factor) and 0 < factor < 1):
         raise HierlocError(f"factor must lie strictly between 0 and 1, got {factor!r}")
     if not (0 <= percentile <= 100):
         raise HierlocError(f"percentile must lie in [0, 100], got {percentile!r}")
     if min_separation < 0:
         raise HierlocError(f"min_separation must be >= 0, got {min_separation!r}")
-    n = a.shape[0]
-    if precomputed:
-        if a.shape != (n, n) or not np.allclose(a, a.T):
-            raise HierlocError(f"a precomputed distance matrix must be square and symmetric, "
-                               f"got shape {a.shape}")
-        dist = a
-    else:
-        sq = np.einsum("ij,ij->i", a, a)
-        dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * a @ a.T, 0.0))
+    n = dist.shape[0]
     seq = np.arange(n) if order is None else np.asarray(order, dtype=np.int64).reshape(-1)
     if seq.shape[0] != n:
         raise HierlocError(f"order must have one entry per node ({n}), got {seq.shape[0]}")
@@ -527,23 +534,10 @@ def pass_candidates(appearance, edges, ratio=3.0, precomputed=False):
     Returns (pairs (k, 2) int64 with i < j, sorted; lengths (k,) float, the smallest ratio
     of a pair found from both sides).
     """
-    a = np.asarray(appearance, dtype=np.float64)
-    if a.ndim != 2 or a.shape[0] < 1:
-        raise HierlocError(f"appearance must be an (n, p) array or (n, n) distance matrix, "
-                           f"got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise HierlocError("appearance contains NaN or infinite values")
+    dist = _distance_matrix(appearance, precomputed)
     if not (np.isfinite(ratio) and ratio > 0):
         raise HierlocError(f"ratio must be a finite number > 0, got {ratio!r}")
-    n = a.shape[0]
-    if precomputed:
-        if a.shape != (n, n) or not np.allclose(a, a.T):
-            raise HierlocError(f"a precomputed distance matrix must be square and symmetric, "
-                               f"got shape {a.shape}")
-        dist = a
-    else:
-        sq = np.einsum("ij,ij->i", a, a)
-        dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * a @ a.T, 0.0))
+    n = dist.shape[0]
     _, cons, _, _ = check_graph(n, edges)
     empty = np.zeros((0, 2), np.int64), np.zeros(0)
     if len(cons) == 0:
