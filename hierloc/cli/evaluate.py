@@ -207,7 +207,8 @@ def cmd_homing(args) -> int:
         raise HierlocError(f"unknown world {args.world!r}; known worlds: "
                            f"{', '.join(world_names())}")
     out = _check_out(args.output)
-    params = HomingParams(seed=args.seed, pairs=args.pairs, max_steps=args.max_steps)
+    params = HomingParams(seed=args.seed, pairs=args.pairs, max_steps=args.max_steps,
+                          illumination=args.illumination)
     with _executor(args) as ex:
         rep = run_homing(args.world, params, executor=ex, progress=_say)
     _write_report(out, rep, "Homing", write_homing_figures, homing_sections)
@@ -397,6 +398,10 @@ def register(sub) -> None:
                         "noise; an integer >= 0 (default %(default)s)")
     c.add_argument("--pairs", type=_int("--pairs", 1), default=6,
                    help="start-goal pairs per condition, >= 1 (default %(default)s)")
+    c.add_argument("--illumination", choices=("model", "none", "filtered"), default="model",
+                   help="the robust localization's lighting correction: model: what the map "
+                        "records; filtered: fit every view's light on the filtered view and "
+                        "divide it out (Jogan et al., Sect. 3.2); default %(default)s")
     c.add_argument("--max-steps", type=_int("--max-steps", 1), default=40,
                    help="moves per run at most, >= 1 (default %(default)s)")
     _exec_opts(c, 2)

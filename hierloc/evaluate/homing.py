@@ -164,6 +164,10 @@ class HomingParams:
     arrive : stop when the estimated remaining distance is below this, m (default 0.15).
     min_separation, max_separation : true start-goal distance, m (defaults 3 and 8).
     robust_method : localization with the robust features on (default ``"filter"``).
+    illumination : the robust localization's lighting correction: ``"model"`` (what the map
+        records, ``hierloc build --illumination``; the default), ``"none"`` or ``"filtered"``
+        (every view's light fitted robustly on the filtered view and divided out,
+        :mod:`hierloc.localize.illumination`; Jogan et al. Sect. 3.2).
     conditions : of ``("clean", "harsh")`` (default both).
     modes : of ``("plain", "robust")`` (default both).
     harsh : the harsh condition's perturbation, a :class:`HarshParams`.
@@ -180,6 +184,7 @@ class HomingParams:
     min_separation: float = 3.0
     max_separation: float = 8.0
     robust_method: str = "filter"
+    illumination: str = "model"
     conditions: tuple = field(default=CONDITIONS)
     modes: tuple = field(default=MODES)
     harsh: HarshParams = field(default_factory=HarshParams)
@@ -199,6 +204,8 @@ class HomingParams:
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or not set(v) <= set(known):
                 c.fail(name, "a tuple of " + ", ".join(repr(k) for k in known))
+        if self.illumination not in ("model", "none", "filtered"):
+            c.fail("illumination", "'model', 'none' or 'filtered'")
         c.instance("harsh", HarshParams)
         c.instance("motion", MotionErrorParams)
         c.instance("approach", ApproachParams)
@@ -558,7 +565,8 @@ def homing_task(task: dict) -> dict:
         loc = Localizer(hmap, "global", rng=r_loc,
                         params=LocalizeParams(align=AlignParams(align_robust=False)))
     else:
-        loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams())
+        loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams(),
+                        illumination=None if p.illumination == "model" else p.illumination)
     pose = np.asarray(task["start"], float)
     goal_pos = int(task["goal_pos"])
     truth = np.asarray(hmap.truth, float)
