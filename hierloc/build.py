@@ -4,6 +4,11 @@ The stages in order, each in its own module:
 
 1. visual compass (Appendix A, :mod:`hierloc.compass`): every panorama's heading and its
    aligned image (with the odometry's turn as a motion prior when the dataset has odometry);
+   with ``learning.mode = "robust"`` (Jogan et al. Sect. 3.1, :mod:`hierloc.subspace.learning`)
+   the outlying pixels of the aligned images (passers-by) are then found and replaced by
+   their EM-PCA reconstruction, and every later stage (aspects, global eigenspace,
+   calibration, spinning images) learns from the filled images; the compass itself aligns
+   the images as captured;
 2. edge headings (Sec. 2.3): the heading of the edge between consecutive frames is the
    robot's motion direction there, the compass heading plus the direction of the odometry
    step in the robot frame (straight ahead when the dataset has no odometry);
@@ -49,6 +54,7 @@ from hierloc.hmap import Aspect, BottomLevel, HierarchicalMap
 from hierloc.localize.spinning import build_spinning
 from hierloc.subspace import Eigenspace, fit_eigenspace
 from hierloc.subspace.eigenspace import fix_signs
+from hierloc.subspace.learning import LearningParams, robust_fill
 from hierloc.subspace.robust import EigenspaceStack
 from hierloc.subspace.robust_fast import ProjectionParams, inlier_errors, robust_project
 from hierloc.topology import ForceParams, LoopParams, bottom_graph, flat_layout, same_place
@@ -80,6 +86,10 @@ class BuildParams:
         often the two disagree (default True; :func:`compass_consistency`).
     compass_tolerance_deg : a frame whose two headings differ by more than this disagrees
         (default 10 degrees, about five columns of a 192-column panorama).
+    learning : how the aligned training images are learned
+        (:class:`hierloc.subspace.learning.LearningParams`): ``plain`` as they are (default),
+        ``robust`` with their outlying pixels replaced by the EM-PCA reconstruction first
+        (Jogan et al. Sect. 3.1).
     """
 
     compass: CompassParams = field(default_factory=CompassParams)
@@ -94,6 +104,7 @@ class BuildParams:
     min_global_dim: int = 2
     compass_check: bool = True
     compass_tolerance_deg: float = 10.0
+    learning: LearningParams = field(default_factory=LearningParams)
 
     def __post_init__(self):
         v = self.min_global_dim
@@ -106,6 +117,9 @@ class BuildParams:
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 180:
             raise HierlocError(f"BuildParams: compass_tolerance_deg must be a number in "
                                f"(0, 180), got {t!r}")
+        if not isinstance(self.learning, LearningParams):
+            raise HierlocError(f"BuildParams: learning must be a LearningParams, got "
+                               f"{self.learning!r}")
 
     def to_dict(self) -> dict:
         return params_dict(self)
@@ -387,7 +401,9 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
     images = dataset.images
     n, h, w = images.shape
     timings: dict[str, float] = {}
-    stages = ["compass", "aspects", "global eigenspace", "layout", "calibration"]
+    robust = params.learning.mode == "robust"
+    stages = ["compass"] + ["robust learning"] * robust + [
+        "aspects", "global eigenspace", "layout", "calibration"]
     bar = tqdm(total=len(stages), desc="building map", unit="stage", disable=not progress,
                leave=False)
 
@@ -407,12 +423,23 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
                         executor, workers) if params.compass_check else None
     comp = _align(images, params.compass, r_compass, dataset.odometry)
     done("compass", t0)
+    aligned = comp.aligned
+    learned = {"learning": params.learning.mode}
+    if robust:
+        # the outlying pixels of the aligned images replaced by their reconstruction: the
+        # aspects, the global eigenspace, the calibration and the spinning images learn the
+        # filled images
+        t0 = stage("robust learning")
+        fill = robust_fill(aligned, params.learning, copy=False)
+        aligned = fill.images
+        learned["learning_replaced"] = fill.share
+        done("robust learning", t0)
 
     t0 = stage("aspects")
-    asp = build_aspects(comp.aligned, params.aspects, r_aspects)
+    asp = build_aspects(aligned, params.aspects, r_aspects)
     done("aspects", t0)
 
-    X = comp.aligned.reshape(n, -1)
+    X = aligned.reshape(n, -1)
     t0 = stage("global eigenspace")
     total_dim = int(min(max(1, int(asp.dims.sum()), params.min_global_dim), n - 1))
     glob = global_eigenspace(X, total_dim)
@@ -484,7 +511,12 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
     done("calibration", t0)
     # the eigenspace of spinning images (Jogan et al. Sect. 3.1) for localize --method spinning
     t0 = time.perf_counter()
-    spinning = build_spinning(images, comp.shifts).to_arrays()
+    if robust:        # the filled images as captured: rolled back in place, and forth again
+        _roll_rows(aligned, -np.rint(comp.shifts))
+        spinning = build_spinning(aligned, comp.shifts).to_arrays()
+        _roll_rows(aligned, np.rint(comp.shifts))
+    else:
+        spinning = build_spinning(images, comp.shifts).to_arrays()
     timings["spinning"] = time.perf_counter() - t0
     bar.close()
     timings["total"] = time.perf_counter() - t_all
@@ -508,6 +540,7 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
             comp.converged),
         **check, **({"compass_tolerance_deg": float(params.compass_tolerance_deg)}
                     if check else {}),
+        **learned,
         **_noise_info(asp.mes),
         "eta": float(asp.eta), "n_top_edges": int(len(top_graph.edges)),
         **{k: v for k, v in layout_info.items() if not isinstance(v, float)},
@@ -529,6 +562,13 @@ def _build_map(dataset, params, seed, workers, progress, executor) -> Hierarchic
     hmap.spinning = spinning
     hmap.warnings = map_warnings(hmap)
     return hmap
+
+
+def _roll_rows(images: np.ndarray, shifts) -> None:
+    """Roll every image ``images[i]`` (n, H, W) by ``shifts[i]`` columns, in place."""
+    for i, s in enumerate(np.asarray(shifts, np.int64)):
+        if s:
+            images[i] = np.roll(images[i], int(s), axis=1)
 
 
 def _noise_info(mes) -> dict:

@@ -15,7 +15,11 @@ from hierloc.cli.args import size_arg as _size
 from hierloc.cli.common import load_map as _load_map
 from hierloc.cli.common import summarize_map
 
-__all__ = ["register"]
+__all__ = ["LEARNING_MODES", "register"]
+
+#: ``--learning`` choices: :data:`hierloc.subspace.learning.LEARNING_MODES` (not imported, so
+#: that building the parser stays light; a test checks they agree)
+LEARNING_MODES = ("plain", "robust")
 
 
 def cmd_compass(args) -> int:
@@ -52,9 +56,13 @@ def cmd_compass(args) -> int:
 def cmd_build(args) -> int:
     from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
+    from hierloc.subspace.learning import LearningParams
 
     if getattr(args, "online", False) and getattr(args, "dask", None) is not None:
         raise HierlocError("--dask runs parts of the batch build; it does not go with --online")
+    learning = getattr(args, "learning", "plain")
+    if getattr(args, "online", False) and learning != "plain":
+        raise HierlocError(_ONLINE_PLAIN.format(what="--online"))
     if getattr(args, "online", False):
         from hierloc.cli.online import cmd_build_online
         from hierloc.hmap import HierarchicalMap
@@ -76,7 +84,7 @@ def cmd_build(args) -> int:
         raise HierlocError(f"-o: a model file name ends in .hmap, got {args.output}")
     ds = read_dataset(args.dataset, size=args.size, split=args.split,
                       progress=sys.stderr.isatty())
-    params = BuildParams(flat=args.flat)
+    params = BuildParams(flat=args.flat, learning=LearningParams(mode=learning))
     dask = getattr(args, "dask", None)
     if dask is None:
         m = build_map(ds, params, seed=args.seed, workers=args.workers,
@@ -94,15 +102,37 @@ def cmd_build(args) -> int:
         record_illumination(m, args.illumination)
     m.save(args.output)
     print(summarize_map(m), flush=True)
+    print(learning_line(m), flush=True)
     for w in m.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {args.output}")
     return 0
 
 
+_ONLINE_PLAIN = ("--learning robust needs the batch build (it judges every frame against the "
+                 "frames before and after it); {what} learns plain")
+
+
+def learning_line(m) -> str:
+    """The ``learning`` line of ``hierloc build`` and ``info``: how the model learned its
+    training images (Jogan et al. Sect. 3.1) and the share of their pixels replaced."""
+    info = m.info if isinstance(m.info, dict) else {}
+    mode = info.get("learning", "plain")
+    line = f"learning     {mode}"
+    if "learning_replaced" in info:
+        line += (f", {100.0 * float(info['learning_replaced']):.1f}% of the training pixels "
+                 "replaced by their reconstruction")
+        secs = (m.timings or {}).get("robust learning")
+        if secs is not None:
+            line += f" ({float(secs):.1f}s)"
+    return line
+
+
 def _cmd_extend(args) -> int:
     from hierloc.cli.online import cmd_extend
 
+    if getattr(args, "learning", "plain") != "plain":
+        raise HierlocError(_ONLINE_PLAIN.format(what="extend"))
     return cmd_extend(args)
 
 
@@ -114,6 +144,7 @@ def cmd_info(args) -> int:
         print(json.dumps(m.to_info(), indent=1))
     else:
         print(summarize_map(m))
+        print(learning_line(m))
         for a in m.aspects:
             nb = ", ".join(f"{d['id']} ({np.degrees(d['heading']):.0f} deg)"
                            for d in m.neighbors(a.id))
@@ -223,6 +254,13 @@ def register(sub) -> None:
                         "on the filtered view and eigenimages and divides it out before "
                         "localizing (Jogan et al., Sect. 3.2); the model itself stays "
                         "unfiltered (default %(default)s)")
+    c.add_argument("--learning", choices=LEARNING_MODES, default="plain",
+                   help="robust: find the outlying pixels of the aligned training images "
+                        "(passers-by: coherent blobs the frames before and after do not show), "
+                        "treat them as missing in an EM-PCA of the frames around them and "
+                        "replace them by their reconstruction before every eigenspace is "
+                        "learned (Jogan et al., Sect. 3.1); not with --online "
+                        "(default %(default)s)")
     c.set_defaults(func=cmd_build)
 
     c = sub.add_parser(
@@ -252,6 +290,9 @@ def register(sub) -> None:
     c.add_argument("--trace", type=Path, default=None, metavar="TRACE.csv",
                    help="write one row per new frame: frame, aspect, revisit_of (the earlier "
                         "frame recognized as the same place, or -1), seconds")
+    c.add_argument("--learning", choices=LEARNING_MODES, default="plain",
+                   help="how the new frames are learned; the online mapper learns plain only "
+                        "(robust needs the batch build; default %(default)s)")
     c.set_defaults(func=_cmd_extend)
 
     c = sub.add_parser(
