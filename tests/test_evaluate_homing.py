@@ -43,6 +43,7 @@ def test_params_are_checked():
             (HomingParams, {"min_separation": 9.0}, "max_separation"),
             (HomingParams, {"approach": True}, "approach"),
             (HomingParams, {"illumination": "auto"}, "illumination"),
+            (HomingParams, {"learning": "em"}, "learning"),
             (ApproachParams, {"steps": 2}, "steps"), (ApproachParams, {"probe": 0.0}, "probe"),
             (ApproachParams, {"enabled": 1}, "enabled"),
             (ApproachParams, {"radius": 1.0, "exit": 0.8}, "exit"),

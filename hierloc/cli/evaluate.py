@@ -208,7 +208,7 @@ def cmd_homing(args) -> int:
                            f"{', '.join(world_names())}")
     out = _check_out(args.output)
     params = HomingParams(seed=args.seed, pairs=args.pairs, max_steps=args.max_steps,
-                          illumination=args.illumination)
+                          learning=args.learning, illumination=args.illumination)
     with _executor(args) as ex:
         rep = run_homing(args.world, params, executor=ex, progress=_say)
     _write_report(out, rep, "Homing", write_homing_figures, homing_sections)
@@ -398,6 +398,10 @@ def register(sub) -> None:
                         "noise; an integer >= 0 (default %(default)s)")
     c.add_argument("--pairs", type=_int("--pairs", 1), default=6,
                    help="start-goal pairs per condition, >= 1 (default %(default)s)")
+    c.add_argument("--learning", choices=("plain", "robust"), default="plain",
+                   help="how the map learns its training images: robust replaces passers-by "
+                        "by their reconstruction (Jogan et al., Sect. 3.1); default "
+                        "%(default)s")
     c.add_argument("--illumination", choices=("model", "none", "filtered"), default="model",
                    help="the robust localization's lighting correction: model: what the map "
                         "records; filtered: fit every view's light on the filtered view and "

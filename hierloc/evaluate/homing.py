@@ -164,6 +164,10 @@ class HomingParams:
     arrive : stop when the estimated remaining distance is below this, m (default 0.15).
     min_separation, max_separation : true start-goal distance, m (defaults 3 and 8).
     robust_method : localization with the robust features on (default ``"filter"``).
+    learning : how the map built here learns its training images, ``"plain"`` (default) or
+        ``"robust"`` (passers-by replaced by their reconstruction,
+        :mod:`hierloc.subspace.learning`; Jogan et al. Sect. 3.1); a map given to
+        :func:`run_homing` is used as it is.
     illumination : the robust localization's lighting correction: ``"model"`` (what the map
         records, ``hierloc build --illumination``; the default), ``"none"`` or ``"filtered"``
         (every view's light fitted robustly on the filtered view and divided out,
@@ -184,6 +188,7 @@ class HomingParams:
     min_separation: float = 3.0
     max_separation: float = 8.0
     robust_method: str = "filter"
+    learning: str = "plain"
     illumination: str = "model"
     conditions: tuple = field(default=CONDITIONS)
     modes: tuple = field(default=MODES)
@@ -204,6 +209,8 @@ class HomingParams:
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or not set(v) <= set(known):
                 c.fail(name, "a tuple of " + ", ".join(repr(k) for k in known))
+        if self.learning not in ("plain", "robust"):
+            c.fail("learning", "'plain' or 'robust'")
         if self.illumination not in ("model", "none", "filtered"):
             c.fail("illumination", "'model', 'none' or 'filtered'")
         c.instance("harsh", HarshParams)
@@ -686,9 +693,10 @@ def run_homing(world: str, params: HomingParams | None = None,
                executor: Executor | None = None, progress=None, hmap=None) -> dict:
     """Simulate, build (unless ``hmap`` is given: a map of the world's training run), and run
     every (condition, mode, pair); returns the report document."""
-    from hierloc.build import build_map
+    from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
     from hierloc.sim import get_world, simulate, world_names
+    from hierloc.subspace.learning import LearningParams
 
     params = HomingParams() if params is None else params
     if world not in world_names():
@@ -701,7 +709,8 @@ def run_homing(world: str, params: HomingParams | None = None,
         with tempfile.TemporaryDirectory(prefix="hierloc-homing-") as tmp:
             run.select("train").write(Path(tmp) / world)
             ds = read_dataset(Path(tmp) / world)
-            hmap = build_map(ds, seed=params.seed, progress=False)
+            bp = BuildParams(learning=LearningParams(mode=params.learning))
+            hmap = build_map(ds, bp, seed=params.seed, progress=False)
     if hmap.truth is None or hmap.odometry is None:
         raise HierlocError("homing needs a map with ground truth and odometry")
     pairs = _pairs(hmap, w, params)
