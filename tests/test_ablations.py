@@ -2,7 +2,8 @@
 
 Every folder holds a README.md with the sections Question, Command, Table and "On the tune
 worlds", and a run.py whose --help exits 0; the runner's dotted options, report-world refusal
-and paired differences are checked on hand-made values.
+and paired differences are checked on hand-made values, and so are the options report's
+allowance of the report worlds, its list of the adopted options and its summary.
 """
 
 import importlib.util
@@ -136,3 +137,81 @@ def test_bad_grid_is_refused_before_any_work(tmp_path):
     with pytest.raises(HierlocError, match="FilterParams"):
         common.run_ablation("filter.error_repeats", (0, 3), cache=tmp_path)
     assert not any(tmp_path.iterdir())
+
+
+def test_report_worlds_are_allowed_only_for_the_effect_report(tmp_path):
+    assert common.is_report_world("mixed-109") and not common.is_report_world("mixed-9")
+    assert common.check_world("indoor-100", report=True) == "indoor-100"
+    with pytest.raises(HierlocError, match="report world"):
+        common.check_world("indoor-100", report=False)
+    # with report=True the world passes and the next check (no seeds) stops the run
+    with pytest.raises(HierlocError, match="--seeds"):
+        common.run_ablation("filter.error_repeats", (1,), worlds=("indoor-101",), seeds=(),
+                            cache=tmp_path, report=True)
+    with pytest.raises(HierlocError, match="report world"):
+        common.run_ablation("filter.error_repeats", (1,), worlds=("indoor-101",), seeds=(),
+                            cache=tmp_path)
+    assert not any(tmp_path.iterdir())
+    assert "not used to choose defaults" in common.REPORT_LABEL
+
+
+def _options_report():
+    path = ROOT.parent / "options_report.py"
+    spec = importlib.util.spec_from_file_location("options_report", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("options_report", mod)       # its dataclass looks its module up
+    spec.loader.exec_module(sys.modules["options_report"])
+    return sys.modules["options_report"]
+
+
+def test_the_options_report_covers_every_adopted_option_with_its_run_py_value():
+    import ast
+
+    from hierloc.build import BuildParams
+
+    rep = _options_report()
+    readme = (ROOT.parent / "README.md").read_text()
+    adopted = readme.split("Adopted (")[1].split("Measured and not adopted")[0]
+    folders = {line.split("`")[1] for line in adopted.splitlines()
+               if line.startswith("| [`") and "(removed)" not in line}
+    assert folders == {o.folder for o in rep.OPTIONS}
+    for o in rep.OPTIONS:
+        tree = ast.parse((ROOT / o.folder / "run.py").read_text())
+        calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                 and getattr(n.func, "id", None) == "run_ablation"
+                 and isinstance(n.args[0], ast.Constant) and n.args[0].value == o.option]
+        assert calls, f"{o.folder}/run.py does not measure {o.option}"
+        listed = [ast.unparse(v) for v in calls[0].args[1].elts]
+        assert repr(o.alternative) in listed, (o.option, listed)
+        base = BuildParams() if o.option.startswith("build.") else LocalizeParams()
+        default = common.get_path(base, o.option.removeprefix("build."))
+        assert not common._same(default, o.alternative), o.option
+
+
+def test_the_options_report_summary_signs_worst_world_and_against():
+    rep = _options_report()
+
+    def res(d_rate, a_rate):
+        row = {"method": "filter", "level": 0.6, "kidnap_flags": 0, "diff_sem": float("nan")}
+        return {"default": "3 (default)", "seconds": 1.0, "maps": [],
+                "rows": [{**row, "default": True, "rate": d_rate},
+                         {**row, "default": False, "rate": a_rate}]}
+
+    opt = rep.Option("error_repeats", "filter.error_repeats", 1, ("filter",))
+    # the default loses 2, 3 and 4 points: against the default beyond 2 s.e.
+    s = rep.summarize(opt, {"a": res(0.90, 0.92), "b": res(0.80, 0.83), "c": res(0.70, 0.74)})
+    (c,) = s["cells"]
+    e = np.array([-0.02, -0.03, -0.04])
+    assert c["effect"] == pytest.approx(e.mean())
+    assert c["effect_sem"] == pytest.approx(e.std(ddof=1) / np.sqrt(3))
+    assert c["worst_world"] == "c" and c["worst_effect"] == pytest.approx(-0.04)
+    assert c["default_rate"] == pytest.approx(0.80) and c["against"] and s["default"] == "3"
+    header = {"worlds": ["a", "b", "c"], "levels": [0.6], "seeds": [0], "limit": 150,
+              "report": True, "package": "p", "package_commit": "x", "seconds": 60.0,
+              "command": "c"}
+    text = rep.format_report([s], header)
+    assert common.REPORT_LABEL in text and "| **yes** |" in text
+    assert "- `filter.error_repeats` (default 3, alternative 1), filter at 60%" in text
+    # a default that wins on two worlds and loses on one is not against it
+    s = rep.summarize(opt, {"a": res(0.90, 0.85), "b": res(0.80, 0.75), "c": res(0.70, 0.71)})
+    assert not s["cells"][0]["against"] and s["cells"][0]["worst_world"] == "c"

@@ -27,7 +27,14 @@ Worlds: the named worlds of :func:`hierloc.sim.simulate` (``office``, ``outdoor`
 (``indoor-N``, ``outdoor-N``, ``mixed-N``).  The ablations choose defaults, so they run only
 on the *tune* worlds (numbers 0-9 of a family) and the named worlds: a *report* world
 (numbers 100-109) is refused.  Without ``--worlds`` a ``run.py`` uses :data:`TUNE_WORLDS`
-when the families exist, ``office`` otherwise.
+when the families exist, ``office`` otherwise.  The one exception is ``report=True``, for
+``evaluation/options_report.py`` only: it lists every adopted option's effect on the report
+worlds after the defaults were chosen, and its tables say so (:data:`REPORT_LABEL`).
+
+``memo``: a dict shared by several :func:`run_ablation` calls; a run whose world, map, test
+frames, method, level, seed and LocalizeParams are those of a run already in it is taken from
+it, so the default's runs are localized once for many options (a run is a deterministic
+function of these, the seeds fixing every draw).
 
 Command line of every ``run.py`` (:func:`parse_args`)::
 
@@ -55,13 +62,16 @@ import numpy as np
 
 from hierloc._util import HierlocError
 
-__all__ = ["TUNE_WORLDS", "families_ready", "default_worlds", "check_world", "get_path",
-           "replace_path", "run_ablation", "parse_args", "guard", "format_table"]
+__all__ = ["TUNE_WORLDS", "REPORT_LABEL", "is_report_world", "families_ready", "default_worlds",
+           "check_world", "get_path", "replace_path", "run_ablation", "parse_args", "guard",
+           "format_table"]
 
 #: the tune worlds: number 0 of each procedural family (defaults are chosen on numbers 0-9)
 TUNE_WORLDS = ("indoor-0", "outdoor-0", "mixed-0")
 #: world numbers of the report worlds, never used to choose anything
 REPORT_NUMBERS = range(100, 110)
+#: the title note of a run on report worlds (``report=True``)
+REPORT_LABEL = "effect on report worlds, not used to choose defaults"
 #: working size of the maps (``hierloc build``'s default)
 SIZE = (48, 192)
 _FAMILY = re.compile(r"^(?P<family>[a-z]+)-(?P<number>-?\d+)$")
@@ -84,12 +94,19 @@ def default_worlds() -> tuple[str, ...]:
     return TUNE_WORLDS if families_ready() else ("office",)
 
 
-def check_world(name: str) -> str:
-    """``name`` if it is a world an ablation may run on; HierlocError for a report world."""
+def is_report_world(name: str) -> bool:
+    """True for a procedural world numbered 100-109 (``indoor-100`` ... ``mixed-109``)."""
+    m = _FAMILY.match(name) if isinstance(name, str) else None
+    return bool(m) and int(m["number"]) in REPORT_NUMBERS
+
+
+def check_world(name: str, report: bool = False) -> str:
+    """``name`` if it is a world an ablation may run on; HierlocError for a report world
+    unless ``report`` (the effect report of ``evaluation/options_report.py``, which chooses
+    nothing)."""
     if not isinstance(name, str) or not name:
         raise HierlocError(f"--worlds: expected world names, got {name!r}")
-    m = _FAMILY.match(name)
-    if m and int(m["number"]) in REPORT_NUMBERS:
+    if is_report_world(name) and not report:
         raise HierlocError(f"--worlds: {name} is a report world (numbers "
                            f"{REPORT_NUMBERS.start}-{REPORT_NUMBERS.stop - 1}); ablations choose "
                            "defaults and run on the tune worlds (numbers 0-9) or the named worlds")
@@ -236,7 +253,8 @@ def _check_levels(levels):
 def run_ablation(option: str, values, *, methods=("filter",), levels=(0.3, 0.6),
                  worlds=("office",), seeds=range(3), limit=None, every=1,
                  build_overrides=None, out=None, cache=None, kidnaps: int = 0,
-                 localize_overrides=None, quiet: bool = False) -> dict:
+                 localize_overrides=None, quiet: bool = False, report: bool = False,
+                 memo: dict | None = None) -> dict:
     """Localize with each of ``values`` of ``option`` on the same seeds; print the table.
 
     option: a dotted field of LocalizeParams, or ``"build.<field of BuildParams>"``.  values:
@@ -249,6 +267,10 @@ def run_ablation(option: str, values, *, methods=("filter",), levels=(0.3, 0.6),
     folder of the simulated datasets and maps (default: a new temporary folder).  kidnaps:
     > 0 runs on the test run simulated with that many teleports and adds the kidnapped-robot
     figures (right away from the teleports, teleports recovered within 10 frames).
+    report: allow the report worlds (numbers 100-109), for the effect report of
+    ``evaluation/options_report.py`` only; the table's title then carries
+    :data:`REPORT_LABEL`.  Without it a report world is refused, since ablations choose
+    defaults.  memo: a dict of runs shared between calls (see the module docstring).
     Returns ``{"option", "default", "runs", "rows", "maps", "table", ...}``.
     """
     from hierloc.build import BuildParams
@@ -278,7 +300,7 @@ def run_ablation(option: str, values, *, methods=("filter",), levels=(0.3, 0.6),
         if m not in METHODS:
             raise HierlocError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
     levels = _check_levels(levels)
-    worlds = [check_world(w) for w in worlds]
+    worlds = [check_world(w, report=report) for w in worlds]
     from hierloc.sim import get_world
 
     for w in worlds:                # an unknown world fails here, before any run
@@ -296,15 +318,17 @@ def run_ablation(option: str, values, *, methods=("filter",), levels=(0.3, 0.6),
         with tempfile.TemporaryDirectory(prefix="ablation-") as tmp:
             return _run(option, path, target, variants, default, methods, levels, worlds, seeds,
                         limit, every, kidnaps, build_overrides, localize_overrides, out,
-                        Path(tmp), quiet)
+                        Path(tmp), quiet, bool(report), memo)
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
     return _run(option, path, target, variants, default, methods, levels, worlds, seeds, limit,
-                every, kidnaps, build_overrides, localize_overrides, out, cache, quiet)
+                every, kidnaps, build_overrides, localize_overrides, out, cache, quiet,
+                bool(report), memo)
 
 
 def _run(option, path, target, variants, default, methods, levels, worlds, seeds, limit, every,
-         kidnaps, build_overrides, localize_overrides, out, cache, quiet) -> dict:
+         kidnaps, build_overrides, localize_overrides, out, cache, quiet, report=False,
+         memo=None) -> dict:
     from hierloc.data import read_dataset
     from hierloc.evaluate.perturb import occlusion
     from hierloc.hmap import HierarchicalMap
@@ -332,6 +356,17 @@ def _run(option, path, target, variants, default, methods, levels, worlds, seeds
             for method in methods:
                 for level in levels:
                     for sd in seeds:
+                        key = (str(mpath), str(test_data), int(every), limit, method, level, sd,
+                               repr(lp))
+                        if memo is not None and key in memo:
+                            rec = {**memo[key], "world": world, "value": _label(v, default),
+                                   "vi": vi, "memo": True}
+                            runs.append(rec)
+                            if not quiet:
+                                print(f"{world} {method} occ {level:.2f} {rec['value']} seed "
+                                      f"{sd}: aspect {100 * rec['correct_aspect_rate']:.1f}%"
+                                      " (the same run as before)", file=sys.stderr, flush=True)
+                            continue
                         loc = Localizer(hmap, method, rng=sd, params=lp)
                         t0 = time.perf_counter()
                         est = loc.run(ds, limit=limit, perturb=occlusion(level, "const", sd + 1))
@@ -353,6 +388,8 @@ def _run(option, path, target, variants, default, methods, levels, worlds, seeds
                                                      for r in rep["recovery_frames"]),
                                        flags_away=len(rep["flags_away"]))
                         runs.append(rec)
+                        if memo is not None:
+                            memo[key] = dict(rec)
                         if not quiet:
                             print(f"{world} {method} occ {level:.2f} {rec['value']} seed {sd}:"
                                   f" aspect {100 * rec['correct_aspect_rate']:.1f}%"
@@ -366,12 +403,15 @@ def _run(option, path, target, variants, default, methods, levels, worlds, seeds
               f"{'first ' + str(limit) if limit is not None else 'all'}")
     what = f"seeds {seeds[0]}-{seeds[-1]}, {frames}" + (f", {kidnaps} teleports" if kidnaps
                                                         else "")
+    if report:
+        what = f"{REPORT_LABEL}; {what}"
     table = format_table(option, rows, maps, kidnaps, context, what)
     print(table)
     print(f"\n{len(runs)} runs in {time.perf_counter() - t_start:.0f} s")
     result = {"option": option, "default": _label(default, default), "worlds": worlds,
               "methods": methods, "levels": levels, "seeds": seeds, "limit": limit,
-              "every": int(every), "kidnaps": int(kidnaps),
+              "every": int(every), "kidnaps": int(kidnaps), "report": bool(report),
+              "note": REPORT_LABEL if report else None,
               "build_overrides": {k: repr(v) for k, v in (build_overrides or {}).items()},
               "localize_overrides": {k: repr(v) for k, v in
                                      (localize_overrides or {}).items()},
