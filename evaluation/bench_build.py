@@ -3,7 +3,10 @@
 Štivec et al. Sec. 2.3 argues the hierarchy makes map building tractable for long paths; this
 measures the whole build (compass, multiple eigenspaces, layouts, global eigenspace,
 calibration) of ``hierloc.build.build_map`` on simulated campus runs of two lengths.
-The exponent is log(t_1200 / t_300) / log(1200 / 300) (1 = linear).
+The exponent is log(t_1200 / t_300) / log(1200 / 300) (1 = linear).  The larger run is also
+built with ``learning=robust`` (Jogan et al. Sect. 3.1, :mod:`hierloc.subspace.learning`):
+``robust_learning`` gives its seconds beside the plain build's, the robust-learning stage's
+seconds and the share of pixels replaced.
 
     .venv/bin/python evaluation/bench_build.py [--quick] [--workers N]
 """
@@ -17,7 +20,7 @@ import time
 
 import numpy as np
 
-from hierloc.build import build_map
+from hierloc.build import BuildParams, build_map
 from hierloc.data.dataset import Dataset
 from hierloc.sim import simulate
 
@@ -48,6 +51,15 @@ def run(quick: bool = False, workers: int = 1, seed: int = 0) -> dict:
                                          if k in ("compass", "aspects", "layout",
                                                   "global eigenspace", "calibration")}}
     out["cost_exponent"] = math.log(times[1] / times[0]) / math.log(sizes[1] / sizes[0])
+    from hierloc.subspace.learning import LearningParams
+
+    t0 = time.perf_counter()
+    m = build_map(ds, BuildParams(learning=LearningParams(mode="robust")), seed=seed,
+                  workers=workers, progress=False)
+    dt = time.perf_counter() - t0
+    out["robust_learning"] = {"frames": len(ds), "seconds": dt, "plain_seconds": times[-1],
+                              "stage_seconds": round(m.timings.get("robust learning", 0.0), 3),
+                              "replaced": m.info.get("learning_replaced")}
     return out
 
 
