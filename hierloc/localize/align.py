@@ -39,8 +39,9 @@ and the robot's heading in the map frame is ``heading_from_shift(shift, W)``.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import erfinv
@@ -48,7 +49,8 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.compass import RotationScorer, heading_from_shift, wrap_shift
 
-__all__ = ["QueryAligner", "MatchCompass", "ViewMatch", "ViewMatcher", "roll_columns"]
+__all__ = ["QueryAligner", "MatchCompass", "ViewMatch", "ViewMatcher", "ViewProjections",
+           "roll_columns"]
 
 
 class QueryAligner:
@@ -155,7 +157,19 @@ class QueryAligner:
         hard gate); otherwise the best one inside the window is taken.
         """
         img = np.asarray(image)
-        r = self.residuals(img)
+        return self._align(img, self.residuals(img), predicted, window, gate, gate_margin)
+
+    def align_many(self, images) -> list:
+        """:meth:`align` (no prediction) of every image of ``images`` (B, H, W): the FFT
+        residuals of all of them at once (``RotationScorer.residuals_batch``), the trimmed
+        re-scoring of each one's candidates as :meth:`align` does it."""
+        imgs = np.asarray(images)
+        r = self.scorer.residuals_batch(imgs)
+        return [self._align(img, rr) for img, rr in zip(imgs, r, strict=True)]
+
+    def _align(self, img: np.ndarray, r: np.ndarray, predicted: float | None = None,
+               window: int = 0, gate: float | None = None, gate_margin: float = 0.0):
+        """:meth:`align` of ``img`` with its FFT residuals ``r`` (W,)."""
         w = self.shape[1]
         win = np.zeros(0, dtype=np.int64)
         if predicted is not None:
@@ -305,7 +319,9 @@ class ViewMatch:
     frame : the matched training frame (position in the map's frame list, capture order).
     distance : the lower bound on ``||roll(query, s) - x_frame||`` (:meth:`ViewMatcher.distances`).
     gap : half the lower-bound distance from the frame to its nearest other training frame.
-    distances : (n,) the lower bounds to every training frame at ``shift``.
+    distances : (n,) the lower bounds to every training frame at ``shift`` (computed on first
+        access when the match gives a function for them: a recognition among the frames near
+        the view costs nothing per stored frame until they are asked for).
     offset : the sub-column part of the rotation, in ``[-0.5, 0.5]``: the vertex of the
         parabola through the squared bounds at ``shift - 1``, ``shift``, ``shift + 1``, or 0
         when the view is the training image itself (:attr:`identical`), whose rotation is a
@@ -318,9 +334,13 @@ class ViewMatch:
     frame: int
     distance: float
     gap: float
-    distances: np.ndarray
-    offset: float
-    identical: bool
+    _row: object = field(repr=False)    # (n,) array, or a function () -> (n,) array
+    offset: float = 0.0
+    identical: bool = False
+
+    @functools.cached_property
+    def distances(self) -> np.ndarray:
+        return self._row() if callable(self._row) else self._row
 
     @property
     def recognized(self) -> bool:
@@ -330,6 +350,18 @@ class ViewMatch:
         projections: on a map whose eigenspaces hold little of its images, views of new
         places pass it too."""
         return bool(self.distance <= self.gap)
+
+
+@dataclass(frozen=True, eq=False)
+class ViewProjections:
+    """The projections of one aligned view ``x`` (:meth:`ViewMatcher.view_at`): ``g`` (P,)
+    its global coefficients ``V^T (x - mean)``, ``c`` its coefficients ``U_a^T (x - m_a)`` in
+    every aspect (list of (p_a,)), ``e`` (A,) its squared residual norms
+    ``||x - m_a||^2 - ||c_a||^2`` there (clipped at 0)."""
+
+    g: np.ndarray
+    c: list
+    e: np.ndarray
 
 
 class ViewMatcher:
@@ -389,6 +421,7 @@ class ViewMatcher:
         rows = np.concatenate([V.T, M] + [u.T for u in Us], axis=0)          # (K, D)
         spec = np.fft.rfft(rows.reshape(-1, h, w), axis=-1)                  # (K, H, F)
         self._spec = np.ascontiguousarray(spec.transpose(2, 0, 1))          # (F, K, H)
+        self._spec_t = None                  # (F, H, K), for many images (prepare_many)
         self._V, self._g_mean = V, np.asarray(g_mean, dtype=np.float64).reshape(D)
         self._M, self._U = M, Us
         self._gm = V.T @ self._g_mean                                        # (P,)
@@ -427,6 +460,15 @@ class ViewMatcher:
         # error is unknown)
         self.c = [np.asarray(coeffs[a], dtype=np.float64).reshape(p.size, -1)
                   for a, p in enumerate(members)]
+        # the members' coefficients by frame, one (n, p) table per dimension p of the aspects
+        # (zero rows for the other frames): the bounds of many pairs at once (_bounds_at)
+        self._mc = {}
+        for p in np.unique(self.dims):
+            t = np.zeros((n, int(p)))
+            for a, pos in enumerate(members):
+                if self.dims[a] == p:
+                    t[pos] = self.c[a]
+            self._mc[int(p)] = t
         # and the whole bound of the members as one product too, [q_s, ||c_s^a||^2 (A),
         # r_s^a^2 (A), 1] . [-2 [c_j, rho_j], onehot(a_j), w_j onehot(a_j), ||[c_j, rho_j]||^2]
         # (w_j = 1 where the member's own error is known)
@@ -493,7 +535,9 @@ class ViewMatcher:
         the first ``q = min(P, 8)`` global coefficients of the frames, ``ub`` (n,) an upper
         bound on every frame's :meth:`gap` (half its bound to the frame before or after it
         in capture order, which is at least half its bound to the nearest frame) and ``tau``
-        their largest.  Returns ``(tree, q, tau, ub)``."""
+        their largest.  Returns ``(tree, q, tau, ub)``.  Beside it: the frames sorted by
+        their first global coefficient (:meth:`_screen`) and ``_col`` (n,), the column of
+        every frame in the aspect-block order of :meth:`_squared`."""
         if self._search is None:
             from scipy.spatial import cKDTree
 
@@ -508,10 +552,48 @@ class ViewMatcher:
                 ub[1:] = np.minimum(ub[1:], d2)
                 ub = 0.5 * np.sqrt(np.maximum(ub, 0.0))
             tau = float(ub.max()) if n else np.inf
+            if q and n:
+                by0 = np.argsort(self.g[:, 0], kind="stable")
+                self._by0 = (by0, np.ascontiguousarray(self.g[by0, 0]),
+                             np.ascontiguousarray(self.g[:, :q]))
+            self._col = np.empty(n, dtype=np.int64)
+            self._col[self._order] = np.arange(n)
             self._search = (tree, q, tau, ub)
         return self._search
 
-    def recognition(self, image) -> ViewMatch | None:
+    # pairs a slab of the first coordinate may hold before the k-d tree is asked instead
+    SLAB_PAIRS = 20000
+
+    def _screen(self, Gq: np.ndarray, r) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair (query point i, frame j) with ``||Gq[i] - g_j[:q]|| <= r`` (``r`` a
+        number or one per point): the frames whose first coefficient lies within ``r`` of
+        the point's (a slab of the sorted coefficients, two binary searches per point), their
+        distance in all ``q`` coordinates when the slabs hold few pairs (a small radius),
+        else the k-d tree's balls.  Returns ``(i, j)`` in no particular order."""
+        tree, q, _, _ = self._index()
+        by0, v0, gq = self._by0
+        Gq = np.asarray(Gq, dtype=np.float64).reshape(-1, q)
+        m = Gq.shape[0]
+        r = np.broadcast_to(np.asarray(r, dtype=np.float64), (m,))
+        lo = np.searchsorted(v0, Gq[:, 0] - r, side="left")
+        cnt = np.searchsorted(v0, Gq[:, 0] + r, side="right") - lo
+        tot = int(cnt.sum())
+        if tot == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        if tot > self.SLAB_PAIRS:
+            lists = tree.query_ball_point(Gq, r=r)
+            sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=m)
+            if not sizes.any():
+                return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+            return (np.repeat(np.arange(m), sizes),
+                    np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)]))
+        i = np.repeat(np.arange(m), cnt)
+        j = by0[np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(tot)]
+        d = Gq[i] - gq[j]
+        ok = np.einsum("ij,ij->i", d, d) <= r[i] * r[i]
+        return i[ok], j[ok]
+
+    def recognition(self, image, near=None, parts=None) -> ViewMatch | None:
         """:meth:`match` for recognition, without scoring every frame: the same
         :class:`ViewMatch` whenever it is :attr:`~ViewMatch.recognized`, None otherwise (then
         the match is no training view), at a cost that grows with the frames near the view,
@@ -523,32 +605,68 @@ class ViewMatcher:
         rotation, every frame that can lie within ``tau`` (a ball of radius ``tau`` in those
         coordinates), their exact bounds decide the match among them (none within ``tau``:
         no match is recognized), its frame's gap comes from the frames near that frame
-        (:meth:`_gap_near`), and only a recognized match's rotation and its neighbours are
-        scored against every frame as :meth:`match` does, for its distances and sub-column
-        offset."""
-        y = np.asarray(image, dtype=np.float64)
-        return self._recognition(y, self.projections(y))
+        (:meth:`_gap_near`), and its distances and sub-column offset from the bounds of the
+        frames in the ball at its rotation and beside it (the nearest frame at a rotation
+        lies in the ball whenever the match does).
 
-    def recognition_many(self, images) -> list:
+        ``parts``: the image's :meth:`prepare` if the caller has them.
+        ``near`` (a shift in columns, or a function returning it, asked only when needed): the
+        match only where it is the training image itself (:attr:`ViewMatch.identical`) or
+        lies within 2 columns of ``near``, None otherwise; what
+        :meth:`~hierloc.localize.model.MapModel.recognize` accepts with the compass's shift
+        (a recognized view away from the compass is refused there).  Then only the rotations
+        near ``near`` are searched to ``tau``: the image itself lies within ``1e-6 ||y||`` of
+        its frame (a ball that small at every rotation, from the sorted first coefficients),
+        and a match there is checked against the other rotations within its own distance."""
+        y = np.asarray(image, dtype=np.float64)
+        if parts is None:
+            parts = self._projections(y)
+        if near is None:
+            return self._recognition(y, parts)
+        yy = np.array([float(np.einsum("ij,ij->", y, y))])
+        return self._recognition_near([y], parts, yy, [near])[0]
+
+    def prepare(self, image):
+        """The projections of ``image`` at every rotation (:meth:`projections` and the
+        aspects' coefficients side by side), for :meth:`recognition` (``parts``) and
+        :meth:`view_at`."""
+        return self._projections(image)
+
+    def view_at(self, parts, row: int) -> ViewProjections:
+        """The projections of one rotation (``row`` of :meth:`prepare`'s parts, or of the
+        stacked parts of many images) as a :class:`ViewProjections`."""
+        g, cs, e, _ = parts
+        return ViewProjections(g[row].copy(), [c[row].copy() for c in cs], e[row].copy())
+
+    def recognition_many(self, images, near=None, prepared=None) -> list:
         """:meth:`recognition` of every image of ``images`` (B, H, W), the projections and
-        the k-d tree's balls of all of them at once (:meth:`projections_many`)."""
+        the searches of all of them at once (:meth:`prepare_many`, or ``prepared`` if the
+        caller has it); ``near`` None or one shift (or function) per image."""
         Y = np.asarray(images, dtype=np.float64)
-        parts = self.projections_many(Y)
-        tree, q, tau, _ = self._index()
-        if tree is None or not np.isfinite(tau):
-            return [self._recognition(y, p) for y, p in zip(Y, parts, strict=True)]
-        w = self.shape[1]
-        G = np.concatenate([p[0][:, :q] for p in parts], axis=0)
-        lists = tree.query_ball_point(G, r=tau * (1.0 + 1e-9) + 1e-12)
-        return [self._recognition(y, p, lists[b * w:(b + 1) * w])
-                for b, (y, p) in enumerate(zip(Y, parts, strict=True))]
+        parts, yy = self.prepare_many(Y) if prepared is None else prepared
+        if near is not None:
+            return self._recognition_near(Y, parts, yy, list(near))
+        B = Y.shape[0]
+        return [self._recognition(y, self._slice(parts, b, B)) for b, y in enumerate(Y)]
+
+    def _slice(self, parts, b: int, B: int):
+        """The projections of image ``b`` of the stacked parts of ``B`` images
+        (:meth:`prepare_many`: rotation s of image b in row ``s B + b``)."""
+        g, cs, e, cat = parts
+        sl = slice(b, None, B)
+        return g[sl], [c[sl] for c in cs], e[sl], cat[sl]
+
+    def _first(self, d2: np.ndarray, srot: np.ndarray, fr: np.ndarray) -> int:
+        """Index of the least bound among the pairs, ties as in :meth:`match`: the first
+        rotation, then the frames in the aspect-block order."""
+        return int(np.lexsort((self._col[fr], srot, d2))[0])
 
     def _recognition(self, y: np.ndarray, parts, lists=None) -> ViewMatch | None:
         tree, q, tau, _ = self._index()
         if tree is None or not np.isfinite(tau):
             vm = self.match(y)
             return vm if vm.recognized else None
-        g, cs, e = parts
+        g = parts[0]
         w = self.shape[1]
         if lists is None:
             lists = tree.query_ball_point(g[:, :q], r=tau * (1.0 + 1e-9) + 1e-12)
@@ -562,48 +680,154 @@ class ViewMatcher:
         if not keep.any():
             return None
         srot, fr, d2 = srot[keep], fr[keep], d2[keep]
-        # ties as in match(): the first rotation, then the frames in _order
-        col = np.empty(self.n, dtype=np.int64)
-        col[self._order] = np.arange(self.n)
-        best = np.lexsort((col[fr], srot, d2))[0]
+        best = self._first(d2, srot, fr)
         s = int(srot[best])
         if np.sqrt(max(float(d2[best]), 0.0)) > self._gap_near(int(fr[best])) * (1.0 + 1e-9):
             return None                 # the match is this pair, and it is not within the gap
+        return self._finish(y, parts, s, fr[srot == s])
+
+    def _recognition_near(self, Y, parts, yy: np.ndarray, near: list) -> list:
+        """:meth:`recognition` with ``near`` of the images ``Y`` (B, H, W) whose stacked
+        projections are ``parts`` (rotation s of image b in row ``s B + b``,
+        :meth:`prepare_many`; one image: row s) and squared norms ``yy`` (B,)."""
+        tree, q, tau, _ = self._index()
+        w = self.shape[1]
+        B = len(Y)
+        out: list = [None] * B
+        if tree is None or not np.isfinite(tau):
+            for b in range(B):
+                vm = self.match(Y[b])
+                out[b] = vm if vm.recognized else None
+            return out
+        g = parts[0]
+        cols = np.arange(w)
+        # 1. the training image itself: a bound within 1e-6 ||y|| at any rotation
+        rid = 1e-6 * np.sqrt(yy)
+        i, fr = self._screen(g[:, :q], np.tile(rid * (1.0 + 1e-6) + 1e-12, w))
+        done = np.zeros(B, dtype=bool)
+        if i.size:
+            d2 = self._bounds_at(parts, i, fr)
+            img, rot = i % B, i // B
+            for b in np.unique(img):
+                sel = np.flatnonzero(img == b)
+                k = sel[self._first(d2[sel], rot[sel], fr[sel])]
+                if np.sqrt(max(float(d2[k]), 0.0)) > rid[b] * (1.0 + 1e-6):
+                    continue
+                done[b] = True
+                if np.sqrt(max(float(d2[k]), 0.0)) <= self._gap_near(int(fr[k])) * (1.0 + 1e-9):
+                    at = sel[rot[sel] == rot[k]]
+                    out[b] = self._finish(Y[b], self._slice(parts, b, B), int(rot[k]), fr[at])
+        # 2. the rotations within 2 columns of the compass's shift, to tau
+        rows, owner = [], []
+        for b in np.flatnonzero(~done):
+            sh = near[b]() if callable(near[b]) else near[b]
+            if sh is None:
+                continue
+            d = np.abs((cols - float(sh) + 0.5 * w) % w - 0.5 * w)
+            rows.append(cols[d <= 2.0 + 1e-9] * B + b)
+            owner.append(np.full(rows[-1].size, b))
+        if not rows:
+            return out
+        rows, owner = np.concatenate(rows), np.concatenate(owner)
+        lists = tree.query_ball_point(g[rows, :q], r=tau * (1.0 + 1e-9) + 1e-12)
+        sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=rows.size)
+        if not sizes.any():
+            return out
+        i = np.repeat(rows, sizes)
+        fr = np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)])
+        d2 = self._bounds_at(parts, i, fr)
+        keep = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
+        i, fr, d2 = i[keep], fr[keep], d2[keep]
+        if i.size == 0:
+            return out
+        bi, rot = i % B, i // B
+        order = np.lexsort((self._col[fr], rot, d2, bi))
+        first = order[np.r_[True, bi[order][1:] != bi[order][:-1]]]    # the best of each image
+        for k in first:
+            b = int(bi[k])
+            dn = float(np.sqrt(max(float(d2[k]), 0.0)))
+            if dn > self._gap_near(int(fr[k])) * (1.0 + 1e-9):
+                continue                # the best near pair, and it is not within the gap
+            # 3. no pair at the other rotations as near (it would be the match, away from the
+            # compass): frames within the match's own distance there
+            s = int(rot[k])
+            other = np.setdiff1d(cols, rows[owner == b] // B)
+            j2, f2 = self._screen(g[other * B + b, :q], dn * (1.0 + 1e-6) + 1e-12)
+            if j2.size:
+                s2 = other[j2]
+                e2 = self._bounds_at(parts, s2 * B + b, f2)
+                ok = e2 <= d2[k]
+                if ok.any():
+                    allr = np.r_[s2[ok], s]
+                    alld = np.r_[e2[ok], d2[k]]
+                    allf = np.r_[f2[ok], fr[k]]
+                    if self._first(alld, allr, allf) != allr.size - 1:
+                        continue
+            at = (bi == b) & (rot == s)
+            out[b] = self._finish(Y[b], self._slice(parts, b, B), s, fr[at])
+        return out
+
+    def _finish(self, y: np.ndarray, parts, s: int, cand: np.ndarray) -> ViewMatch | None:
+        """The :class:`ViewMatch` at rotation ``s`` as :meth:`match` gives it, from the frames
+        ``cand`` (positions in the frame list) that can be nearest there: the frame of least
+        bound (:meth:`_at`); the distances to every frame at ``s`` when asked for.  None
+        unless :attr:`~ViewMatch.recognized`."""
+        w = self.shape[1]
+        cols = np.unique(self._col[np.asarray(cand, dtype=np.int64)])
         rows = np.array(sorted({(s - 1) % w, s, (s + 1) % w}))
-        D2 = self._squared(parts, rows=rows)
-        i = int(np.flatnonzero(rows == s)[0])
-        kk = int(np.argmin(D2[i]))
-        j = int(self._order[kk])
-        row = np.empty(self.n)
-        row[self._order] = np.sqrt(np.maximum(D2[i], 0.0))
-        dist = float(row[j])
-        identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
-        off = 0.0
-        if not identical:
-            at = {int(r): float(max(v, 0.0)) for r, v in zip(rows, D2[:, kk], strict=True)}
-            a, b, c = at[(s - 1) % w], at[s], at[(s + 1) % w]
-            den = a - 2.0 * b + c
-            off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
+        D2 = self._squared(parts, rows=np.array([s]), cols=cols)
+        j = int(self._order[cols[int(np.argmin(D2[0]))]])
+        dist, off, identical = self._at(y, parts, s, j)
+
+        def row() -> np.ndarray:
+            out = np.empty(self.n)
+            d2 = self._squared(parts, rows=rows)[int(np.flatnonzero(rows == s)[0])]
+            out[self._order] = np.sqrt(np.maximum(d2, 0.0))
+            return out
         vm = ViewMatch(s, j, dist, self._gap_near(j), row, off, identical)
         return vm if vm.recognized else None
 
+    def _at(self, y: np.ndarray, parts, s: int, j: int) -> tuple[float, float, bool]:
+        """The match of frame ``j`` at rotation ``s``: its distance (the bound, from the
+        differences of the projections rather than the expanded products, which leave the
+        bound of the training view itself at the rounding of ``||g||^2``), whether the view
+        is the training image itself (``distance <= 1e-6 ||y||``) and, if not, the
+        sub-column offset: the vertex of the parabola through the squared bounds at
+        ``s - 1``, ``s``, ``s + 1``."""
+        w = self.shape[1]
+        rot = np.array([(s - 1) % w, s, (s + 1) % w])
+        a, b, c = (float(max(v, 0.0)) for v in self._bounds_at(parts, rot, np.full(3, j)))
+        dist = float(np.sqrt(b))
+        identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
+        off = 0.0
+        if not identical:
+            den = a - 2.0 * b + c
+            off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
+        return dist, off, identical
+
     def _bounds_at(self, parts, srot: np.ndarray, fr: np.ndarray) -> np.ndarray:
-        """The squared bounds (:meth:`distances`) of the pairs (rotation ``srot[i]``, frame
-        ``fr[i]``), computed for those pairs only."""
-        g, cs, e = parts
+        """The squared bounds (:meth:`distances`) of the pairs (projection row ``srot[i]``,
+        frame ``fr[i]``), computed for those pairs only: the members of all aspects of one
+        dimension at once (their coefficients gathered from the stacked coefficients of
+        :meth:`_parts`)."""
+        g, _, e, cat = parts
         d2 = np.sum((g[srot] - self.g[fr]) ** 2, axis=1)
         a = self.aspect[fr]
-        r = np.sqrt(e)
-        for aa in np.unique(a[a >= 0]):
-            sel = np.flatnonzero(a == aa)
-            pos = np.searchsorted(self.members[aa], fr[sel])
-            b2 = np.sum((cs[aa][srot[sel]] - self.c[aa][pos]) ** 2, axis=1)
-            b2 += (r[srot[sel], aa] - self.rho[fr[sel]]) ** 2 * self._rho_ok[fr[sel]]
-            d2[sel] = np.maximum(d2[sel], b2)
+        mem = np.flatnonzero(a >= 0)
+        if mem.size:
+            am, sm, fm = a[mem], srot[mem], fr[mem]
+            b2 = np.empty(mem.size)
+            pa = self.dims[am]
+            for p in np.unique(pa):
+                t = np.flatnonzero(pa == p)
+                idx = self._off[am[t]][:, None] + np.arange(p)
+                b2[t] = np.sum((cat[sm[t][:, None], idx] - self._mc[p][fm[t]]) ** 2, axis=1)
+            b2 += (np.sqrt(e[sm, am]) - self.rho[fm]) ** 2 * self._rho_ok[fm]
+            d2[mem] = np.maximum(d2[mem], b2)
         t = np.flatnonzero(a < 0)
         if t.size and self._has_rho and self.A:
-            phi = r.min(axis=1)
-            t2 = (phi[srot[t]] - self.rho[fr[t]]) ** 2 * self._rho_ok[fr[t]]
+            phi = np.sqrt(e[srot[t]]).min(axis=1)
+            t2 = (phi - self.rho[fr[t]]) ** 2 * self._rho_ok[fr[t]]
             d2[t] = np.maximum(d2[t], t2)
         return d2
 
@@ -612,6 +836,10 @@ class ViewMatcher:
         """At every rotation s of ``image``: the global coefficients (W, P), the coefficients
         in every aspect (list of (W, p_a)) and the squared residual norms in every aspect
         (W, A) of ``np.roll(image, s, axis=1)``."""
+        return self._projections(image)[:3]
+
+    def _projections(self, image):
+        """:meth:`projections` and the aspects' coefficients side by side (W, sum p_a)."""
         y = np.asarray(image, dtype=np.float64)
         if y.shape != self.shape:
             raise HierlocError(f"ViewMatcher: expected an image {self.shape}, got {y.shape}")
@@ -623,17 +851,27 @@ class ViewMatcher:
     def projections_many(self, images) -> list:
         """:meth:`projections` of every image of ``images`` (B, H, W): one FFT and one
         product per column frequency for all of them."""
+        parts, yy = self.prepare_many(images)
+        return [self._slice(parts, b, yy.size)[:3] for b in range(yy.size)]
+
+    def prepare_many(self, images):
+        """:meth:`prepare` of every image of ``images`` (B, H, W) as one set of parts whose
+        rows are the B W rotations of all images (rotation s of image b in row ``s B + b``),
+        and the images' squared norms (B,): one FFT and one product per column frequency
+        for all of them."""
         Y = np.asarray(images, dtype=np.float64)
         if Y.ndim != 3 or Y.shape[1:] != self.shape:
             raise HierlocError(f"ViewMatcher: expected images (B, {self.shape[0]}, "
                                f"{self.shape[1]}), got {Y.shape}")
         w = self.shape[1]
-        S = np.conj(np.fft.rfft(Y, axis=-1)).transpose(2, 1, 0)              # (F, H, B)
-        C = np.fft.irfft(np.matmul(self._spec, S), n=w, axis=0)             # (W, K, B)
+        if self._spec_t is None:
+            self._spec_t = np.ascontiguousarray(self._spec.transpose(0, 2, 1))   # (F, H, K)
+        S = np.ascontiguousarray(np.conj(np.fft.rfft(Y, axis=-1)).transpose(2, 0, 1))
+        C = np.fft.irfft(np.matmul(S, self._spec_t), n=w, axis=0)           # (W, B, K)
         yy = np.einsum("bij,bij->b", Y, Y)
-        return [self._parts(C[:, :, b], float(yy[b])) for b in range(Y.shape[0])]
+        return self._parts(C.reshape(-1, C.shape[-1]), np.tile(yy, w)[:, None]), yy
 
-    def _parts(self, C: np.ndarray, yy: float):
+    def _parts(self, C: np.ndarray, yy):
         P, A = self.P, self.A
         g = C[:, :P] - self._gm
         e = yy - 2.0 * C[:, P:P + A] + self._mm                              # ||x_s - m_a||^2
@@ -642,52 +880,71 @@ class ViewMatcher:
             ca = C[:, P + A + self._off[a]: P + A + self._off[a + 1]] - self._um[a]
             e[:, a] -= np.einsum("ij,ij->i", ca, ca)
             cs.append(ca)
-        return g, cs, np.maximum(e, 0.0)
+        cat = np.concatenate(cs, axis=1) if cs else np.zeros((C.shape[0], 0))
+        return g, cs, np.maximum(e, 0.0), cat
 
     def distances(self, image) -> np.ndarray:
         """(W, n) the lower bound (class docstring) on ``||roll(image, s) - x_j||`` for every
         rotation s and training frame j."""
         out = np.empty((self.shape[1], self.n))
-        out[:, self._order] = np.sqrt(np.maximum(self._squared(self.projections(image)), 0.0))
+        out[:, self._order] = np.sqrt(np.maximum(self._squared(self._projections(image)), 0.0))
         return out
 
-    def _squared(self, parts, rows=None, dtype=np.float64) -> np.ndarray:
+    def _squared(self, parts, rows=None, dtype=np.float64, cols=None) -> np.ndarray:
         """(len(rows), n) the squared bounds at the rotations ``rows`` (all by default) from
         :meth:`projections`' ``parts``, frames in the order ``_order`` (aspect blocks), in
-        ``dtype``; rounding may leave them a little below zero."""
-        g, cs, e = parts
+        ``dtype``; rounding may leave them a little below zero.  ``cols`` (increasing): only
+        those columns of the order."""
+        g, cs, e, _ = parts
         if rows is not None:
             g, cs, e = g[rows], [c[rows] for c in cs], e[rows]
         one = np.ones((g.shape[0], 1))
         gt, bt = self._products[np.dtype(dtype)]
-        q = np.concatenate([g, np.einsum("ij,ij->i", g, g)[:, None], one], axis=1)
-        d2 = q.astype(dtype, copy=False) @ gt
-        r = np.sqrt(e)                                                         # (m, A)
         b = self._block
         nm = int(b[self.A])
-        if nm:
+        lo, hi = nm, int(b[self.A + 1])
+        if cols is None:
+            cols = slice(None)
+            mcols, k = slice(None, nm), nm
+            tcols = np.arange(lo, hi)
+            tk = slice(lo, hi)
+        else:
+            cols = np.asarray(cols, dtype=np.int64)
+            k = int(np.searchsorted(cols, nm))
+            mcols = cols[:k]
+            tcols = cols[k:]
+            tk = slice(k, cols.size)
+        q = np.concatenate([g, np.einsum("ij,ij->i", g, g)[:, None], one], axis=1)
+        d2 = q.astype(dtype, copy=False) @ gt[:, cols]
+        r = np.sqrt(e)                                                         # (m, A)
+        if k:
             cn = np.stack([np.einsum("ij,ij->i", c, c) for c in cs], axis=1)  # (m, A)
             q = np.concatenate([np.concatenate([cs[a], r[:, a:a + 1]], axis=1)
                                 for a in range(self.A)] + [cn, e, one], axis=1)
-            np.maximum(d2[:, :nm], q.astype(dtype, copy=False) @ bt, out=d2[:, :nm])
-        lo, hi = nm, b[self.A + 1]
-        if hi > lo and self._has_rho and self.A:
+            np.maximum(d2[:, :k], q.astype(dtype, copy=False) @ bt[:, mcols], out=d2[:, :k])
+        if tcols.size and self._has_rho and self.A:
             phi = r.min(axis=1)
-            t2 = (phi[:, None] - self.rho[self._order[lo:hi]][None, :]) ** 2 * \
-                self._rho_w[lo:hi]
-            np.maximum(d2[:, lo:hi], t2.astype(dtype, copy=False), out=d2[:, lo:hi])
+            t2 = (phi[:, None] - self.rho[self._order[tcols]][None, :]) ** 2 * \
+                self._rho_w[tcols]
+            np.maximum(d2[:, tk], t2.astype(dtype, copy=False), out=d2[:, tk])
         return d2
 
-    def member_distances(self, x, a: int) -> np.ndarray:
+    def member_distances(self, x, a: int, view: ViewProjections | None = None) -> np.ndarray:
         """(n_a,) the lower bounds (class docstring) from the aligned view ``x`` (D,) to the
-        members of aspect ``a``, at this one rotation."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        members of aspect ``a``, at this one rotation.  ``view``: the view's projections if
+        known (:meth:`view_at` of its rotation; the same numbers from the FFT products),
+        else they are computed from ``x``."""
         pos = self.members[a]
-        g = self._V.T @ (x - self._g_mean)
+        if view is not None:
+            g, c = view.g, view.c[a]
+            r = float(np.sqrt(max(float(view.e[a]), 0.0)))
+        else:
+            x = np.asarray(x, dtype=np.float64).reshape(-1)
+            g = self._V.T @ (x - self._g_mean)
+            y = x - self._M[a]
+            c = self._U[a].T @ y
+            r = float(np.sqrt(max(float(y @ y) - float(c @ c), 0.0)))
         d2 = np.sum((self.g[pos] - g) ** 2, axis=1)
-        y = x - self._M[a]
-        c = self._U[a].T @ y
-        r = float(np.sqrt(max(float(y @ y) - float(c @ c), 0.0)))
         b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (self.rho[pos] - r) ** 2 * self._rho_ok[pos]
         return np.sqrt(np.maximum(np.maximum(d2, b2), 0.0))
 
@@ -727,7 +984,7 @@ class ViewMatcher:
         least of those is the match (the bound of the training view itself is zero,
         single-precision rounding of the products of norms about ``1e-7 ||g||^2``)."""
         y = np.asarray(image, dtype=np.float64)
-        parts = self.projections(y)
+        parts = self._projections(y)
         w = self.shape[1]
         best = self._squared(parts, dtype=np.float32).min(axis=1)               # (W,)
         k = min(8, w)
@@ -741,12 +998,5 @@ class ViewMatcher:
         j = int(self._order[kk])
         row = np.empty(self.n)
         row[self._order] = np.sqrt(np.maximum(d2[i], 0.0))
-        dist = float(row[j])
-        identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
-        off = 0.0
-        if not identical:
-            at = {int(r): float(max(v, 0.0)) for r, v in zip(rows, d2[:, kk], strict=True)}
-            a, b, c = at[(s - 1) % w], at[s], at[(s + 1) % w]
-            den = a - 2.0 * b + c
-            off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
+        dist, off, identical = self._at(y, parts, s, j)
         return ViewMatch(s, j, dist, self.gap(j), row, off, identical)

@@ -183,6 +183,10 @@ class Localizer:
         od = self.check_odometry(odometry)
         if self._light is not None:
             img = self._light.correct(img, self._light_rng)
+        with self.model.frame():
+            return self._step(img, od)
+
+    def _step(self, img: np.ndarray, od: np.ndarray | None) -> Estimate:
         if self.method == "filter":
             est = self._tracker.step(img, od)
             if self._tracker.warning is not None:
@@ -190,19 +194,7 @@ class Localizer:
             return est
         if self.method == "spinning":
             return self._spin(img)
-        m = self.model
-        rec = m.recognize(img)
-        if rec is not None:
-            return self._recognized(rec)
-        if self.method == "hierarchy":
-            return self._hierarchy(img)
-        if self.method == "global":
-            aligned, _, heading = m.aligner.align(img)
-            x = aligned.reshape(-1)
-            c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
-        else:
-            c, heading = self._global_robust(img)
-        return self._global(c, heading)
+        return self._step_known(img, False)
 
     def _spinning_query(self):
         """The map's eigenspace of spinning images, ready for queries."""
@@ -315,11 +307,10 @@ class Localizer:
         return Estimate(a, None, int(m.map.frames[k]), heading, pos.copy(), False,
                         float(np.clip(conf, 0.0, 1.0)))
 
-    def _hierarchy(self, img: np.ndarray) -> Estimate:
+    def _hierarchy(self, img: np.ndarray, compass=None) -> Estimate:
         m = self.model
-        compass = None
         if self.params.hierarchy.clean_plain:
-            compass = m.aligner.align(img)
+            compass = m.aligner.align(img) if compass is None else compass
             x = compass[0].reshape(-1)
             if m.is_clean_anywhere(x):
                 # a clean view at the compass's rotation: the plain projection and its full
@@ -382,11 +373,16 @@ class Localizer:
         ``perturb``: None, or a function ``(frame index, image) -> image`` applied to every
         query before it is localized (the evaluation's occlusion or lighting,
         :mod:`hierloc.evaluate.perturb`).  ``batch`` (``hierarchy`` and ``global*``, whose
-        frames do not depend on each other): the recognition of the map's own views
-        (:meth:`~hierloc.localize.align.ViewMatcher.recognition_many`) runs for a block of
-        ``BATCH`` frames at once, then every frame as :meth:`step` does, in order (the
-        random streams are drawn in the same order), with the same estimates; the filter
-        and ``spinning`` ignore it.
+        frames do not depend on each other): blocks of :attr:`BATCH` frames are localized
+        together: the compass's FFT residuals of the block at once
+        (:meth:`~hierloc.localize.align.QueryAligner.align_many`), the projections of every
+        rotation of every frame as one product per column frequency and the recognition of
+        the map's own views for all of them
+        (:meth:`~hierloc.localize.align.ViewMatcher.recognition_many`), each frame's plain
+        errors and member distances from those products; then every frame as :meth:`step`
+        does, in order (the random streams are drawn in the same order), with the same
+        estimates (to rounding: sums of products taken in another order).  The filter and
+        ``spinning`` ignore it.
         """
         if getattr(dataset, "images", None) is None:
             raise HierlocError("run: the dataset has no images loaded")
@@ -421,7 +417,7 @@ class Localizer:
         """:meth:`run` with ``batch=True``."""
         return self.run(dataset, limit, progress, perturb, batch=True)
 
-    BATCH = 256   # frames whose recognition is computed at once by run(batch=True)
+    BATCH = 256   # frames localized together by run(batch=True)
 
     def _run_batch(self, imgs, frames: list, perturb) -> list[Estimate]:
         m = self.model
@@ -432,23 +428,40 @@ class Localizer:
                  for k in block]
             if self._light is not None:        # in frame order, as step() draws them
                 q = [self._light.correct(img, self._light_rng) for img in q]
-            recs = m.views.recognition_many(np.stack(q)) if m.recognize_views else \
-                [None] * len(q)
-            for img, vm in zip(q, recs, strict=True):
-                out.append(self._step_known(img, vm))
+            Q = np.stack(q)
+            # every frame's compass (the FFT residuals at once), which the recognition away
+            # from the training images and the methods need; no random numbers are drawn
+            compasses = m.aligner.align_many(Q)
+            prep = m.views.prepare_many(Q) if m.recognize_views else None
+            recs = [None] * len(q) if prep is None else \
+                m.views.recognition_many(Q, near=[c[1] for c in compasses], prepared=prep)
+            pe = None
+            if prep is None and m.plain_level is not None:
+                pe = m.plain_errors_many(np.stack([c[0].reshape(-1) for c in compasses]))
+            for b, (img, vm) in enumerate(zip(q, recs, strict=True)):
+                with m.frame():
+                    # what the batch knows of the frame: its projections at every
+                    # rotation (the recognition's products), or its compass view's plain
+                    # errors
+                    if prep is not None:
+                        m.remember_frame(img, prep[0], b, len(q))
+                    elif pe is not None:
+                        m.remember_view(compasses[b][0].reshape(-1), errors=pe[b])
+                    out.append(self._step_known(img, vm, compasses[b]))
         return out
 
-    def _step_known(self, img: np.ndarray, vm) -> Estimate:
+    def _step_known(self, img: np.ndarray, vm, compass=None) -> Estimate:
         """:meth:`step` of ``hierarchy`` / ``global*`` with the view's recognition ``vm``
-        already found."""
+        already found (False: find it) and the compass's ``aligner.align(img)`` if known:
+        the compass the recognition needed serves the method too."""
         m = self.model
-        rec = m.recognize(img, match=vm)
+        rec, compass = m.recognize_with_compass(img, match=vm, compass=compass)
         if rec is not None:
             return self._recognized(rec)
         if self.method == "hierarchy":
-            return self._hierarchy(img)
+            return self._hierarchy(img, compass)
         if self.method == "global":
-            aligned, _, heading = m.aligner.align(img)
+            aligned, _, heading = m.aligner.align(img) if compass is None else compass
             x = aligned.reshape(-1)
             c = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
         else:

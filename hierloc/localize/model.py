@@ -9,18 +9,29 @@ projector (:class:`~hierloc.localize.projector.QueryProjector`) and the filter
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from hierloc._util import HierlocError
 from hierloc.bayes import AppearanceLikelihood, ErrorLikelihood
 from hierloc.compass import heading_from_shift, shift_from_heading, wrap_shift
-from hierloc.localize.align import MatchCompass, QueryAligner, ViewMatcher
+from hierloc.localize.align import MatchCompass, QueryAligner, ViewMatcher, ViewProjections
 from hierloc.localize.estimate import Recognized
 from hierloc.localize.params import LocalizeParams
 from hierloc.subspace.robust import EigenspaceStack, pad_bases
 from hierloc.subspace.robust_fast import robust_project
 
 __all__ = ["MapModel", "global_templates"]
+
+
+def _memo_key(x):
+    """What identifies the values of an array while nothing writes to it: its memory and
+    layout (every view of the same memory with the same shape and strides holds them), or
+    None for anything else."""
+    if not isinstance(x, np.ndarray):
+        return None
+    return (x.__array_interface__["data"][0], x.shape, x.strides, x.dtype.str)
 
 
 def global_templates(model, k: int) -> np.ndarray:
@@ -40,6 +51,10 @@ class MapModel:
 
     def __init__(self, hmap, params: LocalizeParams):
         self.map = hmap
+        # tables other stages derive from the map once, built on first use (the tracker's
+        # path and co-location tables, hierloc.localize.tracker.map_tables)
+        self.tables: dict = {}
+        self._memo: dict | None = None      # what one frame's views are known to be (frame())
         self.shape = tuple(int(v) for v in hmap.image_shape)
         self.D = self.shape[0] * self.shape[1]
         n = int(hmap.frames.size)
@@ -143,7 +158,8 @@ class MapModel:
                 self.match_level = float(np.quantile(e[nt, self.aof[nt]], al.match_accept))
 
     # ------------------------------------------------------------------ helpers
-    def recognize(self, img: np.ndarray, match=False) -> Recognized | None:
+    def recognize(self, img: np.ndarray, match=False, compass=None,
+                  compass_free: bool = True) -> Recognized | None:
         """The training view the query ``img`` (H, W) is, or None.
 
         :class:`~hierloc.localize.align.ViewMatcher` finds the rotation and training frame of
@@ -158,21 +174,51 @@ class MapModel:
         its images the bounds are loose, a view of a new place meets some frame at some
         rotation by chance, and only the image itself is certain without the compass.
         ``match``: the view's :meth:`ViewMatcher.recognition` when the caller has it already
-        (a ViewMatch or None; the default False: find it)."""
+        (a ViewMatch or None; the default False: find it).  ``compass``: the compass's
+        ``aligner.align(img)`` when the caller has it (else it is computed if needed).
+        ``compass_free``: the caller needs that compass anyway (:meth:`recognize_with_compass`)."""
+        return self.recognize_with_compass(img, match, compass, compass_free)[0]
+
+    # maps with fewer frames search every rotation for a caller that has no use for the
+    # compass (the filter): there the search costs less than the compass does
+    NEAR_SEARCH_FRAMES = 2000
+
+    def recognize_with_compass(self, img: np.ndarray, match=False, compass=None,
+                               compass_free: bool = True):
+        """:meth:`recognize` and the compass's ``aligner.align(img)`` it used (None when it
+        needed none: the training image itself, or nothing near the view): ``(Recognized or
+        None, compass or None)``.  The search for the match looks only near the compass's
+        rotation unless the view is the training image itself
+        (:meth:`ViewMatcher.recognition` with ``near``): a match elsewhere is refused
+        anyway.  Without ``compass_free`` (a caller with no use for the compass) and on a map
+        of fewer than :attr:`NEAR_SEARCH_FRAMES` frames, every rotation is searched and the
+        compass asked only to confirm a match; both searches give the same result."""
         if not self.recognize_views:
-            return None
-        # the same match as ViewMatcher.match whenever it is recognized, at a cost that grows
-        # with the frames near the view rather than with the map (ViewMatcher.recognition)
-        vm = self.views.recognition(img) if match is False else match
+            return None, compass
+        memo = [compass]
+        near_search = compass_free or self.n >= self.NEAR_SEARCH_FRAMES
+
+        def near() -> float:
+            if memo[0] is None:
+                memo[0] = self.aligner.align(img)
+            return memo[0][1]
+        parts = None
+        if match is False:
+            parts = self.views.prepare(img)
+            vm = self.views.recognition(img, near=near if near_search else None, parts=parts)
+        else:
+            vm = match
+        self.remember_frame(img, parts)
         if vm is None:
-            return None
+            return None, memo[0]
         w = self.shape[1]
         j = vm.frame
         t = float(self._train_shift[j])
         shift = float(wrap_shift(vm.shift + vm.offset + (t - np.round(t)), w))
         aligned = None
         if not vm.identical:
-            al, sh, _ = self.aligner.align(img)
+            near()
+            al, sh, _ = memo[0]
             if abs(wrap_shift(sh - shift, w)) <= 1.0:
                 aligned, shift = al.reshape(-1), float(sh)
         by_compass = aligned is not None
@@ -180,12 +226,12 @@ class MapModel:
             # a view that is not the training image itself, at a rotation the compass
             # contradicts: on a map whose eigenspaces hold little of its images the bounds
             # are loose, and a view of a new place meets some frame at some rotation by chance
-            return None
+            return None, memo[0]
         if aligned is None:
             aligned = np.roll(img, vm.shift, axis=1).reshape(-1)
         k = j if self.aof[j] >= 0 else int(self.nontrans[np.argmin(vm.distances[self.nontrans])])
         return Recognized(j, int(self.aof[k]), k, aligned, shift,
-                          float(heading_from_shift(shift, w)), vm, by_compass)
+                          float(heading_from_shift(shift, w)), vm, by_compass), memo[0]
 
     def match_member(self, a: int, c: np.ndarray, x: np.ndarray | None, clean: bool,
                      rng=None, projection=None) -> int:
@@ -198,7 +244,8 @@ class MapModel:
         eigenspace (Štivec et al. Sect. 3.2's bottom level, in the one space every frame has
         coefficients in; ``rng``, ``projection`` for that projection)."""
         if clean and x is not None:
-            return int(np.argmin(self.views.member_distances(x, a)))
+            view = self.view_of(x)
+            return int(np.argmin(self.views.member_distances(x, a, view=view)))
         if self.dims[a] == 0 and x is not None and self.g_basis.shape[1] > 0 and \
                 self.members_pos[a].size > 1:
             r = robust_project(x, self.g_stack, rng, projection)
@@ -229,12 +276,107 @@ class MapModel:
 
     def plain_errors(self, x: np.ndarray) -> np.ndarray:
         """:meth:`plain`'s mean squared residual per pixel in every aspect at once, (A,)
-        (needs ``plain_level``)."""
-        x = np.asarray(x, dtype=np.float64)
-        v = self._plain_rows @ x
+        (needs ``plain_level``).  Inside :meth:`frame` the errors of a vector already seen,
+        or of a whole-column rotation of the frame's image (:meth:`remember_frame`: ``e / D``
+        of the recognition's products), are not computed again."""
+        seen = self._seen(x)
+        if seen is not None and seen[1] is not None:
+            return seen[1].copy()
+        view = self.view_of(x)
+        if view is not None:
+            return view.e / self.D
+        v64 = np.asarray(x, dtype=np.float64)
+        v = self._plain_rows @ v64
         cp = v[self.A:].reshape(self.A, -1) - self._plain_um                # (A, pmax)
-        dd = float(x @ x) - 2.0 * v[: self.A] + self._plain_mm             # ||x - m_a||^2
-        return (dd - np.einsum("ap,ap->a", cp, cp)) / self.D
+        dd = float(v64 @ v64) - 2.0 * v[: self.A] + self._plain_mm         # ||x - m_a||^2
+        out = (dd - np.einsum("ap,ap->a", cp, cp)) / self.D
+        self._remember(x, errors=out)
+        return out
+
+    def plain_errors_many(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`plain_errors` of every row of ``X`` (B, D), as one matrix product."""
+        X64 = np.asarray(X, dtype=np.float64).reshape(-1, self.D)
+        V = X64 @ self._plain_rows.T                                        # (B, A + A pmax)
+        cp = V[:, self.A:].reshape(X64.shape[0], self.A, -1) - self._plain_um
+        dd = np.einsum("bd,bd->b", X64, X64)[:, None] - 2.0 * V[:, : self.A] + self._plain_mm
+        return (dd - np.einsum("bap,bap->ba", cp, cp)) / self.D
+
+    # ------------------------------------------------------------------ one frame's memory
+    @contextlib.contextmanager
+    def frame(self):
+        """The localization of one frame: within it the model remembers what it learns of
+        the frame's views (their plain errors; the frame's image and its recognition
+        products, :meth:`remember_frame`), since nothing changes them while the frame is
+        localized, and forgets it all at the end.  The compass candidates, the filter's
+        heading fusion and its report, the member match score the same views."""
+        outer = self._memo
+        if outer is None:
+            self._memo = {}
+        try:
+            yield
+        finally:
+            self._memo = outer
+
+    def remember_frame(self, img: np.ndarray, parts, image: int = 0, images: int = 1) -> None:
+        """Inside :meth:`frame`: the frame's image ``img`` (H, W) and its projections at
+        every rotation (:meth:`ViewMatcher.prepare`; or image ``image`` of the stacked
+        parts of ``images`` images, :meth:`ViewMatcher.prepare_many`).  A view of the frame
+        that is ``img`` turned by whole columns then has its projections
+        (:meth:`view_of`): its plain errors are ``e / D``, its member distances need no
+        product with the eigenimages."""
+        if self._memo is not None and parts is not None:
+            self._memo["frame"] = (np.asarray(img), parts, int(image), int(images))
+
+    def remember_view(self, x: np.ndarray, errors: np.ndarray) -> None:
+        """Inside :meth:`frame`: ``errors`` are the :meth:`plain_errors` of the aligned view
+        ``x`` (D,), e.g. computed for many frames at once (:meth:`plain_errors_many`)."""
+        self._remember(x, errors=errors)
+
+    def view_of(self, x) -> ViewProjections | None:
+        """Inside :meth:`frame`: the projections of ``x`` (D,) when it is the frame's image
+        turned by whole columns (:meth:`remember_frame`; the rotation found by comparing
+        columns), else None."""
+        seen = self._seen(x)
+        if seen is not None and seen[2] is not None:
+            return seen[2]
+        if self._memo is None or "frame" not in self._memo or not isinstance(x, np.ndarray) \
+                or x.size != self.D:
+            return None
+        img, parts, b, B = self._memo["frame"]
+        X = x.reshape(self.shape)
+        if X.dtype != img.dtype:
+            return None
+        w = self.shape[1]
+        # X = roll(img, s): its first column is img's column -s
+        for c in np.flatnonzero((img == X[:, :1]).all(axis=0)):
+            s = int(-c) % w
+            if np.array_equal(X, np.roll(img, s, axis=1)):
+                view = self.views.view_at(parts, s * B + b)
+                self._remember(x, view=view)
+                return view
+        return None
+
+    def _seen(self, x):
+        """Inside :meth:`frame`: ``[x, plain errors or None, ViewProjections or None]`` known
+        for the vector ``x``, or None."""
+        if self._memo is None:
+            return None
+        key = _memo_key(x)
+        return None if key is None else self._memo.get(key)
+
+    def _remember(self, x, errors=None, view=None) -> None:
+        if self._memo is None:
+            return
+        key = _memo_key(x)
+        if key is None:
+            return
+        entry = self._memo.setdefault(key, [x, None, None])
+        if errors is not None:
+            entry[1] = np.array(errors, dtype=np.float64)
+        if view is not None:
+            entry[2] = view
+            if entry[1] is None:
+                entry[1] = view.e / self.D
 
     def is_clean_anywhere(self, x: np.ndarray) -> bool:
         """The best plain error of ``x`` over the aspects is within :attr:`clean_level`, the
@@ -272,15 +414,41 @@ class MapModel:
             return None
         g = (x - self.g_mean) @ self.g_basis
         g = g.astype(np.float64)
-        d2 = self.g_sq - 2.0 * (self.g_coeffs @ g) + float(g @ g)
-        nt = self.nontrans
-        near = np.sum((self.g_coeffs[nt] - self.g_coeffs[k]) ** 2, axis=1) \
-            <= reach * reach * max(float(d2[k]), 0.0)
-        cand = nt[near]
+        gg = float(g @ g)
+        dk = float(self.g_sq[k] - 2.0 * (self.g_coeffs[k] @ g) + gg)
+        r2 = reach * reach * max(dk, 0.0)
+        # only frames near the query or near k can be the answer, found with the
+        # recognition's k-d tree over the first global coordinates (a distance there is at
+        # most the full one), so no distance is taken for every stored frame: with reach >= 2
+        # every frame nearer to the query than k is within reach of k (triangle inequality),
+        # so the answer is the query's nearest non-transitional frame when it is nearer than
+        # k: it lies within the distance d of the nearest of the query's first-coordinate
+        # neighbours (or of k); with a shorter reach, within reach of k
+        tree, q, _, _ = self.views._index()
+        if tree is None:
+            sub = self.nontrans
+        else:
+            if reach >= 2.0:
+                _, nb = tree.query(g[:q], k=min(8, self.n))
+                nb = np.atleast_1d(nb)
+                nb = nb[(nb < self.n) & (self.aof[np.minimum(nb, self.n - 1)] >= 0)]
+                d2n = self.g_sq[nb] - 2.0 * (self.g_coeffs[nb] @ g) + gg
+                rad = np.sqrt(max(min(float(d2n.min()) if nb.size else dk, dk), 0.0))
+                centre = g[:q]
+            else:
+                rad, centre = np.sqrt(r2), self.g_coeffs[k, :q]
+            sub = np.asarray(tree.query_ball_point(centre, r=rad * (1.0 + 1e-6) + 1e-9),
+                             dtype=np.int64)
+            sub = np.sort(np.union1d(sub, [k])) if reach >= 2.0 else np.sort(sub)
+            sub = sub[self.aof[sub] >= 0]
+        near = np.sum((self.g_coeffs[sub] - self.g_coeffs[k]) ** 2, axis=1) <= r2
+        cand = sub[near]
         if cand.size == 0:
             return None
-        j = int(cand[np.argmin(d2[cand])])
-        if j == k or not d2[j] < d2[k]:
+        d2 = self.g_sq[cand] - 2.0 * (self.g_coeffs[cand] @ g) + gg
+        i = int(np.argmin(d2))
+        j = int(cand[i])
+        if j == k or not d2[i] < dk:
             return None
         b = int(self.aof[j])
         if not (self.is_clean(a, x) or (b != a and self.is_clean(b, x))

@@ -102,7 +102,8 @@ from hierloc.compass import turn_columns, wrap_shift
 from hierloc.localize.estimate import Estimate, odometry_increments
 from hierloc.localize.params import FilterParams
 
-__all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "NO_ODOMETRY_WARNING"]
+__all__ = ["Tracker", "aspect_extents", "layout_scales", "path_offsets", "map_tables",
+           "NO_ODOMETRY_WARNING"]
 
 NO_ODOMETRY_WARNING = ("no odometry: the filter runs on appearance alone (aspect transitions "
                        "by a default step, particles diffuse)")
@@ -307,6 +308,36 @@ def labelled_sides(aspect_of_frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return prev, nxt
 
 
+def map_tables(model) -> dict:
+    """What the tracker derives from the map alone, computed once per
+    :class:`~hierloc.localize.model.MapModel` (kept in its ``tables``) and shared by every
+    :class:`Tracker` on it, so that a reset costs nothing per stored frame: the aspects'
+    extents and the median training step (:func:`aspect_extents`), the training path's
+    lengths, labelled sides and directions (:func:`path_lengths`, :func:`labelled_sides`,
+    :func:`path_directions`), every aspect's particle hops (:func:`colocated_frames`,
+    :func:`aspect_hops`), the layout scales (:func:`layout_scales`) and the aspects'
+    appearance likelihoods.  The arrays are read-only."""
+    t = model.tables.get("tracker")
+    if t is None:
+        A = model.A
+        ext, med = aspect_extents(model.aof, model.map.odometry, A)
+        prev, nxt = labelled_sides(model.aof)
+        co_ptr, co_idx = colocated_frames(model.g_coeffs)
+        t = {"extents": ext, "median_step": med,
+             "path_s": path_lengths(model.map.odometry, model.n),
+             "path_prev": prev, "path_next": nxt,
+             "path_dir": path_directions(model.map.odometry, model.map.headings),
+             "hops": [aspect_hops(co_ptr, co_idx, model.members_pos[a], model.local)
+                      for a in range(A)],
+             "scales": layout_scales(model),
+             "appearance": [model.appearance(a) for a in range(A)]}
+        for v in (ext, t["path_s"], prev, nxt, t["path_dir"], t["scales"],
+                  *(x for h in t["hops"] for x in h)):
+            v.setflags(write=False)
+        model.tables["tracker"] = t
+    return t
+
+
 class Tracker:
     """State of the combined filter for one :class:`~hierloc.localize.Localizer`."""
 
@@ -322,18 +353,17 @@ class Tracker:
         if te.size:
             adj[te[:, 0], te[:, 1]] = True
             adj[te[:, 1], te[:, 0]] = True
-        ext, self.median_step = aspect_extents(model.aof, model.map.odometry, A)
+        t = map_tables(model)
+        ext, self.median_step = t["extents"], t["median_step"]
         self.transition = PathTransition(adj, ext, floor=params.transition_floor)
         self.walk = TransitionModel(adj, ext, floor=0.0)   # the graph walk without the floor
-        self.path_s = path_lengths(model.map.odometry, model.n)
-        self.path_prev, self.path_next = labelled_sides(model.aof)
-        self.path_dir = path_directions(model.map.odometry, model.map.headings)
-        co_ptr, co_idx = colocated_frames(model.g_coeffs)
-        self.hops = [aspect_hops(co_ptr, co_idx, model.members_pos[a], model.local)
-                     for a in range(A)]
+        self.path_s = t["path_s"]
+        self.path_prev, self.path_next = t["path_prev"], t["path_next"]
+        self.path_dir = t["path_dir"]
+        self.hops = t["hops"]
         self.mix = 0.2
-        self.scales = layout_scales(model)
-        self.appearance = [model.appearance(a) for a in range(A)]
+        self.scales = t["scales"]
+        self.appearance = t["appearance"]
         self.af = AspectFilter(self.transition)
         self.pf = ParticleFilter(ParticleParams(n_particles=params.n_particles,
                                                 hop_rate=params.particle_hop,
@@ -467,7 +497,7 @@ class Tracker:
         m, p = self.m, self.p
         hp = p.heading
         w = m.shape[1]
-        rec = m.recognize(img)
+        rec = m.recognize(img, compass_free=False)
         if od is None and self.n_steps > 0:
             self.warning = NO_ODOMETRY_WARNING
         # 1. heading, with the prediction from the last heading and the odometry turn

@@ -46,7 +46,8 @@ from hierloc._validate import Checker, is_num
 from hierloc.subspace.robust import EigenspaceStack
 
 __all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust_project",
-           "plain_project", "truncated_errors", "inlier_errors", "common_inlier_errors"]
+           "plain_project", "truncated_errors", "inlier_errors", "common_inlier_errors",
+           "row_quantiles"]
 
 
 @dataclass(frozen=True)
@@ -280,10 +281,34 @@ def plain_project(x, stack: EigenspaceStack, params: ProjectionParams | None = N
     c = np.matmul(stack.bases_t, Y[:, :, None])[..., 0]                     # (A, P)
     R = Y - np.matmul(c[:, None, :], stack.bases_t)[:, 0, :] if P else Y
     step = max(1, D // int(p.eval_pixels))
-    q = np.quantile(np.abs(R[:, ::step]), p.scale_quantile, axis=1)
+    q = row_quantiles(np.abs(R[:, ::step]), p.scale_quantile)
     theta = np.maximum(p.theta_scale * q.astype(np.float64) / _zq(p.scale_quantile),
                        p.theta_min)
     return ProjectionResult(np.asarray(c, dtype=np.float64), R, theta)
+
+
+def row_quantiles(a: np.ndarray, q) -> np.ndarray:
+    """``np.quantile(a, q, axis=-1)`` (its default, linear interpolation) of a finite array
+    with the same values, bit for bit, from one partition along the last axis: the two order
+    statistics around the virtual index ``(n - 1) q`` and numpy's own interpolation between
+    them.  A plain Python number ``q`` only (another is handed to ``np.quantile``, whose
+    result type then follows ``q``)."""
+    a = np.asarray(a)
+    if type(q) not in (int, float) or a.ndim == 0 or a.shape[-1] == 0 or \
+            not 0.0 <= q <= 1.0 or a.dtype.kind != "f":
+        return np.quantile(a, q, axis=-1)
+    n = a.shape[-1]
+    v = float((n - 1) * np.float64(q))
+    lo = math.floor(v)
+    if v >= n - 1:
+        lo = hi = n - 1
+    else:
+        hi = lo + 1
+    part = np.partition(a, sorted({lo, hi}), axis=-1)
+    x, y = part[..., lo], part[..., hi]
+    t = v - lo
+    d = y - x
+    return y - d * (1 - t) if t >= 0.5 else x + d * t
 
 
 def truncated_errors(residual: np.ndarray, theta: float) -> np.ndarray:
@@ -324,5 +349,6 @@ def common_inlier_errors(residual: np.ndarray, thetas: np.ndarray, min_pixels: i
     n = int(common.sum())
     if n < max(1, int(min_pixels)):
         return truncated_errors(residual, float(np.min(thetas)))
-    r = residual[:, common]
+    # residual[:, common] (column order, whose sums these are), gathered faster
+    r = np.asfortranarray(np.compress(common, residual, axis=1))
     return np.einsum("ij,ij->i", r, r, dtype=np.float64) / n

@@ -1,0 +1,253 @@
+"""Localization whose per-frame cost does not grow with the map, and the batch path.
+
+``Localizer.run(batch=True)`` gives the estimates of ``step`` frame by frame; the recognition
+near the compass's rotation (``ViewMatcher.recognition(near=...)``) is the full ``match``
+wherever ``MapModel.recognize`` could accept it; the sub-linear pieces (the first-coordinate
+screen, the filter's overlap match, the quantile of the plain projection) give what the scans
+of every stored frame give.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hierloc.compass import wrap_shift
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A small office map (16 x 64, 120 training frames) and its run."""
+    from hierloc.build import build_map
+    from hierloc.data.dataset import Dataset
+    from hierloc.sim import simulate
+
+    run = simulate("office", seed=0, size=(16, 64), n_train=120, n_test=40)
+    tr = run.split == "train"
+    n = int(tr.sum())
+    ds = Dataset(root=__import__("pathlib").Path("office"), header=["image"],
+                 columns={"image": [""] * n}, meta={"name": "office"}, index=np.arange(n),
+                 images=run.images[tr], poses=run.poses[tr], odometry=run.odometry[tr],
+                 split=np.array(["train"] * n))
+    return build_map(ds, seed=0, progress=False), run
+
+
+def _queries(run, rng, k=8):
+    """Test views, test views turned, and training views turned (recognized) mixed."""
+    tr = np.flatnonzero(run.split == "train")
+    te = np.flatnonzero(run.split == "test")
+    w = run.images.shape[2]
+    q = [run.images[i] for i in te[:k]]
+    q += [np.roll(run.images[i], int(rng.integers(1, w)), axis=1) for i in te[k:2 * k]]
+    q += [np.roll(run.images[i], int(rng.integers(0, w)), axis=1)
+          for i in rng.choice(tr, k, replace=False)]
+    return np.stack(q).astype(np.float32)
+
+
+def _dataset(images, odometry=None):
+    from hierloc.data.dataset import Dataset
+
+    n = len(images)
+    return Dataset(root=__import__("pathlib").Path("q"), header=["image"],
+                   columns={"image": [""] * n}, meta={}, index=np.arange(n), images=images,
+                   odometry=odometry, split=np.array(["test"] * n))
+
+
+@pytest.mark.parametrize("method", ["hierarchy", "global", "global-robust"])
+def test_batch_gives_the_estimates_of_step_by_step(small, method, monkeypatch):
+    from hierloc.evaluate.perturb import occlusion
+    from hierloc.localize import Localizer
+
+    hmap, run = small
+    ds = _dataset(_queries(run, np.random.default_rng(3)))
+    monkeypatch.setattr(Localizer, "BATCH", 5)          # several blocks, one short
+    for occ in (0.0, 0.25):
+        a = Localizer(hmap, method, rng=4).run(ds, perturb=occlusion(occ, "const", 2))
+        b = Localizer(hmap, method, rng=4).run(ds, perturb=occlusion(occ, "const", 2),
+                                               batch=True)
+        assert len(a) == len(b) == len(ds.images)
+        for x, y in zip(a, b, strict=True):
+            assert (x.aspect, x.matched_frame) == (y.aspect, y.matched_frame)
+            assert x.heading == pytest.approx(y.heading, abs=1e-9)
+            assert x.confidence == pytest.approx(y.confidence, abs=1e-9)
+            np.testing.assert_allclose(x.position, y.position, atol=1e-9)
+
+
+def test_recognition_near_the_compass_is_the_full_match_there(small):
+    """recognition(near=shift) is match() when that is recognized and is the training image
+    itself or lies within 2 columns of the shift, None otherwise; recognition_many gives
+    the same for all images at once."""
+    from hierloc.localize import Localizer
+
+    hmap, run = small
+    model = Localizer(hmap, "hierarchy").model
+    views, w = model.views, hmap.image_shape[1]
+    qs = _queries(run, np.random.default_rng(5))
+    shifts = [model.aligner.align(q)[1] for q in qs]
+    # the compass's shift, and one half a turn away from it
+    for turn in (0.0, w / 2):
+        near = [float(wrap_shift(s + turn, w)) for s in shifts]
+        many = views.recognition_many(qs, near=near)
+        kinds = set()
+        for q, sh, got in zip(qs, near, many, strict=True):
+            full = views.match(q)
+            one = views.recognition(q, near=sh)
+            close = abs(wrap_shift(full.shift - sh, w)) <= 2.0
+            if full.recognized and (full.identical or close):
+                kinds.add("identical" if full.identical else "near")
+                for vm in (one, got):
+                    assert vm is not None
+                    assert (vm.shift, vm.frame, vm.identical) == (full.shift, full.frame,
+                                                                  full.identical)
+                    assert vm.distance == pytest.approx(full.distance, abs=1e-9)
+                    assert vm.offset == pytest.approx(full.offset, abs=1e-9)
+                    # the row from expanded products: the training view's own bound is
+                    # the rounding of ||g||^2 (about 1e-7 of a distance)
+                    np.testing.assert_allclose(vm.distances, full.distances, atol=1e-6)
+            else:
+                assert one is None and got is None
+        assert "identical" in kinds                      # the turned training views
+
+
+def test_screen_finds_every_pair_within_the_radius(small, monkeypatch):
+    """ViewMatcher._screen: the pairs within r of the first q coordinates, by the slab of the
+    sorted first coordinate (few pairs) and by the k-d tree (many), equal a scan."""
+    from hierloc.localize import Localizer
+
+    hmap, _ = small
+    views = Localizer(hmap, "hierarchy").model.views
+    _, q, tau, _ = views._index()
+    rng = np.random.default_rng(0)
+    G = views.g[rng.choice(views.n, 30), :q] + rng.normal(0, tau / 3, (30, q))
+    for r in (1e-3, 0.3 * tau, tau):
+        d = np.sqrt(((G[:, None, :] - views.g[None, :, :q]) ** 2).sum(-1))
+        want = set(zip(*np.nonzero(d <= r), strict=True))
+        for limit in (10 ** 9, 0):                       # slab, then always the tree
+            monkeypatch.setattr(type(views), "SLAB_PAIRS", limit)
+            i, j = views._screen(G, r)
+            got = set(zip(i.tolist(), j.tolist(), strict=True))
+            # pairs at the rim may fall either side by rounding; none other
+            rim = {p for p in want ^ got if abs(d[p] - r) > 1e-9 * (1 + r)}
+            assert not rim
+
+
+def _overlap_by_scan(m, a, k, x, reach):
+    """MapModel.overlap_match as a scan of every stored frame (its definition)."""
+    g = ((x - m.g_mean) @ m.g_basis).astype(np.float64)
+    d2 = m.g_sq - 2.0 * (m.g_coeffs @ g) + float(g @ g)
+    nt = m.nontrans
+    near = np.sum((m.g_coeffs[nt] - m.g_coeffs[k]) ** 2, axis=1) <= \
+        reach * reach * max(float(d2[k]), 0.0)
+    cand = nt[near]
+    if cand.size == 0:
+        return None
+    j = int(cand[np.argmin(d2[cand])])
+    if j == k or not d2[j] < d2[k]:
+        return None
+    b = int(m.aof[j])
+    if not (m.is_clean(a, x) or (b != a and m.is_clean(b, x)) or m.is_clean_anywhere(x)):
+        return None
+    return b, j
+
+
+def test_overlap_match_is_the_scan_of_every_frame(small):
+    from hierloc.localize import Localizer
+
+    hmap, run = small
+    m = Localizer(hmap, "filter").model
+    rng = np.random.default_rng(1)
+    qs = _queries(run, rng)
+    seen = 0
+    for q in qs:
+        x = m.aligner.align(q)[0].reshape(-1)
+        for k in rng.choice(m.nontrans, 6, replace=False):
+            a = int(m.aof[k])
+            for reach in (0.5, 1.0, 2.0, 3.0):
+                want = _overlap_by_scan(m, a, int(k), x, reach)
+                assert m.overlap_match(a, int(k), x, reach) == want
+                seen += want is not None
+    assert seen > 0
+
+
+def test_row_quantiles_is_numpy_quantile_bit_for_bit():
+    from hierloc.subspace.robust_fast import row_quantiles
+
+    rng = np.random.default_rng(0)
+    for t in range(400):
+        n = int(rng.integers(1, 300))
+        a = np.abs(rng.standard_normal((int(rng.integers(1, 5)), n)) * 3.0)
+        a = a.astype(np.float32 if t % 2 else np.float64)
+        if t % 5 == 0:
+            a = np.round(a, 1)                           # ties
+        q = float(rng.choice([0.0, 0.25, 0.5, 0.9, 1.0, float(rng.uniform())]))
+        want = np.quantile(a, q, axis=1)
+        got = row_quantiles(a, q)
+        assert got.dtype == want.dtype
+        assert np.array_equal(got, want)
+
+
+def test_the_tracker_tables_are_built_once_per_map(small):
+    from hierloc.localize import Localizer
+
+    hmap, run = small
+    te = np.flatnonzero(run.split == "test")[:12]
+    ds = _dataset(run.images[te].astype(np.float32), run.odometry[te])
+    loc = Localizer(hmap, "filter", rng=2)
+    t = loc.model.tables["tracker"]
+    a = loc.run(ds)
+    assert loc.model.tables["tracker"] is t and loc._tracker.hops is t["hops"]
+    assert not t["path_s"].flags.writeable
+    b = loc.run(ds)                                      # a reset: the same tables, estimates
+    assert [e.matched_frame for e in a] == [e.matched_frame for e in b]
+    assert [e.confidence for e in a] == [e.confidence for e in b]
+
+
+def test_a_frame_remembers_its_views_and_forgets_them(small):
+    """Inside MapModel.frame(): the projections of the compass's view from the recognition's
+    FFT products give the plain errors and member distances computed directly (to
+    rounding); outside it nothing is remembered."""
+    from hierloc.localize import Localizer
+
+    hmap, run = small
+    m = Localizer(hmap, "hierarchy").model
+    q = run.images[np.flatnonzero(run.split == "test")[3]].astype(np.float32)
+    compass = m.aligner.align(q)
+    x = compass[0].reshape(-1)
+    direct = m.plain_errors(x)
+    dist = [m.views.member_distances(x, a) for a in range(m.A)]
+    parts = m.views.prepare(q)
+    with m.frame():
+        m.remember_frame(q, parts)
+        view = m.view_of(compass[0].reshape(-1))         # another view of the same memory
+        assert view is not None
+        np.testing.assert_allclose(m.plain_errors(x), direct, rtol=1e-9, atol=1e-12)
+        for a in range(m.A):
+            np.testing.assert_allclose(m.views.member_distances(x, a, view=view), dist[a],
+                                       rtol=1e-9, atol=1e-9)
+        # a view that is no whole-column turn of the frame's image has none
+        assert m.view_of((compass[0] + 1e-3).reshape(-1)) is None
+        m.remember_view(x + 0.0, errors=np.zeros(m.A))
+    assert m._seen(x) is None and m.view_of(x) is None
+    m.remember_view(x, errors=np.zeros(m.A))              # outside a frame: ignored
+    np.testing.assert_array_equal(m.plain_errors(x), direct)
+
+
+def test_the_filter_searches_every_rotation_or_near_the_compass_alike(small, monkeypatch):
+    """On a small map the filter's recognition searches every rotation (no compass needed);
+    searched near the compass's rotation instead it gives the same estimates."""
+    from hierloc.localize import Localizer
+    from hierloc.localize.model import MapModel
+
+    hmap, run = small
+    tr = np.flatnonzero(run.split == "train")
+    te = np.flatnonzero(run.split == "test")
+    idx = np.r_[te[:10], tr[20:30]]                      # new views, then the map's own
+    ds = _dataset(run.images[idx].astype(np.float32), run.odometry[idx])
+    a = Localizer(hmap, "filter", rng=3).run(ds)
+    monkeypatch.setattr(MapModel, "NEAR_SEARCH_FRAMES", 0)
+    b = Localizer(hmap, "filter", rng=3).run(ds)
+    for x, y in zip(a, b, strict=True):
+        assert (x.aspect, x.matched_frame, x.kidnapped) == (y.aspect, y.matched_frame,
+                                                            y.kidnapped)
+        assert x.heading == pytest.approx(y.heading, abs=1e-9)
+        assert x.confidence == pytest.approx(y.confidence, abs=1e-9)
