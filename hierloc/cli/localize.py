@@ -25,7 +25,7 @@ def cmd_localize(args) -> int:
                            seed=args.seed, limit=args.limit, output=args.output,
                            progress=sys.stderr.isatty(), perturb=perturb,
                            illumination=None if args.illumination == "model"
-                           else args.illumination)
+                           else args.illumination, batch=args.batch)
     print(format_summary(res, args.method))
     return 0
 
@@ -86,6 +86,11 @@ def register(sub) -> None:
     c.add_argument("--seed", type=int_at_least("--seed", 0), default=0,
                    help="seed of the localizer and of the occlusion; an integer >= 0 (default "
                         "%(default)s)")
+    c.add_argument("--batch", action="store_true",
+                   help="hierarchy, global, global-robust: localize the frames in blocks "
+                        "(the compass, the recognition of the map's own views and the plain "
+                        "errors of a block at once), with the same results as frame by frame; "
+                        "the filter and spinning ignore it")
     c.add_argument("--limit", type=int_at_least("--limit", 1), default=None, metavar="N",
                    help="stop after the first N frames of the split (default: all)")
     c.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.csv",

@@ -65,14 +65,16 @@ def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
                      split: str | None = "test", seed: int = 0, limit: int | None = None,
                      output=None, progress: bool = False,
                      params: LocalizeParams | None = None, perturb=None,
-                     illumination: str | None = None) -> dict:
+                     illumination: str | None = None, batch: bool = False) -> dict:
     """Localize a dataset's frames in a model file; the ``hierloc localize`` command.
 
     Returns ``{"estimates", "rows", "score" (None without ground truth or map truth),
     "warning", "output"}``.  ``seed`` seeds the localizer.  ``perturb``: None, or a function
     ``(frame index, image) -> image`` applied to every query (:meth:`Localizer.run`; the
     command line's ``--occlusion`` is :class:`hierloc.evaluate.perturb.Occlusion`).
-    ``illumination``: :class:`Localizer`'s (None: what the model records).
+    ``illumination``: :class:`Localizer`'s (None: what the model records).  ``batch``:
+    :meth:`Localizer.run` with ``batch=True`` (the same estimates, the frames of
+    ``hierarchy`` and ``global*`` in blocks).
     """
     from hierloc.data import read_dataset
     from hierloc.hmap import HierarchicalMap
@@ -86,7 +88,7 @@ def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
     s_loc = np.random.SeedSequence(int(seed)).spawn(2)[0]
     loc = Localizer(hmap, method, rng=np.random.default_rng(s_loc), params=params,
                     illumination=illumination)
-    est = loc.run(ds, limit=limit, progress=progress, perturb=perturb)
+    est = loc.run(ds, limit=limit, progress=progress, perturb=perturb, batch=batch)
     rows = np.asarray(ds.index[: len(est)], dtype=np.int64)
     summary = None
     if ds.poses is not None and hmap.truth is not None:
