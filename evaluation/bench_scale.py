@@ -176,7 +176,10 @@ def exponents(frames, seconds) -> dict:
 
 def localize_rate(model: Path, test_frames: int, cache: Path, seed: int = 0) -> dict:
     """Frames per second of ``hierarchy`` and ``filter`` (frame by frame) and of the batch
-    ``hierarchy`` on clean test views of ``outdoor-0`` against the map ``model``."""
+    ``hierarchy`` on clean test views of ``outdoor-0`` against the map ``model``: by the wall
+    clock (``*_fps``) and by this process's CPU time (``*_cpu_fps``, what one core gives
+    when other processes share the machine).  Each rate is the run over all the views after
+    a warm-up run of 5 (caches, FFT plans, the filter's tables of the map)."""
     from hierloc.data.dataset import Dataset
     from hierloc.hmap import HierarchicalMap
     from hierloc.localize import Localizer
@@ -194,18 +197,14 @@ def localize_rate(model: Path, test_frames: int, cache: Path, seed: int = 0) -> 
                  index=np.arange(n), images=z["images"], poses=z["poses"],
                  odometry=z["odometry"], split=np.array(["test"] * n))
     out = {"map_frames": int(m.frames.size), "map_aspects": int(m.n_aspects), "frames": n}
-    for method in ("hierarchy", "filter"):
+    for name, method, batch in (("hierarchy", "hierarchy", False), ("filter", "filter", False),
+                                ("hierarchy_batch", "hierarchy", True)):
         loc = Localizer(m, method, rng=1)
-        loc.run(ds, limit=min(5, n))                      # warm up (caches, FFT plans)
-        t = time.perf_counter()
-        loc.run(ds)
-        out[f"{method}_fps"] = n / (time.perf_counter() - t)
-    loc = Localizer(m, "hierarchy", rng=1)
-    if hasattr(loc, "run_batch"):
-        loc.run_batch(ds, limit=min(5, n))
-        t = time.perf_counter()
-        loc.run_batch(ds)
-        out["hierarchy_batch_fps"] = n / (time.perf_counter() - t)
+        loc.run(ds, limit=min(5, n), batch=batch)     # warm up
+        t, c = time.perf_counter(), time.process_time()
+        loc.run(ds, batch=batch)
+        out[f"{name}_fps"] = n / (time.perf_counter() - t)
+        out[f"{name}_cpu_fps"] = n / max(time.process_time() - c, 1e-9)
     return out
 
 
