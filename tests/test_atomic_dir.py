@@ -79,7 +79,8 @@ def test_a_file_in_the_way_is_refused(tmp_path):
                                                ("simulate", "out", "dataset")])
 def test_the_cli_refuses_a_foreign_folder_before_the_work(tmp_path, command, attr, kind,
                                                           monkeypatch):
-    """hierloc.cli.args.check_outputs (run before every command) makes atomic_dir's check up front."""
+    """hierloc.cli.args.check_outputs (run before every command) makes atomic_dir's check up
+    front."""
     import argparse
 
     from hierloc.cli.args import check_outputs

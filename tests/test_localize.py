@@ -599,7 +599,8 @@ def test_global_robust_rotation_by_least_robust_error(planted):
     right = {}
     for k, t in ((0, 0), (4, 0), (4, 128)):
         loc = Localizer(hmap, "global-robust", rng=0,
-                        params=LocalizeParams(align=AlignParams(global_candidates=k, global_templates=t)))
+                        params=LocalizeParams(align=AlignParams(global_candidates=k,
+                                                                global_templates=t)))
         h = np.array([loc.step(im).heading for im in occluded])
         right[k, t] = np.mean(np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) < 0.2)
     assert right[4, 128] >= right[4, 0] + 0.2 and right[4, 0] >= right[0, 0]
@@ -681,7 +682,8 @@ def test_global_templates_are_global_reconstructions_of_spread_training_frames(p
     assert global_templates(m, 10 * n).shape[0] == n
     assert loc.projector.global_matcher is not None and loc.projector.global_matcher.shape == SHAPE
     assert Localizer(hmap, "global-robust", rng=0,
-                     params=LocalizeParams(align=AlignParams(global_templates=0))).projector.global_matcher is None
+                     params=LocalizeParams(align=AlignParams(global_templates=0))
+                     ).projector.global_matcher is None
     assert Localizer(hmap, "hierarchy", rng=0).projector.global_matcher is not None
     assert Localizer(hmap, "filter", rng=0).projector.global_matcher is None
 
@@ -739,7 +741,8 @@ def test_filter_heading_filter_steadies_occluded_headings(planted):
     for name, hf in (("off", None), ("on", HeadingTrackParams().kalman)):
         prm = LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(kalman=hf)))
         for occ in (0.0, 0.5):
-            est = Localizer(hmap, "filter", rng=0, params=prm).run(ds, perturb=Occlusion(occ, rng=2))
+            est = Localizer(hmap, "filter", rng=0, params=prm).run(
+                ds, perturb=Occlusion(occ, rng=2))
             h = np.array([e.heading for e in est])
             err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)
             med[name, occ], big[name, occ] = np.median(err), np.mean(err > 2)
@@ -764,7 +767,8 @@ def test_filter_heading_vote_repairs_a_first_heading_half_a_turn_off(planted):
     ds = _dataset(q, poses)
     out = {}
     for vote in (0, 6):
-        prm = LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(vote=vote, gate_margin=0.0, match_outside_gate=0.0)))
+        prm = LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(
+            vote=vote, gate_margin=0.0, match_outside_gate=0.0)))
         est = Localizer(hmap, "filter", rng=0, params=prm).run(ds)
         h = np.array([e.heading for e in est])
         err = np.abs(np.angle(np.exp(1j * (h - poses[:, 2])))) * w / (2 * np.pi)

@@ -176,7 +176,8 @@ def test_a_clearly_better_rotation_outside_the_gate_frees_a_wrong_prediction(pla
     w = SHAPE[1]
     found = {}
     for need in (0.0, 0.6):
-        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(filter=FilterParams(heading=HeadingTrackParams(match_outside_gate=need))))
+        loc = Localizer(hmap, "filter", rng=0, params=LocalizeParams(filter=FilterParams(
+            heading=HeadingTrackParams(match_outside_gate=need))))
         ok = []
         for im, s in zip(imgs, shifts, strict=True):
             wrong = (float(s) + w / 2) % w                  # the prediction is half a turn off
@@ -210,7 +211,8 @@ def test_rotations_compete_by_the_given_evidence(planted):
             seen.append((float(np.min(err)), err))
             return -float(np.min(err))
 
-        shift, _, _, err = loc.projector.align_and_project(im, wrong, 2, 6.0, 0.65, select=least_error)
+        shift, _, _, err = loc.projector.align_and_project(im, wrong, 2, 6.0, 0.65,
+                                                           select=least_error)
         # the true rotation is far better than anything half a turn away and wins; the best
         # rotation inside the gate was scored too
         assert near(shift, s) and len(seen) >= 2
@@ -244,5 +246,6 @@ def test_rotation_evidence_is_the_predicted_belief_times_the_fit(planted):
     t0 = lik.frame_temperature(errs[0])
     for e in errs:
         want = np.log(np.sum(p * np.exp(-e / t0)))
-        assert score(SimpleNamespace(inlier_errors=e), None) == pytest.approx(want, rel=1e-9, abs=1e-9)
+        assert score(SimpleNamespace(inlier_errors=e), None) == pytest.approx(want, rel=1e-9,
+                                                                              abs=1e-9)
     assert score(SimpleNamespace(inlier_errors=np.full(p.size, np.inf)), None) == -np.inf

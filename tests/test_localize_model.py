@@ -134,9 +134,11 @@ def test_hierarchy_judges_clean_views_by_the_full_error(rooms_train):
     the robust projection of every view, clean_plain=False)."""
     hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_plain=False)))
+                    params=LocalizeParams(recognize=False,
+                                          hierarchy=HierarchyParams(clean_plain=False)))
     ref = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_full_error=False, clean_plain=False)))
+                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(
+                        clean_full_error=False, clean_plain=False)))
     m = loc.model
     n_clean = 0
     for k in range(0, len(ds.images), 7):
@@ -190,7 +192,8 @@ def test_hierarchy_localizes_clean_views_by_plain_projection(rooms_train):
     hm, ds = rooms_train
     loc = Localizer(hm, "hierarchy", rng=0, params=LocalizeParams(recognize=False))
     ref = Localizer(hm, "hierarchy", rng=0,
-                    params=LocalizeParams(recognize=False, hierarchy=HierarchyParams(clean_plain=False)))
+                    params=LocalizeParams(recognize=False,
+                                          hierarchy=HierarchyParams(clean_plain=False)))
     m = loc.model
     n_clean = n_occ = 0
     for k in range(0, len(ds.images), 5):

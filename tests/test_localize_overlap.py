@@ -80,7 +80,8 @@ def test_filter_reports_the_nearer_pass(corridor):
     got = {}
     for reach in (2.0, 0.0):
         loc = Localizer(hmap, "filter", rng=0,
-                        params=LocalizeParams(recognize=reach > 0, filter=FilterParams(overlap_reach=reach)))
+                        params=LocalizeParams(recognize=reach > 0,
+                                              filter=FilterParams(overlap_reach=reach)))
         est = loc.run(ds)
         got[reach] = (np.mean([e.aspect for e in est] == truth),
                       np.mean(position_errors(hmap, est, poses)), est)
