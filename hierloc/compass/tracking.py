@@ -395,9 +395,12 @@ def _descriptors(imgs: np.ndarray) -> np.ndarray:
     A rotation only changes the phases of the column spectrum, so two views from one place
     have near signatures whatever their headings (the Fourier signature of panoramas).
     """
-    n, _, w = imgs.shape
+    n, h, w = imgs.shape
     k = max(1, w // 8)
-    v = np.abs(np.fft.rfft(imgs, axis=-1)[:, :, 1 : k + 1]).reshape(n, -1)
+    v = np.empty((n, h * k))
+    for a in range(0, n, 512):      # in chunks: the full spectra of a long run are ~1 GB
+        v[a:a + 512] = np.abs(np.fft.rfft(imgs[a:a + 512], axis=-1)[:, :, 1 : k + 1]
+                              ).reshape(-1, h * k)
     return v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
 
 
