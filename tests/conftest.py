@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -84,3 +86,20 @@ def rooms_train(rooms_run, rooms_map):
 
     hm = HierarchicalMap.load(rooms_map)
     return hm, read_dataset(rooms_run[0], split="train", size=tuple(hm.image_shape))
+
+
+@pytest.fixture(scope="session")
+def office_map_and_run():
+    """A small office map (16 x 64, 120 training frames, seed 0) and its simulated run."""
+    from hierloc.build import build_map
+    from hierloc.data.dataset import Dataset
+    from hierloc.sim import simulate
+
+    run = simulate("office", seed=0, size=(16, 64), n_train=120, n_test=40)
+    tr = run.split == "train"
+    n = int(tr.sum())
+    ds = Dataset(root=Path("office"), header=["image"], columns={"image": [""] * n},
+                 meta={"name": "office"}, index=np.arange(n), images=run.images[tr],
+                 poses=run.poses[tr], odometry=run.odometry[tr],
+                 split=np.array(["train"] * n))
+    return build_map(ds, seed=0, progress=False), run

@@ -15,23 +15,6 @@ import pytest
 from hierloc.compass import wrap_shift
 
 
-@pytest.fixture(scope="module")
-def small():
-    """A small office map (16 x 64, 120 training frames) and its run."""
-    from hierloc.build import build_map
-    from hierloc.data.dataset import Dataset
-    from hierloc.sim import simulate
-
-    run = simulate("office", seed=0, size=(16, 64), n_train=120, n_test=40)
-    tr = run.split == "train"
-    n = int(tr.sum())
-    ds = Dataset(root=__import__("pathlib").Path("office"), header=["image"],
-                 columns={"image": [""] * n}, meta={"name": "office"}, index=np.arange(n),
-                 images=run.images[tr], poses=run.poses[tr], odometry=run.odometry[tr],
-                 split=np.array(["train"] * n))
-    return build_map(ds, seed=0, progress=False), run
-
-
 def _queries(run, rng, k=8):
     """Test views, test views turned, and training views turned (recognized) mixed."""
     tr = np.flatnonzero(run.split == "train")
@@ -54,11 +37,11 @@ def _dataset(images, odometry=None):
 
 
 @pytest.mark.parametrize("method", ["hierarchy", "global", "global-robust"])
-def test_batch_gives_the_estimates_of_step_by_step(small, method, monkeypatch):
+def test_batch_gives_the_estimates_of_step_by_step(office_map_and_run, method, monkeypatch):
     from hierloc.evaluate.perturb import occlusion
     from hierloc.localize import Localizer
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     ds = _dataset(_queries(run, np.random.default_rng(3)))
     monkeypatch.setattr(Localizer, "BATCH", 5)          # several blocks, one short
     for occ in (0.0, 0.25):
@@ -73,13 +56,13 @@ def test_batch_gives_the_estimates_of_step_by_step(small, method, monkeypatch):
             np.testing.assert_allclose(x.position, y.position, atol=1e-9)
 
 
-def test_recognition_near_the_compass_is_the_full_match_there(small):
+def test_recognition_near_the_compass_is_the_full_match_there(office_map_and_run):
     """recognition(near=shift) is match() when that is recognized and is the training image
     itself or lies within 2 columns of the shift, None otherwise; recognition_many gives
     the same for all images at once."""
     from hierloc.localize import Localizer
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     model = Localizer(hmap, "hierarchy").model
     views, w = model.views, hmap.image_shape[1]
     qs = _queries(run, np.random.default_rng(5))
@@ -109,12 +92,12 @@ def test_recognition_near_the_compass_is_the_full_match_there(small):
         assert "identical" in kinds                      # the turned training views
 
 
-def test_screen_finds_every_pair_within_the_radius(small, monkeypatch):
+def test_screen_finds_every_pair_within_the_radius(office_map_and_run, monkeypatch):
     """ViewMatcher._screen: the pairs within r of the first q coordinates, by the slab of the
     sorted first coordinate (few pairs) and by the k-d tree (many), equal a scan."""
     from hierloc.localize import Localizer
 
-    hmap, _ = small
+    hmap, _ = office_map_and_run
     views = Localizer(hmap, "hierarchy").model.views
     _, q, tau, _ = views._index()
     rng = np.random.default_rng(0)
@@ -150,10 +133,10 @@ def _overlap_by_scan(m, a, k, x, reach):
     return b, j
 
 
-def test_overlap_match_is_the_scan_of_every_frame(small):
+def test_overlap_match_is_the_scan_of_every_frame(office_map_and_run):
     from hierloc.localize import Localizer
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     m = Localizer(hmap, "filter").model
     rng = np.random.default_rng(1)
     qs = _queries(run, rng)
@@ -186,10 +169,10 @@ def test_row_quantiles_is_numpy_quantile_bit_for_bit():
         assert np.array_equal(got, want)
 
 
-def test_the_tracker_tables_are_built_once_per_map(small):
+def test_the_tracker_tables_are_built_once_per_map(office_map_and_run):
     from hierloc.localize import Localizer
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     te = np.flatnonzero(run.split == "test")[:12]
     ds = _dataset(run.images[te].astype(np.float32), run.odometry[te])
     loc = Localizer(hmap, "filter", rng=2)
@@ -202,13 +185,13 @@ def test_the_tracker_tables_are_built_once_per_map(small):
     assert [e.confidence for e in a] == [e.confidence for e in b]
 
 
-def test_a_frame_remembers_its_views_and_forgets_them(small):
+def test_a_frame_remembers_its_views_and_forgets_them(office_map_and_run):
     """Inside MapModel.frame(): the projections of the compass's view from the recognition's
     FFT products give the plain errors and member distances computed directly (to
     rounding); outside it nothing is remembered."""
     from hierloc.localize import Localizer
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     m = Localizer(hmap, "hierarchy").model
     q = run.images[np.flatnonzero(run.split == "test")[3]].astype(np.float32)
     compass = m.aligner.align(q)
@@ -232,13 +215,14 @@ def test_a_frame_remembers_its_views_and_forgets_them(small):
     np.testing.assert_array_equal(m.plain_errors(x), direct)
 
 
-def test_the_filter_searches_every_rotation_or_near_the_compass_alike(small, monkeypatch):
+def test_the_filter_searches_every_rotation_or_near_the_compass_alike(office_map_and_run,
+                                                                     monkeypatch):
     """On a small map the filter's recognition searches every rotation (no compass needed);
     searched near the compass's rotation instead it gives the same estimates."""
     from hierloc.localize import Localizer
     from hierloc.localize.model import MapModel
 
-    hmap, run = small
+    hmap, run = office_map_and_run
     tr = np.flatnonzero(run.split == "train")
     te = np.flatnonzero(run.split == "test")
     idx = np.r_[te[:10], tr[20:30]]                      # new views, then the map's own

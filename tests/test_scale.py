@@ -185,22 +185,6 @@ def test_recognition_among_the_near_frames_is_the_full_match(office_map_and_run)
     assert seen >= 12                                 # the training views at least
 
 
-@pytest.fixture(scope="module")
-def office_map_and_run():
-    from hierloc.build import build_map
-    from hierloc.data.dataset import Dataset
-    from hierloc.sim import simulate
-
-    run = simulate("office", seed=0, size=(16, 64), n_train=120, n_test=40)
-    tr = run.split == "train"
-    n = int(tr.sum())
-    ds = Dataset(root=__import__("pathlib").Path("office"), header=["image"],
-                 columns={"image": [""] * n}, meta={"name": "office"}, index=np.arange(n),
-                 images=run.images[tr], poses=run.poses[tr], odometry=run.odometry[tr],
-                 split=np.array(["train"] * n))
-    return build_map(ds, seed=0, progress=False), run
-
-
 @pytest.mark.parametrize("method", ["hierarchy", "global"])
 def test_batch_run_gives_the_estimates_of_step_by_step(office_map_and_run, method):
     from hierloc.data.dataset import Dataset
