@@ -484,6 +484,15 @@ def check_closures(odometry, headings, closures, sources=None,
 
 # ----------------------------------------------------------------------------- false closures
 
+def _check_inject_count(n: int, n_inject: int) -> None:
+    """One :class:`HierlocError` when ``n`` positions cannot give ``n_inject`` distinct
+    frame pairs."""
+    pairs = n * (n - 1) // 2
+    if n_inject > pairs:
+        raise HierlocError(f"cannot inject {n_inject} false closures: {n} positions make only "
+                           f"{pairs} frame pairs")
+
+
 def inject_false_closures(n_inject: int, positions, rng=None, min_sep_frames: int = 20,
                           min_dist: float = 2.0) -> np.ndarray:
     """``(n_inject, 2)`` random distinct frame pairs ``a < b`` that are far apart both
@@ -510,10 +519,7 @@ def inject_false_closures(n_inject: int, positions, rng=None, min_sep_frames: in
     n = pos.shape[0]
     if n_inject == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = n * (n - 1) // 2
-    if n_inject > pairs:
-        raise HierlocError(f"cannot inject {n_inject} false closures: {n} positions make only "
-                           f"{pairs} frame pairs")
+    _check_inject_count(n, n_inject)
     found = np.zeros((0, 2), dtype=np.int64)
     batch = min(max(1024, 32 * n_inject), 1 << 21)     # bounded memory per draw
     for _ in range(64):
@@ -558,10 +564,7 @@ def aliasing_closures(n_inject: int, appearance, truth, min_dist: float = 2.0,
         raise HierlocError(f"n_inject must be an integer >= 0, got {n_inject!r}")
     if n_inject == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = n * (n - 1) // 2
-    if n_inject > pairs:
-        raise HierlocError(f"cannot inject {n_inject} false closures: {n} positions make only "
-                           f"{pairs} frame pairs")
+    _check_inject_count(n, n_inject)
     i, j = np.triu_indices(n, k=max(1, int(min_sep_frames)))
     far = np.linalg.norm(pos[i] - pos[j], axis=1) >= min_dist
     i, j = i[far], j[far]
