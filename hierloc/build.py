@@ -125,11 +125,12 @@ class BuildParams:
         return params_dict(self)
 
 
-def _align(images, params: CompassParams, rng, odometry):
+def _align(images, params: CompassParams, rng, odometry, keep_aligned: bool = True):
     if odometry is None:
-        return align_sequence(images, params, rng)
+        return align_sequence(images, params, rng, keep_aligned=keep_aligned)
     dtheta, travel = odometry_motion(odometry)
-    return align_sequence(images, params, rng, odometry_dtheta=dtheta, travel_azimuth=travel)
+    return align_sequence(images, params, rng, odometry_dtheta=dtheta, travel_azimuth=travel,
+                          keep_aligned=keep_aligned)
 
 
 def _backward_pass(images, odometry, params: CompassParams, rng) -> tuple[np.ndarray, bool]:
@@ -138,7 +139,8 @@ def _backward_pass(images, odometry, params: CompassParams, rng) -> tuple[np.nda
     thread, so that it gives the same numbers wherever it runs."""
     with one_blas_thread():
         back = _align(np.asarray(images)[::-1], params, rng,
-                      None if odometry is None else np.asarray(odometry)[::-1])
+                      None if odometry is None else np.asarray(odometry)[::-1],
+                      keep_aligned=False)
     return np.asarray(back.headings[::-1], np.float64), bool(back.converged)
 
 

@@ -56,7 +56,8 @@ class CompassResult:
     shifts : (n,) float columns; the aligned image is ``np.roll(image, round(shift), axis=1)``
     headings : (n,) radians CCW in the compass reference (frame 0 ~ 0), wrapped to [-pi, pi)
     residuals : (n,) squared residual at the chosen integer shift (robust error if robust)
-    aligned : (n, H, W) float32 images rolled by their integer shifts
+    aligned : (n, H, W) float32 images rolled by their integer shifts (None with
+        ``keep_aligned=False``)
     n_iter_initial : Procedure 1 sweeps run (the last one changed nothing unless capped)
     converged : whether Procedure 1 converged within ``max_iter``
     eigenspace : the incremental eigenspace of all aligned images (hierloc.subspace)
@@ -160,6 +161,7 @@ def align_sequence(
     *,
     odometry_dtheta=None,
     travel_azimuth=None,
+    keep_aligned: bool = True,
 ) -> CompassResult:
     """Align a sequence of panoramas ``(n, H, W)`` to one reference heading.
 
@@ -183,7 +185,8 @@ def align_sequence(
     ``travel_azimuth (n,)`` (radians, robot frame, see
     :func:`hierloc.compass.odometry_motion`) centres the travel weights of every image on its
     direction of motion instead of straight ahead.  ``rng`` (seed or Generator) is used only
-    by the robust variant.
+    by the robust variant.  ``keep_aligned=False`` leaves ``aligned`` None (a pass that needs
+    only the headings holds no second copy of the images).
     """
     params = CompassParams() if params is None else params
     if not isinstance(params, CompassParams):
@@ -220,8 +223,8 @@ def align_sequence(
     if params.tracking.enabled and n > m:
         shifts = _fuse(imgs, params, cols, x_f, z_meas, d_meas, d_ok, dth, q, r_meas, half)
     shifts = wrap_shift(shifts, w)
-    aligned = np.empty((n, h, w), dtype=np.float32)
-    for i in range(n):
+    aligned = np.empty((n, h, w), dtype=np.float32) if keep_aligned else None
+    for i in range(n if keep_aligned else 0):
         aligned[i] = np.roll(imgs[i], int(np.round(shifts[i])), axis=1)
     return CompassResult(
         shifts=shifts,
