@@ -1008,7 +1008,7 @@ def _with_revisits(pairs, lengths, extra, app, edges):
     rest length is the one appearance suggests (:func:`~hierloc.topology.anneal.pair_lengths`),
     as for the candidates.  Pairs are sorted, de-duplicated (the shortest length kept) and
     self-pairs dropped.  Returns (pairs (m, 2), lengths (m,) or None)."""
-    from hierloc.topology.anneal import pair_lengths
+    from hierloc.topology.anneal import pair_lengths, shortest_per_pair
 
     pr = np.asarray(pairs, np.int64).reshape(-1, 2)
     ln = None if lengths is None else np.asarray(lengths, float).reshape(-1)
@@ -1019,15 +1019,8 @@ def _with_revisits(pairs, lengths, extra, app, edges):
             ln = np.concatenate([ln, ex])
     if len(pr) == 0:
         return pr, None
-    pr = np.sort(pr, axis=1)
-    keep = pr[:, 0] != pr[:, 1]
-    pr = pr[keep]
-    uniq, inv = np.unique(pr, axis=0, return_inverse=True)
-    if ln is None:
-        return uniq, None
-    out = np.full(len(uniq), np.inf)
-    np.minimum.at(out, inv.reshape(-1), ln[keep])
-    return uniq, out
+    uniq, out = shortest_per_pair(pr, np.zeros(len(pr)) if ln is None else ln)
+    return uniq, (None if ln is None else out)
 
 
 def _with_power(cp):

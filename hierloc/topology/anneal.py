@@ -370,7 +370,7 @@ def _layout_connected(pos, e, h, el, lc, ll, params: ForceParams, deadline):
         pg = np.stack([np.bincount(groups, pos[:, c], minlength=n_groups) for c in range(2)],
                       axis=1) / counts
         eg, hg, elg = _contract_edges(groups[e], h, el)
-        lg, lgl = _contract_loops(groups[lc] if len(lc) else np.zeros((0, 2), np.int64), ll)
+        lg, lgl = shortest_per_pair(groups[lc] if len(lc) else np.zeros((0, 2), np.int64), ll)
         it, stopped, en, st = _anneal(pg, eg, hg, lg, params, deadline,
                                       lgl if np.any(lgl > 0) else None, elg)
         n_iter += it
@@ -386,9 +386,11 @@ def _layout_connected(pos, e, h, el, lc, ll, params: ForceParams, deadline):
     return pos, groups, n_iter, stopped, energies, steps
 
 
-def _contract_loops(lg, ll):
-    """The loop pairs of a contracted map: group pairs without self-pairs, one per pair of
-    groups, with the shortest rest length among the pairs fused into it."""
+def shortest_per_pair(lg, ll):
+    """Node pairs ``lg`` (k, 2) with rest lengths ``ll`` (k,) as loop-closing springs: the
+    self-pairs dropped, each pair sorted (i < j) and kept once, with the shortest length
+    given to it (the pairs of a contracted map, loop candidates found from both sides).
+    Returns (pairs (m, 2), lengths (m,))."""
     keep = lg[:, 0] != lg[:, 1]
     lg, ll = np.sort(lg[keep], axis=1), ll[keep]
     if len(lg) == 0:
@@ -560,13 +562,10 @@ def pass_candidates(appearance, edges, ratio=3.0, precomputed=False):
         ok = d <= ratio
         pairs.append(np.stack([rows[ok], cols[k[ok]]], axis=1))
         lengths.append(d[ok])
-    pr = np.sort(np.concatenate(pairs), axis=1)
-    ln = np.concatenate(lengths)
+    pr, ln = np.concatenate(pairs), np.concatenate(lengths)
     if len(pr) == 0:
         return empty
-    uniq, inv = np.unique(pr, axis=0, return_inverse=True)
-    out = np.full(len(uniq), np.inf)
-    np.minimum.at(out, inv.reshape(-1), ln)
+    uniq, out = shortest_per_pair(pr, ln)
     return uniq.astype(np.int64), out
 
 
