@@ -236,6 +236,7 @@ _REPORT = ("report.md, report.html (figures embedded) and report.json (every plo
 def register(sub) -> None:
     """Add ``evaluate`` (occlusion, kidnapped, layout, homing) and ``demo`` to ``sub``."""
     from hierloc.cli.args import METHODS
+    from hierloc.cli.mapping import LEARNING_MODES
 
     methods = ", ".join(METHODS)
     e = sub.add_parser(
@@ -398,7 +399,7 @@ def register(sub) -> None:
                         "noise; an integer >= 0 (default %(default)s)")
     c.add_argument("--pairs", type=_int("--pairs", 1), default=6,
                    help="start-goal pairs per condition, >= 1 (default %(default)s)")
-    c.add_argument("--learning", choices=("plain", "robust"), default="plain",
+    c.add_argument("--learning", choices=LEARNING_MODES, default="plain",
                    help="how the map learns its training images: robust replaces passers-by "
                         "by their reconstruction (Jogan et al., Sect. 3.1); default "
                         "%(default)s")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hierloc.cli.args import int_at_least
+from hierloc.cli.args import METHODS, int_at_least
 
 __all__ = ["register"]
 
@@ -24,8 +24,7 @@ def cmd_localize(args) -> int:
     res = localize_dataset(args.model, args.dataset, args.method, split=args.split,
                            seed=args.seed, limit=args.limit, output=args.output,
                            progress=sys.stderr.isatty(), perturb=perturb,
-                           illumination=None if args.illumination == "model"
-                           else args.illumination, batch=args.batch)
+                           illumination=args.illumination, batch=args.batch)
     print(format_summary(res, args.method))
     return 0
 
@@ -67,9 +66,7 @@ def register(sub) -> None:
                    help="dataset folder whose frames are localized (same camera as the model)")
     c.add_argument("--split", choices=("train", "test"), default="test",
                    help="the frames localized: train or test (default %(default)s)")
-    c.add_argument("--method", choices=("global", "global-robust", "hierarchy", "filter",
-                                        "spinning"),
-                   default="hierarchy",
+    c.add_argument("--method", choices=METHODS, default="hierarchy",
                    help="global, global-robust, hierarchy, filter or spinning (default "
                         "%(default)s)")
     c.add_argument("--illumination", choices=("model", "none", "filtered"), default="model",

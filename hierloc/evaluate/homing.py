@@ -68,6 +68,7 @@ from hierloc.angles import wrap_angle
 from hierloc.evaluate.common import jsonable, rng_of
 from hierloc.evaluate.executor import Executor, LocalExecutor, task_seed
 from hierloc.hmap import connected_components, shortest_path
+from hierloc.subspace.learning import LEARNING_MODES
 
 __all__ = ["HomingParams", "run_homing", "homing_task", "frame_path", "homing_vector",
            "goal_slope", "GoalView", "fit_goal", "plot_homing", "write_homing_figures"]
@@ -209,8 +210,8 @@ class HomingParams:
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or not set(v) <= set(known):
                 c.fail(name, "a tuple of " + ", ".join(repr(k) for k in known))
-        if self.learning not in ("plain", "robust"):
-            c.fail("learning", "'plain' or 'robust'")
+        if self.learning not in LEARNING_MODES:
+            c.fail("learning", " or ".join(repr(m) for m in LEARNING_MODES))
         if self.illumination not in ("model", "none", "filtered"):
             c.fail("illumination", "'model', 'none' or 'filtered'")
         c.instance("harsh", HarshParams)
@@ -573,7 +574,7 @@ def homing_task(task: dict) -> dict:
                         params=LocalizeParams(align=AlignParams(align_robust=False)))
     else:
         loc = Localizer(hmap, p.robust_method, rng=r_loc, params=LocalizeParams(),
-                        illumination=None if p.illumination == "model" else p.illumination)
+                        illumination=p.illumination)
     pose = np.asarray(task["start"], float)
     goal_pos = int(task["goal_pos"])
     truth = np.asarray(hmap.truth, float)

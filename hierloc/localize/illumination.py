@@ -223,11 +223,11 @@ class IlluminationCorrector:
 
 def corrector_for(hmap, mode: str | None = None,
                   params: IlluminationParams | None = None) -> IlluminationCorrector | None:
-    """The corrector of a map's recorded lighting mode, or of ``mode`` (``none``: None;
-    ``filtered``: the map's filter bank, or the default one); None when the mode is
-    ``none``."""
+    """The corrector of a map's recorded lighting mode (``mode`` None or ``"model"``, the
+    command line's name for it), or of ``mode`` (``none``: None; ``filtered``: the map's
+    filter bank, or the default one); None when the mode is ``none``."""
     rec, bank = illumination_of(hmap)
-    mode = rec if mode is None else mode
+    mode = rec if mode in (None, "model") else mode
     if mode not in ILLUMINATIONS:
         raise HierlocError(f"illumination must be one of {', '.join(ILLUMINATIONS)}, got "
                            f"{mode!r}")

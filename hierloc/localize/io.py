@@ -72,7 +72,7 @@ def localize_dataset(model_path, dataset_path, method: str = "hierarchy", *,
     "warning", "output"}``.  ``seed`` seeds the localizer.  ``perturb``: None, or a function
     ``(frame index, image) -> image`` applied to every query (:meth:`Localizer.run`; the
     command line's ``--occlusion`` is :class:`hierloc.evaluate.perturb.Occlusion`).
-    ``illumination``: :class:`Localizer`'s (None: what the model records).  ``batch``:
+    ``illumination``: :class:`Localizer`'s (None or ``model``: what the model records).  ``batch``:
     :meth:`Localizer.run` with ``batch=True`` (the same estimates, the frames of
     ``hierarchy`` and ``global*`` in blocks).
     """

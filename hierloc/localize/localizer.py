@@ -85,10 +85,10 @@ class Localizer:
     rng : seed or numpy Generator (robust hypotheses, particles).  With a seed (or None),
         :meth:`reset` restarts the same stream, so two runs give the same result.
     params : :class:`LocalizeParams`.
-    illumination : ``none``, ``filtered`` or None (default: what the map records, ``hierloc build
-        --illumination``): ``filtered`` divides every view by its light's factor, fitted
-        robustly on the filtered view (:mod:`hierloc.localize.illumination`; Jogan et al. Sect.
-        3.2), before the method sees it.
+    illumination : ``none``, ``filtered``, or None / ``model`` (default: what the map records,
+        ``hierloc build --illumination``): ``filtered`` divides every view by its light's
+        factor, fitted robustly on the filtered view (:mod:`hierloc.localize.illumination`;
+        Jogan et al. Sect. 3.2), before the method sees it.
 
     ``warning`` is None or a message (e.g. the filter running without odometry).
     """
