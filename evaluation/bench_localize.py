@@ -78,10 +78,6 @@ def run(quick: bool = False, map_path=None, data_path=None) -> dict:
     for name, method, light in runs:
         if method == "spinning" and not hmap.spinning:
             continue                        # a map stored without the spinning eigenspace
-        if light is not None:
-            from hierloc.localize.illumination import record_illumination
-
-            record_illumination(hmap, light)
         loc = Localizer(hmap, method, rng=0, illumination=light)
         loc.run(sub, limit=5)
         times = []
@@ -91,7 +87,6 @@ def run(quick: bool = False, map_path=None, data_path=None) -> dict:
             times.append(time.perf_counter() - t)
         out["fps"][name] = n / min(times)
         out["fps_median"][name] = n / float(np.median(times))
-    hmap.info.pop("illumination", None)
     # the optimized parts, against the reference implementations
     loc = Localizer(hmap, "hierarchy", rng=0)
     m = loc.model

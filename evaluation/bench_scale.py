@@ -113,13 +113,14 @@ def _vmhwm_mb() -> float:
     return float("nan")
 
 
-def _children_cpu() -> float:
+def _children() -> tuple[float, float]:
     """User + system CPU seconds of this process's ended child processes (the build's
-    worker pool), which ``time.process_time`` does not count."""
+    worker pool), which ``time.process_time`` does not count, and the largest one's peak
+    resident memory in MB."""
     import resource
 
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+    return r.ru_utime + r.ru_stime, r.ru_maxrss / 1024.0
 
 
 def child(path: Path, workers: int, dask: str | None, model: Path | None) -> dict:
@@ -132,20 +133,18 @@ def child(path: Path, workers: int, dask: str | None, model: Path | None) -> dic
         from hierloc.evaluate.executor import DaskExecutor
 
         ex = DaskExecutor(dask, workers=workers)
-    t, c, k = time.perf_counter(), time.process_time(), _children_cpu()
+    t, c, k = time.perf_counter(), time.process_time(), _children()[0]
     try:
         m = build_map(ds, seed=0, workers=workers, progress=False, executor=ex)
     finally:
         if ex is not None:
             ex.close()
     wall, cpu = time.perf_counter() - t, time.process_time() - c
-    cpu += _children_cpu() - k              # the worker processes' share, once they ended
+    kid_cpu, kid_mb = _children()
+    cpu += kid_cpu - k                      # the worker processes' share, once they ended
     if model is not None:
         m.save(model)
     aof = np.asarray(m.aspect_of_frame)
-    import resource
-
-    kid_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     return {"frames": len(ds), "seconds": wall, "cpu_seconds": cpu, "peak_mb": _vmhwm_mb(),
             "peak_child_mb": kid_mb,
             "images_mb": ds.images.nbytes / 2**20, "aspects": int(m.n_aspects),
