@@ -224,6 +224,30 @@ def test_align_sequence_planted_long_run_and_outputs():
         )
 
 
+def test_float32_stack_read_row_by_row_gives_the_float64_results(monkeypatch):
+    """align_sequence reads a float32 stack as float64 one image at a time (no float64
+    copy of the stack): the tracked shifts and residuals equal those of the float64 copy,
+    and a NaN in any chunk of the finiteness check is refused."""
+    import hierloc.compass.score as score
+
+    rng = np.random.default_rng(21)
+    n = 30
+    aligned = planted_sequence(rng, n)
+    turns = np.cumsum(rng.integers(-3, 4, n))
+    images = np.stack([np.roll(aligned[i], -turns[i], axis=1) for i in range(n)])
+    images = images.astype(np.float32)
+    params = CompassParams(m_initial=10, max_dim=5)
+    a = align_sequence(images, params)
+    b = align_sequence(images.astype(np.float64), params)
+    np.testing.assert_array_equal(a.shifts, b.shifts)
+    np.testing.assert_array_equal(a.residuals, b.residuals)
+    monkeypatch.setattr(score, "_FINITE_CHUNK", 4)
+    bad = images.copy()
+    bad[n - 2, 3, 5] = np.inf
+    with pytest.raises(HierlocError, match="NaN or infinite"):
+        align_sequence(bad, params)
+
+
 def test_subcolumn_headings_on_fractional_rotations():
     rng = np.random.default_rng(17)
     n = 25

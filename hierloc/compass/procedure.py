@@ -36,7 +36,7 @@ from hierloc.compass.score import (
     RotationScorer,
     _as_eigenspace,
     _as_image,
-    _as_images,
+    _as_image_rows,
     _choose,
     _eigenspace_arrays,
     column_weights,
@@ -191,7 +191,7 @@ def align_sequence(
     params = CompassParams() if params is None else params
     if not isinstance(params, CompassParams):
         raise HierlocError(f"params: expected CompassParams, got {type(params).__name__}")
-    imgs = _as_images(images)
+    imgs = _as_image_rows(images)
     gen = as_generator(rng) if params.robust else None
     n, h, w = imgs.shape
     dth, az = _check_motion_inputs(n, odometry_dtheta, travel_azimuth)

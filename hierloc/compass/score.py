@@ -103,6 +103,47 @@ def _as_images(images, name: str = "images") -> np.ndarray:
     return _check_values(arr, name)
 
 
+class Float64Rows:
+    """A stack of panoramas ``(n, H, W)`` read as float64 one index or slice at a time.
+
+    ``rows[i]`` and ``rows[a:b]`` are ``float64`` arrays, bit for bit those of
+    ``images.astype(np.float64)[...]`` (a float32 value converts exactly), so the compass's
+    arithmetic is the same as on a full float64 copy, which for a run of 12,000 panoramas of
+    48 x 192 pixels would be 0.9 GB held beside the images."""
+
+    def __init__(self, images: np.ndarray):
+        self._a = images
+        self.shape = images.shape
+        self.ndim = images.ndim
+
+    def __len__(self) -> int:
+        return int(self.shape[0])
+
+    def __getitem__(self, key) -> np.ndarray:
+        return np.asarray(self._a[key], dtype=np.float64)
+
+
+_FINITE_CHUNK = 1024       # panoramas checked for NaN / inf at once
+
+
+def _as_image_rows(images, name: str = "images") -> Float64Rows:
+    """:func:`_as_images`'s checks without its float64 copy: the stack as
+    :class:`Float64Rows` (finiteness checked in chunks of :data:`_FINITE_CHUNK` panoramas)."""
+    arr = np.asarray(images)
+    if arr.ndim != 3:
+        raise HierlocError(
+            f"{name}: expected a stack of panoramas (n, H, W), got shape {arr.shape}"
+        )
+    if arr.shape[0] == 0:
+        raise HierlocError(f"{name}: expected at least one panorama, got an empty stack")
+    _check_values(arr[:1], name)
+    if arr.dtype.kind == "f":
+        for a in range(0, arr.shape[0], _FINITE_CHUNK):
+            if not np.all(np.isfinite(arr[a:a + _FINITE_CHUNK])):
+                raise HierlocError(f"{name}: contains NaN or infinite values")
+    return Float64Rows(arr)
+
+
 def _check_values(arr: np.ndarray, name: str) -> np.ndarray:
     if arr.size == 0:
         raise HierlocError(f"{name}: empty array of shape {arr.shape}")
