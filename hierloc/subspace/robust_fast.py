@@ -46,8 +46,8 @@ from hierloc._validate import Checker, is_num
 from hierloc.subspace.robust import EigenspaceStack
 
 __all__ = ["ProjectionParams", "ProjectionResult", "AveragedProjection", "robust_project",
-           "plain_project", "truncated_errors", "inlier_errors", "common_inlier_errors",
-           "row_quantiles"]
+           "plain_project", "plain_errors_many", "truncated_errors", "inlier_errors",
+           "common_inlier_errors", "row_quantiles"]
 
 
 @dataclass(frozen=True)
@@ -287,6 +287,69 @@ def plain_project(x, stack: EigenspaceStack, params: ProjectionParams | None = N
     return ProjectionResult(np.asarray(c, dtype=np.float64), R, theta)
 
 
+def plain_errors_many(X, stack: EigenspaceStack, params: ProjectionParams | None = None,
+                      coeffs: np.ndarray | None = None, min_pixels: int = 16,
+                      chunk: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`plain_project` of every row of ``X`` (F, D) into every eigenspace of ``stack``
+    and the errors the aspects are compared by, :func:`common_inlier_errors` of each
+    projection's residual, for many views at once.
+
+    The coefficients ``c_a = U_a^T x - U_a^T mean_a`` of all eigenspaces are one product
+    ``X [U_1 ... U_A]`` in double precision (or ``coeffs`` (F, A, pmax) if the caller has them,
+    e.g. from the FFT products of the recognition); the residuals ``x - mean_a - U_a c_a`` of
+    ``chunk`` views at a time (a few MB), each threshold by :func:`plain_project`'s rule on the
+    same pixels, and the mean squared residual over the pixels that are inliers of every
+    eigenspace (:func:`truncated_errors` with the smallest threshold below ``min_pixels``
+    common inliers).  Returns ``(coeffs (F, A, pmax), thetas (F, A), errors (F, A))``: those
+    of :func:`plain_project` and :func:`common_inlier_errors` view by view, to the rounding of
+    the products taken in another order.
+    """
+    p = ProjectionParams() if params is None else params
+    D, P, A = stack.n_pixels, stack.pmax, stack.n_spaces
+    dt = stack.dtype
+    X = np.asarray(X)
+    if X.ndim != 2 or X.shape[1] != D:
+        raise HierlocError(f"plain_errors_many: expected views (F, {D}), got {X.shape}")
+    F = X.shape[0]
+    if coeffs is None:
+        U64 = stack.bases_t.astype(np.float64).reshape(A * P, D)
+        um = np.einsum("apd,ad->ap", stack.bases_t.astype(np.float64),
+                       stack.means.astype(np.float64))
+        coeffs = (np.asarray(X, dtype=np.float64) @ U64.T).reshape(F, A, P) - um
+    else:
+        coeffs = np.asarray(coeffs, dtype=np.float64).reshape(F, A, P)
+    thetas = np.empty((F, A))
+    errors = np.empty((F, A))
+    step = max(1, D // int(p.eval_pixels))
+    zq = _zq(p.scale_quantile)
+    Xd = X.astype(dt, copy=False)
+    # [U_a; mean_a] (A, P + 1, D): a view's reconstructions in every eigenspace, one product
+    W = np.concatenate([stack.bases_t, stack.means[:, None, :]], axis=1)
+    cw = max(1, int(chunk))
+    least = max(1, int(min_pixels))
+    for f0 in range(0, F, cw):
+        sl = slice(f0, min(F, f0 + cw))
+        f = sl.stop - f0
+        c1 = np.ones((A, f, P + 1), dtype=dt)
+        c1[..., :P] = coeffs[sl].transpose(1, 0, 2)
+        R = np.matmul(c1, W)                                                # (A, f, D)
+        np.subtract(Xd[None, sl], R, out=R)                                 # residuals
+        q = row_quantiles(np.abs(R[..., ::step]), p.scale_quantile)         # (A, f)
+        th = np.maximum(p.theta_scale * q.astype(np.float64) / zq, p.theta_min)
+        thetas[sl] = th.T
+        np.square(R, out=R)                                                 # r^2
+        t2 = th.astype(dt)
+        t2 *= t2
+        common = (R < t2[..., None]).all(axis=0)                            # (f, D)
+        n = common.sum(axis=1)
+        sq = np.matmul(R.transpose(1, 0, 2), common.astype(dt)[:, :, None])[..., 0]
+        errors[sl] = sq.astype(np.float64) / np.maximum(n, 1)[:, None]
+        for i in np.flatnonzero(n < least):  # truncated_errors with the smallest threshold
+            errors[f0 + i] = np.minimum(R[:, i], t2[:, i].min()).mean(axis=-1,
+                                                                      dtype=np.float64)
+    return coeffs, thetas, errors
+
+
 def row_quantiles(a: np.ndarray, q) -> np.ndarray:
     """``np.quantile(a, q, axis=-1)`` (its default, linear interpolation) of a finite array
     with the same values, bit for bit, from one partition along the last axis: the two order
@@ -304,8 +367,11 @@ def row_quantiles(a: np.ndarray, q) -> np.ndarray:
         lo = hi = n - 1
     else:
         hi = lo + 1
-    part = np.partition(a, sorted({lo, hi}), axis=-1)
-    x, y = part[..., lo], part[..., hi]
+    # one partition at hi (with two kth numpy's partition is several times slower); the
+    # order statistic lo = hi - 1 is then the largest of the part before it
+    part = np.partition(a, hi, axis=-1)
+    y = part[..., hi]
+    x = y if lo == hi else part[..., :hi].max(axis=-1)
     t = v - lo
     d = y - x
     return y - d * (1 - t) if t >= 0.5 else x + d * t
