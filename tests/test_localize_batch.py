@@ -49,11 +49,15 @@ def test_batch_gives_the_estimates_of_step_by_step(office_map_and_run, method, m
         b = Localizer(hmap, method, rng=4).run(ds, perturb=occlusion(occ, "const", 2),
                                                batch=True)
         assert len(a) == len(b) == len(ds.images)
+        # the batch takes its single-precision products over many frames' rows at once
+        # (the compass's trimmed re-scoring, the clean views' plain residuals), which round
+        # otherwise than one frame's: the same aspect and frame, the heading, confidence
+        # and position to that rounding
         for x, y in zip(a, b, strict=True):
             assert (x.aspect, x.matched_frame) == (y.aspect, y.matched_frame)
-            assert x.heading == pytest.approx(y.heading, abs=1e-9)
-            assert x.confidence == pytest.approx(y.confidence, abs=1e-9)
-            np.testing.assert_allclose(x.position, y.position, atol=1e-9)
+            assert x.heading == pytest.approx(y.heading, abs=1e-5)
+            assert x.confidence == pytest.approx(y.confidence, abs=1e-5)
+            np.testing.assert_allclose(x.position, y.position, atol=1e-5)
 
 
 def test_recognition_near_the_compass_is_the_full_match_there(office_map_and_run):
@@ -235,3 +239,71 @@ def test_the_filter_searches_every_rotation_or_near_the_compass_alike(office_map
                                                             y.kidnapped)
         assert x.heading == pytest.approx(y.heading, abs=1e-9)
         assert x.confidence == pytest.approx(y.confidence, abs=1e-9)
+
+
+def test_align_many_is_align_frame_by_frame(office_map_and_run):
+    """QueryAligner.align_many (every frame's candidates re-scored as one array operation)
+    gives align()'s rotation and shift frame by frame, and robust_scores_many the scores and
+    thresholds of robust_scores, to single-precision rounding."""
+    from hierloc.evaluate.perturb import occlusion
+    from hierloc.localize import Localizer
+
+    hmap, run = office_map_and_run
+    al = Localizer(hmap, "hierarchy").model.aligner
+    qs = _queries(run, np.random.default_rng(7))
+    occ = occlusion(0.4, "const", 1)
+    qs = np.concatenate([qs, np.stack([occ(k, q) for k, q in enumerate(qs[:8])])])
+    qs = qs.astype(np.float32)
+    many = al.align_many(qs)
+    w = qs.shape[2]
+    for q, (a2, s2, h2) in zip(qs, many, strict=True):
+        a1, s1, h1 = al.align(q)
+        assert np.array_equal(a1, a2)
+        assert abs(wrap_shift(s1 - s2, w)) < 1e-5 and abs(h1 - h2) < 1e-5
+    rng = np.random.default_rng(2)
+    shifts = [rng.choice(w, int(rng.integers(1, 6)), replace=False) for _ in qs]
+    sc, th = al.robust_scores_many(qs, shifts)
+    for q, s, got, t in zip(qs, shifts, sc, th, strict=True):
+        want, t1 = al.robust_scores(q, s)
+        assert t == pytest.approx(t1, rel=1e-6)
+        np.testing.assert_allclose(got, want, rtol=1e-4)
+    # with given thresholds: those are used
+    sc2, th2 = al.robust_scores_many(qs, shifts, th * 2.0)
+    np.testing.assert_array_equal(th2, (th * 2.0).astype(np.float32))
+    for q, s, got, t in zip(qs, shifts, sc2, th2, strict=True):
+        np.testing.assert_allclose(got, al.robust_scores(q, s, float(t))[0], rtol=1e-4)
+
+
+@pytest.mark.parametrize("given", [False, True])
+def test_plain_errors_many_is_plain_project_frame_by_frame(office_map_and_run, given):
+    """plain_errors_many's coefficients, thresholds and common-inlier errors are those of
+    plain_project and common_inlier_errors view by view (to single-precision rounding),
+    with the coefficients computed or taken from the recognition's FFT products, and the
+    truncated fallback below min_pixels common inliers."""
+    from hierloc.localize import Localizer
+    from hierloc.subspace.robust_fast import (
+        common_inlier_errors,
+        plain_errors_many,
+        plain_project,
+    )
+
+    hmap, run = office_map_and_run
+    m = Localizer(hmap, "hierarchy").model
+    qs = _queries(run, np.random.default_rng(8))
+    X = np.stack([m.aligner.align(q)[0].reshape(-1) for q in qs]).astype(np.float32)
+    coeffs = None
+    if given:
+        coeffs = np.zeros((len(X), m.A, m.stack.pmax))
+        for i, x in enumerate(X):
+            for a in range(m.A):
+                y = x.astype(np.float64) - m.a_mean64[a]
+                coeffs[i, a, : m.dims[a]] = m.a_basis64[a, : m.dims[a]] @ y
+    for min_pixels in (16, X.shape[1] + 1):
+        c, th, err = plain_errors_many(X, m.stack, coeffs=coeffs, min_pixels=min_pixels,
+                                       chunk=3)
+        for i, x in enumerate(X):
+            r = plain_project(x, m.stack)
+            np.testing.assert_allclose(c[i], r.coeffs, atol=1e-5)
+            np.testing.assert_allclose(th[i], r.thetas, rtol=1e-4)
+            want = common_inlier_errors(r.residual, r.thetas, min_pixels=min_pixels)
+            np.testing.assert_allclose(err[i], want, rtol=1e-4)

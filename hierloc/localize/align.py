@@ -98,6 +98,10 @@ class QueryAligner:
         self._U = np.ascontiguousarray(U[sub], dtype=np.float32)          # (S, k)
         self._outer = np.ascontiguousarray(
             (self._U[:, :, None] * self._U[:, None, :]).reshape(sub.size, k * k))  # (S, k*k)
+        # the upper triangle of the same products (the normal matrix is symmetric): the
+        # columns robust_scores_many multiplies by, and where they go in the k x k matrix
+        self._tri = np.triu_indices(k)
+        self._outer_tri = np.ascontiguousarray(self._outer[:, self._tri[0] * k + self._tri[1]])
         self._ridge = 1e-8
 
     # ------------------------------------------------------------------ pieces
@@ -159,13 +163,103 @@ class QueryAligner:
         img = np.asarray(image)
         return self._align(img, self.residuals(img), predicted, window, gate, gate_margin)
 
+    # images aligned together by align_many: their candidates' rows (a few MB) stay in the
+    # cache and the allocator's free lists
+    MANY = 64
+
     def align_many(self, images) -> list:
         """:meth:`align` (no prediction) of every image of ``images`` (B, H, W): the FFT
-        residuals of all of them at once (``RotationScorer.residuals_batch``), the trimmed
-        re-scoring of each one's candidates as :meth:`align` does it."""
+        residuals of all of them at once (``RotationScorer.residuals_batch``), then the
+        trimmed re-scoring of every image's candidates as one array operation over all
+        images' candidates (:meth:`robust_scores_many`: one ``(sum C, S)`` product per refit,
+        one threshold per image), and of the two columns beside every image's best the same
+        way (the best's own score is its candidate's), in groups of :attr:`MANY` images.  The
+        same rotations and shifts as :meth:`align` image by image, to the rounding of the
+        products taken over more rows at once."""
         imgs = np.asarray(images)
+        if len(imgs) > self.MANY:
+            return [al for b in range(0, len(imgs), self.MANY)
+                    for al in self.align_many(imgs[b:b + self.MANY])]
         r = self.scorer.residuals_batch(imgs)
-        return [self._align(img, rr) for img, rr in zip(imgs, r, strict=True)]
+        if not self.robust or len(imgs) == 0:
+            return [self._align(img, rr) for img, rr in zip(imgs, r, strict=True)]
+        w = self.shape[1]
+        cands = [self.candidates(rr) for rr in r]
+        sc, theta = self.robust_scores_many(imgs, cands)
+        first = [int(np.argsort(s, kind="stable")[0]) for s in sc]
+        best = np.array([int(c[i]) for c, i in zip(cands, first, strict=True)], dtype=np.int64)
+        # the best's own score is the candidates' (same rotation, same threshold): only its
+        # two neighbours are scored again
+        side, _ = self.robust_scores_many(imgs, list(np.stack([best - 1, best + 1], 1) % w),
+                                          theta)
+        out = []
+        for img, b, s, i, (lo, hi) in zip(imgs, best, sc, first, side, strict=True):
+            v = (lo, s[i], hi)
+            denom = v[0] - 2.0 * v[1] + v[2]
+            off = 0.5 * (v[0] - v[2]) / denom if denom > 0 else 0.0
+            off = float(np.clip(off, -0.5, 0.5))
+            shift = wrap_shift(int(b) + off, w)
+            out.append((np.roll(img, int(b), axis=1), float(shift),
+                        float(heading_from_shift(shift, w))))
+        return out
+
+    def robust_scores_many(self, images, shifts: list, thetas=None
+                           ) -> tuple[list, np.ndarray]:
+        """:meth:`robust_scores` of the rotations ``shifts[b]`` of every image ``images[b]``
+        (B, H, W) at once: the rows of all images' rotations stacked ``(sum C, S)``, one
+        product with the eigenimages per refit, the trimmed refits with each row's image's
+        threshold (the least quantile over that image's rows, :meth:`robust_scores`' rule,
+        unless ``thetas`` (B,) are given) and one batched solve.  Returns the scores of every
+        image's rotations (list of (C_b,)) and the thresholds (B,)."""
+        imgs = np.asarray(images)
+        B = len(shifts)
+        w = self.shape[1]
+        sizes = np.array([len(s) for s in shifts], dtype=np.int64)
+        owner = np.repeat(np.arange(B), sizes)
+        sh = np.concatenate([np.asarray(s, dtype=np.int64).reshape(-1) for s in shifts])
+        # column c of roll(image, s) is column (c - s) mod W of the image: a strided slice
+        # of the image's columns twice over, from (-s) mod W
+        sub = imgs[:, self._rows].astype(np.float32, copy=False)           # (B, h, W)
+        sub = np.concatenate([sub, sub], axis=2)
+        st = int(self._cols[1] - self._cols[0]) if self._cols.size > 1 else 1
+        c0, nc = int(self._cols[0]), self._cols.size
+        X = np.empty((sh.size, self._rows.size, nc), dtype=np.float32)
+        for i, (b, s0) in enumerate(zip(owner.tolist(), ((c0 - sh) % w).tolist(),
+                                        strict=True)):
+            X[i] = sub[b, :, s0: s0 + st * (nc - 1) + 1: st]
+        Y = X.reshape(sh.size, -1)
+        Y -= self._mean                                                     # (N, S)
+        k = self.dim
+        if k == 0:
+            R = Y
+        else:
+            c = Y @ self._U                                                 # (N, k)
+            R = Y - c @ self._U.T
+        aR = np.abs(R)
+        if thetas is None:
+            kq = int(round(self.q * (R.shape[1] - 1)))
+            low = np.partition(aR, kq, axis=1)[:, kq]
+            start = np.r_[0, np.cumsum(sizes)[:-1]]
+            sig = np.minimum.reduceat(low, start).astype(np.float64) / self._zq
+            th = np.maximum(self.theta_scale * sig, self.theta_min)
+        else:
+            th = np.asarray(thetas, dtype=np.float64).reshape(B)
+        th32 = th.astype(np.float32)
+        trow = th32[owner][:, None]                                         # (N, 1)
+        iu, ju = self._tri
+        for _ in range(self.refits if k else 0):
+            wgt = (aR < trow).astype(np.float32)                            # (N, S)
+            T = (wgt @ self._outer_tri).astype(np.float64)                  # (N, k(k+1)/2)
+            G = np.empty((sh.size, k, k))
+            G[:, iu, ju] = T
+            G[:, ju, iu] = T
+            G[:, np.arange(k), np.arange(k)] += self._ridge
+            rhs = (np.multiply(wgt, Y, out=wgt) @ self._U).astype(np.float64)
+            c = np.linalg.solve(G, rhs[..., None])[..., 0].astype(np.float32)
+            R = Y - c @ self._U.T
+            aR = np.abs(R)
+        sc = np.minimum(R * R, trow * trow).sum(axis=1, dtype=np.float64)
+        return np.split(sc, np.cumsum(sizes)[:-1]), th32.astype(np.float64)
 
     def _align(self, img: np.ndarray, r: np.ndarray, predicted: float | None = None,
                window: int = 0, gate: float | None = None, gate_margin: float = 0.0):
@@ -437,6 +531,9 @@ class ViewMatcher:
         self._order = np.concatenate(members + [self.trans]).astype(np.int64)
         self._block = np.r_[0, np.cumsum([p.size for p in members] + [self.trans.size])]
         self.members = members
+        # every aspect's members' global coefficients and residual norms side by side
+        # (member_distances reads them for every clean query)
+        self._member_g = [None] * A
         rho = np.zeros(n)
         self._has_rho = own is not None
         if own is not None:
@@ -944,8 +1041,12 @@ class ViewMatcher:
             y = x - self._M[a]
             c = self._U[a].T @ y
             r = float(np.sqrt(max(float(y @ y) - float(c @ c), 0.0)))
-        d2 = np.sum((self.g[pos] - g) ** 2, axis=1)
-        b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (self.rho[pos] - r) ** 2 * self._rho_ok[pos]
+        if self._member_g[a] is None:
+            self._member_g[a] = (np.ascontiguousarray(self.g[pos]), self.rho[pos],
+                                 self._rho_ok[pos])
+        gm, rho, ok = self._member_g[a]
+        d2 = np.sum((gm - g) ** 2, axis=1)
+        b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (rho - r) ** 2 * ok
         return np.sqrt(np.maximum(np.maximum(d2, b2), 0.0))
 
     def gap(self, j: int) -> float:

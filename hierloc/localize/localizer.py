@@ -70,7 +70,12 @@ from hierloc.localize.model import MapModel
 from hierloc.localize.params import LocalizeParams
 from hierloc.localize.projector import QueryProjector, result_errors
 from hierloc.localize.tracker import Tracker
-from hierloc.subspace.robust_fast import plain_project, robust_project, truncated_errors
+from hierloc.subspace.robust_fast import (
+    plain_errors_many,
+    plain_project,
+    robust_project,
+    truncated_errors,
+)
 
 __all__ = ["Localizer"]
 
@@ -307,11 +312,19 @@ class Localizer:
         return Estimate(a, None, int(m.map.frames[k]), heading, pos.copy(), False,
                         float(np.clip(conf, 0.0, 1.0)))
 
-    def _hierarchy(self, img: np.ndarray, compass=None) -> Estimate:
+    def _hierarchy(self, img: np.ndarray, compass=None, plain=None) -> Estimate:
+        """``hierarchy``'s estimate of ``img`` (the module docstring) given the compass's
+        ``aligner.align(img)`` if known; ``plain``: ``(aspect, coefficients, errors)`` of the
+        clean branch for that compass's view, computed for many frames at once
+        (:meth:`_clean_plain_many`)."""
         m = self.model
         if self.params.hierarchy.clean_plain:
             compass = m.aligner.align(img) if compass is None else compass
             x = compass[0].reshape(-1)
+            if plain is not None:
+                self.projector.last_aligned = x
+                return self._hierarchy_estimate(plain[0], plain[1], plain[2], compass[2],
+                                                x=x, clean=True)
             if m.is_clean_anywhere(x):
                 # a clean view at the compass's rotation: the plain projection and its full
                 # reconstruction error, no robust projection (HierarchyParams.clean_plain)
@@ -379,10 +392,11 @@ class Localizer:
         rotation of every frame as one product per column frequency and the recognition of
         the map's own views for all of them
         (:meth:`~hierloc.localize.align.ViewMatcher.recognition_many`), each frame's plain
-        errors and member distances from those products; then every frame as :meth:`step`
-        does, in order (the random streams are drawn in the same order), with the same
-        estimates (to rounding: sums of products taken in another order).  The filter and
-        ``spinning`` ignore it.
+        errors and member distances from those products, and ``hierarchy``'s clean branch
+        for every clean frame of the block (:meth:`_clean_plain_many`); then every frame as
+        :meth:`step` does, in order (the random streams are drawn in the same order), with
+        the same estimates (to rounding: sums of products taken in another order).  The
+        filter and ``spinning`` ignore it.
         """
         if getattr(dataset, "images", None) is None:
             raise HierlocError("run: the dataset has no images loaded")
@@ -438,28 +452,87 @@ class Localizer:
             pe = None
             if prep is None and m.plain_level is not None:
                 pe = m.plain_errors_many(np.stack([c[0].reshape(-1) for c in compasses]))
+            rows = None if prep is None else self._compass_rows(Q, compasses)
+            plain = self._clean_plain_many(compasses, prep, rows, pe)
             for b, (img, vm) in enumerate(zip(q, recs, strict=True)):
                 with m.frame():
                     # what the batch knows of the frame: its projections at every
-                    # rotation (the recognition's products), or its compass view's plain
-                    # errors
+                    # rotation (the recognition's products) and which of them is its
+                    # compass view, or its compass view's plain errors
                     if prep is not None:
                         m.remember_frame(img, prep[0], b, len(q))
+                        m.remember_view(compasses[b][0].reshape(-1),
+                                        view=m.views.view_at(prep[0], int(rows[b])))
                     elif pe is not None:
                         m.remember_view(compasses[b][0].reshape(-1), errors=pe[b])
-                    out.append(self._step_known(img, vm, compasses[b]))
+                    out.append(self._step_known(img, vm, compasses[b], plain.get(b)))
         return out
 
-    def _step_known(self, img: np.ndarray, vm, compass=None) -> Estimate:
+    def _compass_rows(self, Q: np.ndarray, compasses: list) -> np.ndarray:
+        """(B,) the row of every frame's compass view ``roll(Q[b], s)`` among the rotations
+        of the block's stacked projections (:meth:`~hierloc.localize.align.ViewMatcher.
+        prepare_many`: row ``s B + b``); ``s`` is the whole column next to the compass's
+        shift (the parabola's offset is at most half a column), checked on the images."""
+        B, w = len(Q), self.shape[1]
+        s = np.zeros(B, dtype=np.int64)
+        for b, (al, sh, _) in enumerate(compasses):
+            near = int(np.floor(sh))
+            for k in (near, near + 1, *range(w)):
+                # roll(img, k): its first column is img's column -k
+                if np.array_equal(al[:, 0], Q[b][:, -k % w]) and \
+                        np.array_equal(al, np.roll(Q[b], k, axis=1)):
+                    s[b] = k % w
+                    break
+        return s * B + np.arange(B)
+
+    def _clean_plain_many(self, compasses: list, prep, rows, pe) -> dict:
+        """``hierarchy``'s clean branch (``HierarchyParams.clean_plain``) for every frame of a
+        block whose compass view is clean (:meth:`MapModel.is_clean_anywhere
+        <hierloc.localize.model.MapModel.is_clean_anywhere>`), all at once: the plain
+        projections into every aspect, their thresholds and common-inlier errors
+        (:func:`~hierloc.subspace.robust_fast.plain_errors_many`) and the aspect of least full
+        error ``||x - m_a||^2 - ||c_a||^2`` (orthonormal bases), from the coefficients and
+        residual norms the recognition's FFT products hold at the compass views' ``rows``
+        (``prep``, :meth:`~hierloc.localize.align.ViewMatcher.prepare_many`) or from the
+        compass views' plain errors ``pe``.  Returns ``{frame in block: (aspect,
+        coefficients there, errors (A,))}``, what :meth:`_hierarchy` computes for such a
+        frame (to the rounding of the products taken in another order)."""
+        m = self.model
+        if self.method != "hierarchy" or not self.params.hierarchy.clean_plain or \
+                m.plain_level is None or (prep is None and pe is None):
+            return {}
+        X = np.stack([c[0].reshape(-1) for c in compasses])
+        if prep is not None:
+            _, _, e, cat = prep[0]
+            full = e[rows]                                                  # (B, A)
+        else:
+            full = pe * m.D
+        sel = np.flatnonzero(full.min(axis=1) / m.D <= m.clean_level)
+        if sel.size == 0:
+            return {}
+        coeffs = None
+        if prep is not None:
+            off = m.views._off
+            coeffs = np.zeros((sel.size, m.A, m.stack.pmax))
+            for a in range(m.A):
+                coeffs[:, a, : m.dims[a]] = cat[rows[sel], off[a]: off[a + 1]]
+        c, _, err = plain_errors_many(X[sel], m.stack, self.params.projection, coeffs)
+        a = np.argmin(full[sel], axis=1)
+        return {int(b): (int(a[i]), c[i, a[i], : m.dims[a[i]]], err[i])
+                for i, b in enumerate(sel)}
+
+    def _step_known(self, img: np.ndarray, vm, compass=None, plain=None) -> Estimate:
         """:meth:`step` of ``hierarchy`` / ``global*`` with the view's recognition ``vm``
         already found (False: find it) and the compass's ``aligner.align(img)`` if known:
-        the compass the recognition needed serves the method too."""
+        the compass the recognition needed serves the method too.  ``plain``: what
+        ``hierarchy``'s clean branch computes for that compass's view, if known
+        (:meth:`_clean_plain_many`)."""
         m = self.model
         rec, compass = m.recognize_with_compass(img, match=vm, compass=compass)
         if rec is not None:
             return self._recognized(rec)
         if self.method == "hierarchy":
-            return self._hierarchy(img, compass)
+            return self._hierarchy(img, compass, plain)
         if self.method == "global":
             aligned, _, heading = m.aligner.align(img) if compass is None else compass
             x = aligned.reshape(-1)

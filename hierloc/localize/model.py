@@ -327,10 +327,13 @@ class MapModel:
         if self._memo is not None and parts is not None:
             self._memo["frame"] = (np.asarray(img), parts, int(image), int(images))
 
-    def remember_view(self, x: np.ndarray, errors: np.ndarray) -> None:
+    def remember_view(self, x: np.ndarray, errors: np.ndarray | None = None,
+                      view: ViewProjections | None = None) -> None:
         """Inside :meth:`frame`: ``errors`` are the :meth:`plain_errors` of the aligned view
-        ``x`` (D,), e.g. computed for many frames at once (:meth:`plain_errors_many`)."""
-        self._remember(x, errors=errors)
+        ``x`` (D,), e.g. computed for many frames at once (:meth:`plain_errors_many`);
+        ``view`` its projections (:meth:`ViewMatcher.view_at`, when the caller knows the
+        rotation of the frame's image it is), which :meth:`view_of` then need not find."""
+        self._remember(x, errors=errors, view=view)
 
     def view_of(self, x) -> ViewProjections | None:
         """Inside :meth:`frame`: the projections of ``x`` (D,) when it is the frame's image
