@@ -336,19 +336,53 @@ def vertical_scale(prev, image) -> np.ndarray:
     a = np.asarray(prev, dtype=np.float64)
     b = np.asarray(image, dtype=np.float64)
     h, w = a.shape
-    y = np.arange(h) - 0.5 * (h - 1)
-    rows = 0.5 * (h - 1) + y[None, :] * (1.0 + _SCALE_GRID[:, None])  # (G, H)
-    valid = (rows >= 0.0) & (rows <= h - 1.0)
-    r0 = np.clip(np.floor(rows).astype(int), 0, h - 2)
-    f = (rows - r0)[:, :, None]
-    diff = (b[r0] * (1.0 - f) + b[r0 + 1] * f - a[None]) * valid[:, :, None]  # (G, H, W)
-    sse = np.einsum("ghw,ghw->gw", diff, diff) / np.maximum(valid.sum(axis=1), 1)[:, None]
+    r0, f, f1, valid, count = _scale_rows(h)
+    n_grid = r0.shape[0]
+    sse = np.empty((n_grid, w))
+    # (1 - f) b[r0] + f b[r0 + 1] - a, masked, a few grid values at a time in two buffers
+    # (the same products as on the whole (G, H, W) grid, held in the cache)
+    x = np.empty((_SCALE_CHUNK, h, w))
+    y = np.empty((_SCALE_CHUNK, h, w))
+    for g0 in range(0, n_grid, _SCALE_CHUNK):
+        g = slice(g0, min(n_grid, g0 + _SCALE_CHUNK))
+        k = g.stop - g0
+        xs, ys = x[:k], y[:k]
+        np.take(b, r0[g], axis=0, out=xs)
+        np.multiply(xs, f1[g], out=xs)
+        np.take(b, r0[g] + 1, axis=0, out=ys)
+        np.multiply(ys, f[g], out=ys)
+        np.add(xs, ys, out=xs)
+        np.subtract(xs, a[None], out=xs)
+        np.multiply(xs, valid[g], out=xs)
+        sse[g] = np.einsum("ghw,ghw->gw", xs, xs)
+    sse /= count
     k = max(1, w // _SCALE_SMOOTH) | 1
     if k > 1:
         sse = sum(np.roll(sse, s, axis=1) for s in range(-(k // 2), k // 2 + 1)) / k
     v = _SCALE_GRID[np.argmin(sse, axis=0)]
     lim = _SCALE_CLIP * float(np.median(np.abs(v)))
     return np.clip(v, -lim, lim)
+
+
+_SCALE_CHUNK = 8          # grid values of vertical_scale interpolated at once
+_SCALE_ROWS: dict = {}
+
+
+def _scale_rows(h: int):
+    """:func:`vertical_scale`'s interpolation of ``h`` rows scaled by every grid value:
+    ``(r0 (G, H), f, 1 - f (G, H, 1), valid (G, H, 1) as 0 / 1, valid rows per grid value
+    (G, 1))``, computed once per image height."""
+    out = _SCALE_ROWS.get(h)
+    if out is None:
+        y = np.arange(h) - 0.5 * (h - 1)
+        rows = 0.5 * (h - 1) + y[None, :] * (1.0 + _SCALE_GRID[:, None])  # (G, H)
+        valid = (rows >= 0.0) & (rows <= h - 1.0)
+        r0 = np.clip(np.floor(rows).astype(int), 0, h - 2)
+        f = (rows - r0)[:, :, None]
+        out = (r0, f, 1.0 - f, valid[:, :, None].astype(np.float64),
+               np.maximum(valid.sum(axis=1), 1)[:, None])
+        _SCALE_ROWS[h] = out
+    return out
 
 
 def parallax_flow(prev, image) -> np.ndarray:
