@@ -373,6 +373,10 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     t_loops = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    # the largest aspects first (a layout costs about its nodes squared per iteration): the
+    # workers then finish together instead of one waiting on a large aspect started last;
+    # every task has its own seed, so the order changes nothing in the layouts
+    tasks.sort(key=lambda t: (-t[1], t[0]))
     if executor is not None:
         results = list(executor.map(_bottom_task, tasks))
     elif workers > 1 and len(tasks) > 1:
@@ -381,7 +385,8 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     else:
         results = [_bottom_task(t) for t in tasks]
     t_bottom = time.perf_counter() - t0
-    bottom = dict(results)
+    done = dict(results)
+    bottom = {a: done[a] for a in graph.nodes.tolist()}          # in the graph's order
     timings = {"top": t_top, "loop_candidates": t_loops, "bottom_wall": t_bottom,
                "bottom_sum": float(sum(b.seconds for b in bottom.values())),
                "total": time.perf_counter() - t_all}
