@@ -125,10 +125,6 @@ def test_cli_refuses_bad_learning(rooms_run, tmp_path, capsys):
     out = tmp_path / "m.hmap"
     assert main(["build", str(rooms_run[0]), "-o", str(out), "--learning", "fancy"]) == 2
     assert "invalid choice: 'fancy'" in capsys.readouterr().err
-    assert main(["build", str(rooms_run[0]), "-o", str(out), "--online", "--learning",
-                 "robust"]) == 2
-    err = capsys.readouterr().err
-    assert "--learning robust needs the batch build" in err and len(err.splitlines()) == 1
     assert not out.exists()
 
 
@@ -149,6 +145,46 @@ def test_built_map_records_the_mode(rooms_run, rooms_map, tmp_path, capsys):
     assert main(["info", str(out)]) == 0
     assert f"learning     robust, {100 * share:.1f}% of the training pixels" in \
         capsys.readouterr().out
-    assert main(["extend", str(out), str(rooms_run[0]), "--split", "test", "-o",
-                 str(tmp_path / "x.hmap"), "--learning", "robust"]) == 2
-    assert "extend learns plain" in capsys.readouterr().err
+    ext = tmp_path / "x.hmap"
+    assert main(["extend", str(out), str(rooms_run[0]), "--split", "test", "-o", str(ext),
+                 "--learning", "robust"]) == 0
+    e = HierarchicalMap.load(ext)
+    assert e.info["learning"] == "robust"                 # the base map's frames
+    (new,) = e.info["extended_learning"]                  # the new frames'
+    assert new["learning"] == "robust" and 0.0 <= new["learning_replaced"] < 0.05
+    online = tmp_path / "online.hmap"
+    assert main(["build", str(rooms_run[0]), "-o", str(online), "--online", "--learning",
+                 "robust"]) == 0
+    o = HierarchicalMap.load(online)
+    assert o.info["learning"] == "robust" and "robust learning" in o.timings
+
+
+def test_online_input_filled_at_the_frames_own_headings(planted):
+    """robust_frames: a run whose frames are turned (a random walk of headings, in its
+    odometry) is aligned, filled and turned back: at the passers-by the frames come near
+    the clean ones, and most pixels filled are the passers-by's."""
+    from hierloc.data.dataset import Dataset
+    from hierloc.online.build import robust_frames
+
+    clean, occ, truth, _ = planted
+    turns = np.cumsum(np.random.default_rng(9).integers(-2, 3, N)) % W
+    turned = np.stack([np.roll(o, -t, axis=1) for o, t in zip(occ, turns, strict=True)])
+    want = np.stack([np.roll(c, -t, axis=1) for c, t in zip(clean, turns, strict=True)])
+    mask = np.stack([np.roll(m, -t, axis=1) for m, t in zip(truth, turns, strict=True)])
+    th = np.unwrap(turns * 2 * np.pi / W)             # a turn of t columns: t 2 pi / W rad
+    odo = np.c_[np.cumsum(0.1 * np.cos(th)), np.cumsum(0.1 * np.sin(th)), th]
+    ds = Dataset(root=__import__("pathlib").Path("run"), header=["image"],
+                 columns={"image": [""] * N}, meta={}, index=np.arange(N), images=turned,
+                 odometry=odo, split=np.array(["train"] * N))
+    out, share = robust_frames(ds, seed=0)
+    assert out is not ds and out.images is not turned and ds.images is turned
+    err_occ = np.mean((turned[mask] - want[mask]) ** 2)
+    err_fill = np.mean((out.images[mask] - want[mask]) ** 2)
+    assert err_fill < 0.1 * err_occ, (err_fill, err_occ)
+    changed = out.images != turned
+    assert (changed & mask).sum() > 0.9 * changed.sum()
+    assert share == pytest.approx(changed.mean(), rel=0.05)
+    with pytest.raises(HierlocError, match="at least 2 frames"):
+        robust_frames(Dataset(root=ds.root, header=["image"], columns={"image": [""]},
+                              meta={}, index=np.arange(1), images=turned[:1],
+                              split=np.array(["train"])))

@@ -61,8 +61,6 @@ def cmd_build(args) -> int:
     if getattr(args, "online", False) and getattr(args, "dask", None) is not None:
         raise HierlocError("--dask runs parts of the batch build; it does not go with --online")
     learning = getattr(args, "learning", "plain")
-    if getattr(args, "online", False) and learning != "plain":
-        raise HierlocError(_ONLINE_PLAIN.format(what="--online"))
     if getattr(args, "online", False):
         from hierloc.cli.online import cmd_build_online
         from hierloc.hmap import HierarchicalMap
@@ -109,10 +107,6 @@ def cmd_build(args) -> int:
     return 0
 
 
-_ONLINE_PLAIN = ("--learning robust needs the batch build (it judges every frame against the "
-                 "frames before and after it); {what} learns plain")
-
-
 def learning_line(m) -> str:
     """The ``learning`` line of ``hierloc build`` and ``info``: how the model learned its
     training images (Jogan et al. Sect. 3.1) and the share of their pixels replaced."""
@@ -131,8 +125,6 @@ def learning_line(m) -> str:
 def _cmd_extend(args) -> int:
     from hierloc.cli.online import cmd_extend
 
-    if getattr(args, "learning", "plain") != "plain":
-        raise HierlocError(_ONLINE_PLAIN.format(what="extend"))
     return cmd_extend(args)
 
 
@@ -259,8 +251,8 @@ def register(sub) -> None:
                         "(passers-by: coherent blobs the frames before and after do not show), "
                         "treat them as missing in an EM-PCA of the frames around them and "
                         "replace them by their reconstruction before every eigenspace is "
-                        "learned (Jogan et al., Sect. 3.1); not with --online "
-                        "(default %(default)s)")
+                        "learned (Jogan et al., Sect. 3.1); with --online the run is aligned "
+                        "and filled so before it is mapped (default %(default)s)")
     c.set_defaults(func=cmd_build)
 
     c = sub.add_parser(
@@ -291,8 +283,10 @@ def register(sub) -> None:
                    help="write one row per new frame: frame, aspect, revisit_of (the earlier "
                         "frame recognized as the same place, or -1), seconds")
     c.add_argument("--learning", choices=LEARNING_MODES, default="plain",
-                   help="how the new frames are learned; the online mapper learns plain only "
-                        "(robust needs the batch build; default %(default)s)")
+                   help="robust: the new run is aligned by the compass, its outlying pixels "
+                        "(passers-by) are replaced by their EM-PCA reconstruction from the "
+                        "frames around them, and the filled frames are mapped (Jogan et al., "
+                        "Sect. 3.1; default %(default)s)")
     c.set_defaults(func=_cmd_extend)
 
     c = sub.add_parser(

@@ -62,6 +62,13 @@ def _save(hmap, output: Path, trace_rows, trace: Path | None) -> None:
         hmap.save(output)
 
 
+def _learning(args):
+    """The ``--learning`` option as :class:`~hierloc.subspace.learning.LearningParams`."""
+    from hierloc.subspace.learning import LearningParams
+
+    return LearningParams(mode=getattr(args, "learning", "plain"))
+
+
 def cmd_build_online(args) -> int:
     """``hierloc build --online``: the body called from :mod:`hierloc.cli.mapping`."""
     trace = getattr(args, "trace", None)
@@ -72,7 +79,8 @@ def cmd_build_online(args) -> int:
     ds = read_dataset(args.dataset, size=args.size, split=args.split,
                       progress=sys.stderr.isatty())
     hmap, rows = build_online(ds, OnlineParams(), seed=args.seed,
-                              progress=sys.stderr.isatty(), split=args.split)
+                              progress=sys.stderr.isatty(), split=args.split,
+                              learning=_learning(args))
     hmap.info["split"] = args.split
     _save(hmap, args.output, rows, trace)
     print(summarize_map(hmap))
@@ -92,7 +100,7 @@ def cmd_extend(args) -> int:
                       progress=sys.stderr.isatty())
     n_old, a_old = int(hmap.frames.size), hmap.n_aspects
     out, rows = extend_map(hmap, ds, seed=args.seed, progress=sys.stderr.isatty(),
-                           split=args.split)
+                           split=args.split, learning=_learning(args))
     _save(out, args.output, rows, trace)
     print(summarize_map(out))
     new = out.n_aspects - a_old

@@ -21,6 +21,17 @@ folder (e.g. its other split, or other rows) reuses its source entry; a row alre
 is then refused.  The map's means and eigenimages are stored with ``params.store_dtype``
 (float16 by default), coefficients as float32, calibration errors as float16 when the means
 are (else float32).
+
+Robust learning (Jogan et al., Sect. 3.1)
+-----------------------------------------
+``learning=LearningParams(mode="robust")`` (``hierloc build --online --learning robust``,
+``hierloc extend --learning robust``) fills the outlying pixels of the run's frames before the
+mapper sees them (:func:`robust_frames`): the run is aligned by the visual compass as the batch
+build aligns it, :func:`hierloc.subspace.learning.robust_fill` finds the outlying pixels against
+the frames around each one and replaces them by their EM-PCA reconstruction, and the filled
+pixels are turned back to the frames' own headings.  The reference of a frame is its
+``neighbours`` frames either side, so this is a pass over the whole run before it is mapped,
+not frame by frame.
 """
 
 from __future__ import annotations
@@ -39,7 +50,8 @@ from hierloc.online.mapper import OnlineMapper
 from hierloc.online.params import OnlineParams
 from hierloc.subspace.eigenspace import fix_signs
 
-__all__ = ["build_online", "extend_map", "to_map", "source_of_dataset", "run_dataset"]
+__all__ = ["build_online", "extend_map", "to_map", "source_of_dataset", "run_dataset",
+           "robust_frames"]
 
 
 def source_of_dataset(dataset, split: str | None = None) -> dict:
@@ -83,21 +95,65 @@ def run_dataset(mapper: OnlineMapper, dataset, progress: bool = False) -> list:
     return out
 
 
+def robust_frames(dataset, learning=None, seed: int = 0):
+    """The dataset's frames with their outlying pixels replaced (module docstring): a shallow
+    copy of ``dataset`` whose images are a float32 copy with those pixels filled, and the
+    share of the pixels replaced.  ``learning``: a
+    :class:`~hierloc.subspace.learning.LearningParams` (default robust)."""
+    import copy
+
+    from hierloc.build import BuildParams, _align
+    from hierloc.subspace.learning import LearningParams, robust_fill
+
+    learning = LearningParams(mode="robust") if learning is None else learning
+    imgs = dataset.images
+    if len(imgs) < 2:
+        raise HierlocError(f"{dataset.root}: robust learning needs at least 2 frames")
+    comp = _align(imgs, BuildParams().compass, as_generator(seed), dataset.odometry)
+    w = imgs.shape[2]
+    rolls = np.round(comp.shifts).astype(np.int64) % w
+    fill = robust_fill(comp.aligned, learning, copy=False, return_mask=True)
+    out = np.array(imgs, dtype=np.float32)
+    for i in np.flatnonzero(fill.replaced > 0):
+        back = -int(rolls[i])
+        mask = np.roll(fill.mask[i], back, axis=1)
+        out[i][mask] = np.roll(fill.images[i], back, axis=1)[mask]
+    ds = copy.copy(dataset)
+    ds.images = out
+    return ds, float(np.mean(fill.replaced))
+
+
+def _robust_input(dataset, learning, seed: int):
+    """``(dataset to map, info entries, seconds)`` for the ``learning`` mode."""
+    mode = "plain" if learning is None else learning.mode
+    if mode == "plain":
+        return dataset, {"learning": "plain"}, None
+    t0 = time.perf_counter()
+    ds, share = robust_frames(dataset, learning, seed)
+    return ds, {"learning": mode, "learning_replaced": share}, time.perf_counter() - t0
+
+
 def build_online(dataset, params: OnlineParams | None = None, seed: int = 0,
-                 progress: bool = False, split: str | None = None):
+                 progress: bool = False, split: str | None = None, learning=None):
     """Map a dataset's frames online; returns ``(HierarchicalMap, trace rows)``.
 
     Trace rows: ``(frame row, aspect of the frame in the model, revisit_of row or -1,
-    seconds)``, one per frame."""
+    seconds)``, one per frame.  ``learning``: a
+    :class:`~hierloc.subspace.learning.LearningParams`; ``robust`` fills the frames' outlying
+    pixels first (:func:`robust_frames`)."""
     params = OnlineParams() if params is None else params
     _check_dataset(dataset)
     if len(dataset) < 2:
         raise HierlocError(f"{dataset.root}: {len(dataset)} frame is too few to map (need 2)")
+    dataset, learned, secs = _robust_input(dataset, learning, seed)
     rng = as_generator(seed)
     mapper = OnlineMapper(dataset.images.shape[1:], params, rng,
                           source=source_of_dataset(dataset, split))
     res = run_dataset(mapper, dataset, progress)
     hmap, final = to_map(mapper, str(dataset.name), seed=seed)
+    hmap.info.update(learned)
+    if secs is not None:
+        hmap.timings = {**(hmap.timings or {}), "robust learning": secs}
     if getattr(dataset, "raw_shape", None) is not None:
         hmap.info["source"] = {"projection": str(dataset.meta.get("projection", "panoramic")),
                                "image_size": [int(v) for v in dataset.raw_shape]}
@@ -105,15 +161,21 @@ def build_online(dataset, params: OnlineParams | None = None, seed: int = 0,
 
 
 def extend_map(hmap: HierarchicalMap, dataset, params: OnlineParams | None = None,
-               seed: int = 0, progress: bool = False, split: str | None = None):
+               seed: int = 0, progress: bool = False, split: str | None = None,
+               learning=None):
     """Run ``dataset`` through the mapper started from ``hmap``: frames that match an aspect
     update it, novel places become new aspects linked into the top-level graph; the map's
-    frames keep their entries.  Returns ``(HierarchicalMap, trace rows of the new frames)``."""
+    frames keep their entries.  Returns ``(HierarchicalMap, trace rows of the new frames)``.
+    ``learning``: as :func:`build_online`'s, for the new frames (recorded per extension in
+    ``info["extended_learning"]``)."""
     if not isinstance(hmap, HierarchicalMap):
         raise HierlocError(f"extend_map: expected a HierarchicalMap, got {type(hmap).__name__}")
     params = _params_for(hmap) if params is None else params
     _check_dataset(dataset, hmap.image_shape)
     hmap.check_dataset(dataset)
+    if len(dataset) < 2 and learning is not None and learning.mode != "plain":
+        raise HierlocError(f"{dataset.root}: robust learning needs at least 2 frames")
+    dataset, learned, _ = _robust_input(dataset, learning, seed)
     rng = as_generator(seed)
     mapper = OnlineMapper(hmap.image_shape, params, rng, init_map=hmap,
                           source=source_of_dataset(dataset, split))
@@ -134,6 +196,10 @@ def extend_map(hmap: HierarchicalMap, dataset, params: OnlineParams | None = Non
     res = run_dataset(mapper, dataset, progress)
     out, final = to_map(mapper, str(hmap.info.get("dataset", dataset.name)), seed=seed)
     out.info["extended_with"] = list(hmap.info.get("extended_with", [])) + [str(dataset.name)]
+    out.info["extended_learning"] = list(hmap.info.get("extended_learning", [])) + [learned]
+    for key in ("learning", "learning_replaced"):
+        if key in hmap.info:
+            out.info[key] = hmap.info[key]
     for key in ("source", "split"):
         if key in hmap.info:
             out.info[key] = hmap.info[key]
