@@ -148,6 +148,7 @@ def test_built_map_records_the_mode(rooms_run, rooms_map, tmp_path, capsys):
     ext = tmp_path / "x.hmap"
     assert main(["extend", str(out), str(rooms_run[0]), "--split", "test", "-o", str(ext),
                  "--learning", "robust"]) == 0
+    assert "new frames   robust, " in capsys.readouterr().out
     e = HierarchicalMap.load(ext)
     assert e.info["learning"] == "robust"                 # the base map's frames
     (new,) = e.info["extended_learning"]                  # the new frames'
@@ -157,6 +158,7 @@ def test_built_map_records_the_mode(rooms_run, rooms_map, tmp_path, capsys):
                  "robust"]) == 0
     o = HierarchicalMap.load(online)
     assert o.info["learning"] == "robust" and "robust learning" in o.timings
+    assert "learning     robust, " in capsys.readouterr().out
 
 
 def test_online_input_filled_at_the_frames_own_headings(planted):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from hierloc._util import HierlocError, atomic_file
 from hierloc.cli.common import load_map, summarize_map
+from hierloc.cli.mapping import learning_line
 from hierloc.data import read_dataset
 from hierloc.online.build import build_online, extend_map
 from hierloc.online.params import OnlineParams
@@ -84,6 +85,7 @@ def cmd_build_online(args) -> int:
     hmap.info["split"] = args.split
     _save(hmap, args.output, rows, trace)
     print(summarize_map(hmap))
+    print(learning_line(hmap))
     print(f"online       {len(rows)} frames, {hmap.info['n_revisits']} revisits recognized, "
           f"{hmap.info['n_merged_aspects']} aspect merges")
     print(f"wrote {args.output}" + (f" and {trace}" if trace is not None else ""))
@@ -103,6 +105,7 @@ def cmd_extend(args) -> int:
                            split=args.split, learning=_learning(args))
     _save(out, args.output, rows, trace)
     print(summarize_map(out))
+    print(learning_line((out.info.get("extended_learning") or [{}])[-1], "new frames"))
     new = out.n_aspects - a_old
     print(f"extended     {n_old} + {len(rows)} frames; {new} new aspects, "
           f"{sum(1 for r in rows if r[2] >= 0)} revisits recognized")
