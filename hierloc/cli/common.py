@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["load_map", "summarize_dataset", "summarize_map"]
+__all__ = ["learning_line", "load_map", "summarize_dataset", "summarize_map"]
 
 
 def load_map(path):
@@ -70,3 +70,19 @@ def summarize_map(m) -> str:
         f"layout       {m.info.get('layout', 'hierarchical')}",
         f"time         {stages}",
     ])
+
+
+def learning_line(m, label: str = "learning") -> str:
+    """The ``learning`` line of ``hierloc build`` and ``info``: how the model learned its
+    training images (Jogan et al. Sect. 3.1) and the share of their pixels replaced;
+    ``m`` a map, or the ``info`` dict of one extension (``extend``)."""
+    info = m if isinstance(m, dict) else m.info if isinstance(m.info, dict) else {}
+    mode = info.get("learning", "plain")
+    line = f"{label:<12} {mode}"
+    if "learning_replaced" in info:
+        line += (f", {100.0 * float(info['learning_replaced']):.1f}% of the training pixels "
+                 "replaced by their reconstruction")
+        secs = None if isinstance(m, dict) else (m.timings or {}).get("robust learning")
+        if secs is not None:
+            line += f" ({float(secs):.1f}s)"
+    return line

@@ -12,8 +12,8 @@ import numpy as np
 from hierloc._util import HierlocError
 from hierloc.cli.args import int_at_least
 from hierloc.cli.args import size_arg as _size
+from hierloc.cli.common import learning_line, summarize_map
 from hierloc.cli.common import load_map as _load_map
-from hierloc.cli.common import summarize_map
 
 __all__ = ["LEARNING_MODES", "register"]
 
@@ -105,22 +105,6 @@ def cmd_build(args) -> int:
         print(f"warning: {w}", file=sys.stderr)
     print(f"wrote {args.output}")
     return 0
-
-
-def learning_line(m, label: str = "learning") -> str:
-    """The ``learning`` line of ``hierloc build`` and ``info``: how the model learned its
-    training images (Jogan et al. Sect. 3.1) and the share of their pixels replaced;
-    ``m`` a map, or the ``info`` dict of one extension (``extend``)."""
-    info = m if isinstance(m, dict) else m.info if isinstance(m.info, dict) else {}
-    mode = info.get("learning", "plain")
-    line = f"{label:<12} {mode}"
-    if "learning_replaced" in info:
-        line += (f", {100.0 * float(info['learning_replaced']):.1f}% of the training pixels "
-                 "replaced by their reconstruction")
-        secs = None if isinstance(m, dict) else (m.timings or {}).get("robust learning")
-        if secs is not None:
-            line += f" ({float(secs):.1f}s)"
-    return line
 
 
 def _cmd_extend(args) -> int:

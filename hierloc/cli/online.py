@@ -17,8 +17,7 @@ import sys
 from pathlib import Path
 
 from hierloc._util import HierlocError, atomic_file
-from hierloc.cli.common import load_map, summarize_map
-from hierloc.cli.mapping import learning_line
+from hierloc.cli.common import learning_line, load_map, summarize_map
 from hierloc.data import read_dataset
 from hierloc.online.build import build_online, extend_map
 from hierloc.online.params import OnlineParams
