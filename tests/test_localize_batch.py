@@ -307,3 +307,123 @@ def test_plain_errors_many_is_plain_project_frame_by_frame(office_map_and_run, g
             np.testing.assert_allclose(th[i], r.thetas, rtol=1e-4)
             want = common_inlier_errors(r.residual, r.thetas, min_pixels=min_pixels)
             np.testing.assert_allclose(err[i], want, rtol=1e-4)
+
+
+def test_stacked_projections_are_the_inverse_fft_of_every_rotation(office_map_and_run):
+    """prepare_many's rows, each from the inverse DFT at its rotation alone (asked for in any
+    order, few and many images at once), are prepare()'s projections of that image at that
+    rotation (a full inverse FFT); the first q global coefficients of every row too."""
+    from hierloc.localize import Localizer
+
+    hmap, run = office_map_and_run
+    views = Localizer(hmap, "hierarchy").model.views
+    qs = _queries(run, np.random.default_rng(9), k=3)
+    B, w = len(qs), qs.shape[2]
+    parts, yy = views.prepare_many(qs)
+    np.testing.assert_allclose(yy, [float((q.astype(np.float64) ** 2).sum()) for q in qs])
+    q = views._index()[1]
+    rng = np.random.default_rng(0)
+    # one row of a few images, then many rows of every image (both products), repeated rows
+    asks = [rng.choice(w * B, 3, replace=False), rng.choice(w * B, 5 * B),
+            np.arange(w * B)[::-1]]
+    full = [views.prepare(x) for x in qs]
+    for ask in asks:
+        g, cs, e, cat = views.take(parts, ask)
+        for k, r in enumerate(ask.tolist()):
+            s, b = divmod(r, B)
+            fg, fcs, fe, fcat = full[b]
+            np.testing.assert_allclose(g[k], fg[s], atol=1e-9)
+            np.testing.assert_allclose(e[k], fe[s], rtol=1e-9, atol=1e-7)
+            np.testing.assert_allclose(cat[k], fcat[s], atol=1e-9)
+            for a in range(views.A):
+                np.testing.assert_allclose(cs[a][k], fcs[a][s], atol=1e-9)
+    for b in range(B):
+        np.testing.assert_allclose(parts.gq[b::B], full[b][0][:, :q], atol=1e-9)
+        one = views.take(views._slice(parts, b, B), np.arange(w))
+        np.testing.assert_array_equal(one[0], views.take(parts, np.arange(w) * B + b)[0])
+
+
+def _best_by_scan(views, parts, rows, owner):
+    """The best pair of every owner by a scan of every frame at every row of it: the least
+    bound within tau (ties: first rotation, then aspect-block order), and whether it lies
+    within its frame's upper bound on the gap (ubt)."""
+    _, _, tau, _ = views._index()
+    ub = views._ubt
+    B = views._n_rows(parts) // views.shape[1]
+    out = {}
+    for b in np.unique(owner):
+        rb = rows[owner == b]
+        i = np.repeat(rb, views.n)
+        fr = np.tile(np.arange(views.n), rb.size)
+        d2 = views._bounds_at(parts, i, fr)
+        ok = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
+        if not ok.any():
+            continue
+        i, fr, d2 = i[ok], fr[ok], d2[ok]
+        k = views._first(d2, i // B, fr)
+        out[int(b)] = (int(i[k]), int(fr[k]), float(d2[k]),
+                       bool(np.sqrt(max(d2[k], 0.0)) <= ub[fr[k]]))
+    return out
+
+
+def test_near_best_is_the_least_bound_of_a_scan(office_map_and_run):
+    """_near_best (the frames within their own upper bound on the gap from one ball, then
+    the ball of the least such bound) gives the best pair of a scan of every frame at every
+    row of an image wherever that pair lies within that bound of its frame (a recognized
+    match can lie nowhere else), for new views, turned views and turned training views."""
+    from hierloc.localize import Localizer
+
+    hmap, run = office_map_and_run
+    m = Localizer(hmap, "hierarchy").model
+    views = m.views
+    qs = _queries(run, np.random.default_rng(11), k=4)
+    B, w = len(qs), qs.shape[2]
+    parts, _ = views.prepare_many(qs)
+    near = [int(round(m.aligner.align(q)[1])) for q in qs]
+    rows = np.concatenate([((near[b] + np.arange(-2, 3)) % w) * B + b for b in range(1, B)]
+                          + [np.arange(w) * B])          # image 0 at every rotation
+    owner = rows % B
+    want = _best_by_scan(views, parts, rows, owner)
+    got = views._near_best(parts, rows, owner)
+    found = {int(b): (int(r), int(f), float(d)) for b, r, f, d in zip(*got, strict=True)}
+    assert {b for b, v in want.items() if v[3]} <= set(found)
+    for b, v in found.items():                           # found: the scan's best pair
+        assert v == want[b][:3]
+    assert sum(v[3] for v in want.values()) >= 3 and len(found) < len(want)
+
+
+def test_the_tight_gap_bounds_hold_and_the_batch_member_match_is_member_distances(
+        office_map_and_run):
+    """_tight_ub bounds every frame's gap from above (and is at most ub); member_match_many
+    is the argmin of member_distances view by view; _confidences of many frames is that of
+    each frame."""
+    from hierloc.localize import Localizer
+
+    hmap, run = office_map_and_run
+    loc = Localizer(hmap, "hierarchy")
+    m = loc.model
+    views = m.views
+    _, _, _, ub = views._index()
+    near = np.array([views._gap_near(j) for j in range(views.n)])   # the recognition's
+    assert np.all(near <= views._ubt) and np.all(views._ubt <= ub)
+    # the full scan's gaps: the same sums, rounded otherwise (stage A's margin is 1e-6)
+    fresh = Localizer(hmap, "hierarchy").model.views          # nothing cached
+    gaps = np.array([fresh.gap(j) for j in range(views.n)])
+    assert np.all(gaps <= views._ubt * (1.0 + 1e-12))
+    assert np.median(views._ubt / ub) < 0.9
+    qs = _queries(run, np.random.default_rng(12))
+    B, w = len(qs), qs.shape[2]
+    parts, _ = views.prepare_many(qs)
+    rng = np.random.default_rng(1)
+    rows = rng.integers(0, w, B) * B + np.arange(B)
+    g, cs, e, _ = views.take(parts, rows)
+    a = rng.integers(0, m.A, B)
+    got = views.member_match_many(g, cs, e, a)
+    for k in range(B):
+        vp = views.view_at(parts, int(rows[k]))
+        want = int(np.argmin(views.member_distances(None, int(a[k]), view=vp)))
+        assert got[k] == want
+    err = np.abs(rng.normal(size=(B, m.A))) * 1e-3
+    many = loc._confidences(a, err)
+    for k in range(B):
+        assert many[k] == pytest.approx(loc._confidences(int(a[k]), err[k]), abs=1e-12)

@@ -49,8 +49,8 @@ from scipy.special import erfinv
 from hierloc._util import HierlocError
 from hierloc.compass import RotationScorer, heading_from_shift, wrap_shift
 
-__all__ = ["QueryAligner", "MatchCompass", "ViewMatch", "ViewMatcher", "ViewProjections",
-           "roll_columns"]
+__all__ = ["QueryAligner", "MatchCompass", "StackedProjections", "ViewMatch", "ViewMatcher",
+           "ViewProjections", "roll_columns"]
 
 
 class QueryAligner:
@@ -458,6 +458,104 @@ class ViewProjections:
     e: np.ndarray
 
 
+class StackedProjections:
+    """The projections of B images at every rotation (:meth:`ViewMatcher.prepare_many`; the
+    rotation s of image b is row ``s B + b``), computed where they are asked for.
+
+    The correlations of image b with the K rows (global eigenimages, aspect means, aspect
+    eigenimages) at the rotation s are the inverse real DFT of their frequency products
+    ``P_b[f, k]`` (one product per column frequency, ``P`` (B, F, K)) at s alone:
+    ``C_b[s, k] = sum_f c_f Re(P_b[f, k] exp(2 pi i f s / W))`` with ``c_f = 1 / W`` at
+    ``f = 0`` and (W even) ``f = W / 2``, ``2 / W`` otherwise (``numpy.fft.irfft``'s sum).
+    The first ``q`` global coefficients of every row (:attr:`gq`, what the search's screens
+    and k-d tree read at every rotation) come from one inverse FFT of those q columns; a
+    row's whole projections from the DFT at its rotation, on the first request of it
+    (:meth:`take`), and are kept (their first q coefficients are :attr:`gq`'s).  A batch of
+    views needs all K columns at a few rotations of each (its compass view, the rotations
+    of the pairs the recognition scores), so the inverse transform of all K columns at all
+    W rotations is never taken.
+    """
+
+    def __init__(self, matcher: ViewMatcher, products: np.ndarray, yy: np.ndarray, q: int):
+        self.vm = matcher
+        self.P = products                                         # (B, F, K) complex
+        self.B = int(products.shape[0])
+        self.W = int(matcher.shape[1])
+        self.yy = np.asarray(yy, dtype=np.float64).reshape(self.B)
+        self.q = int(q)
+        gq = np.fft.irfft(products[:, :, : self.q], n=self.W, axis=1)         # (B, W, q)
+        self.gq = np.ascontiguousarray(gq.transpose(1, 0, 2)).reshape(-1, self.q) - \
+            matcher._gm[: self.q]
+        self.rows = self.W * self.B
+        self._slot = np.full(self.rows, -1, dtype=np.int64)
+        n0 = min(self.rows, 2 * self.B)
+        self._g = np.empty((n0, matcher.P))
+        self._e = np.empty((n0, matcher.A))
+        self._cat = np.empty((n0, int(matcher._off[-1])))
+        self._n = 0
+
+    def take(self, rows) -> tuple:
+        """``(g, cs, e, cat)`` (:meth:`ViewMatcher.prepare`'s parts) at the rows ``rows``."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        slot = self._slot[rows]
+        if (slot < 0).any():
+            self._compute(np.unique(rows[slot < 0]))
+            slot = self._slot[rows]
+        off = self.vm._off
+        cat = self._cat[slot]
+        return (self._g[slot], [cat[:, off[a]: off[a + 1]] for a in range(self.vm.A)],
+                self._e[slot], cat)
+
+    def _compute(self, rows: np.ndarray) -> None:
+        """The projections at the rows ``rows`` (distinct, none known yet): the inverse DFT
+        at every row's rotation of its image's products, images with several rows as one
+        product (zero-padded to the most rows of an image)."""
+        B = self.B
+        s, b = rows // B, rows % B
+        order = np.argsort(b, kind="stable")
+        s, b, rows = s[order], b[order], rows[order]
+        imgs, start, cnt = np.unique(b, return_index=True, return_counts=True)
+        at = np.arange(rows.size) - np.repeat(start, cnt)              # row's place in image
+        tw = self.vm._twiddles()                                       # (W, F)
+        if 4 * imgs.size >= B:                                         # every image's products
+            E = np.zeros((B, int(cnt.max()), tw.shape[1]), dtype=np.complex128)
+            E[b, at] = tw[s]
+            C = np.matmul(E, self.P).real[b, at]
+        else:
+            E = np.zeros((imgs.size, int(cnt.max()), tw.shape[1]), dtype=np.complex128)
+            k = np.repeat(np.arange(imgs.size), cnt)
+            E[k, at] = tw[s]
+            C = np.matmul(E, self.P[imgs]).real[k, at]
+        g, _, e, cat = self.vm._parts(C, self.yy[b][:, None])
+        g[:, : self.q] = self.gq[rows]
+        n = self._n + rows.size
+        if n > self._g.shape[0]:
+            cap = min(self.rows, max(n, 2 * self._g.shape[0]))
+            self._g = np.resize(self._g, (cap, self._g.shape[1]))
+            self._e = np.resize(self._e, (cap, self._e.shape[1]))
+            self._cat = np.resize(self._cat, (cap, self._cat.shape[1]))
+        self._g[self._n: n], self._e[self._n: n], self._cat[self._n: n] = g, e, cat
+        self._slot[rows] = np.arange(self._n, n)
+        self._n = n
+
+    def image(self, b: int) -> ImageRows:
+        """The rows of image ``b`` (rotation s as row s)."""
+        return ImageRows(self, int(b))
+
+
+class ImageRows:
+    """The projections of one image of a :class:`StackedProjections` at every rotation
+    (row s: rotation s), as :meth:`ViewMatcher.prepare`'s parts are read."""
+
+    def __init__(self, stacked: StackedProjections, b: int):
+        self.stacked, self.b = stacked, int(b)
+        self.rows = stacked.W
+        self.gq = stacked.gq[self.b:: stacked.B]
+
+    def take(self, rows) -> tuple:
+        return self.stacked.take(np.asarray(rows, dtype=np.int64) * self.stacked.B + self.b)
+
+
 class ViewMatcher:
     """The nearest training view of a query over all its rotations, from what a map stores.
 
@@ -516,6 +614,7 @@ class ViewMatcher:
         spec = np.fft.rfft(rows.reshape(-1, h, w), axis=-1)                  # (K, H, F)
         self._spec = np.ascontiguousarray(spec.transpose(2, 0, 1))          # (F, K, H)
         self._spec_t = None                  # (F, H, K), for many images (prepare_many)
+        self._tw = None                      # (W, F) inverse-DFT factors (StackedProjections)
         self._V, self._g_mean = V, np.asarray(g_mean, dtype=np.float64).reshape(D)
         self._M, self._U = M, Us
         self._gm = V.T @ self._g_mean                                        # (P,)
@@ -633,8 +732,13 @@ class ViewMatcher:
         bound on every frame's :meth:`gap` (half its bound to the frame before or after it
         in capture order, which is at least half its bound to the nearest frame) and ``tau``
         their largest.  Returns ``(tree, q, tau, ub)``.  Beside it: the frames sorted by
-        their first global coefficient (:meth:`_screen`) and ``_col`` (n,), the column of
-        every frame in the aspect-block order of :meth:`_squared`."""
+        their first global coefficient (:meth:`_screen`), ``_col`` (n,), the column of
+        every frame in the aspect-block order of :meth:`_squared`, ``_ubt`` (n,) a tighter
+        upper bound on the gaps (:meth:`_tight_ub`) and ``_ub_tree``, a k-d tree over the
+        points ``[g_j[:q], sqrt(T^2 - ubt_j^2)]`` (T the largest ``ubt``): a query point
+        ``[x, 0]`` lies within ``T`` of frame j's exactly when ``||x - g_j[:q]|| <=
+        ubt_j``, so one ball of radius ``T`` gives every frame within its own gap's bound
+        (:meth:`_near_best`)."""
         if self._search is None:
             from scipy.spatial import cKDTree
 
@@ -655,8 +759,40 @@ class ViewMatcher:
                              np.ascontiguousarray(self.g[:, :q]))
             self._col = np.empty(n, dtype=np.int64)
             self._col[self._order] = np.arange(n)
+            self._ub_tree, self._ubt = None, ub
+            if tree is not None and np.isfinite(tau):
+                ubt = self._tight_ub(tree, q, ub)
+                top = float(ubt.max())
+                lift = np.sqrt(np.maximum(top * top - ubt * ubt, 0.0))[:, None]
+                self._ub_tree = cKDTree(np.concatenate([self.g[:, :q], lift], axis=1))
+                self._ubt, self._ub_top = ubt, top
             self._search = (tree, q, tau, ub)
         return self._search
+
+    def _tight_ub(self, tree, q: int, ub: np.ndarray, near: int = 8, steps: int = 3
+                  ) -> np.ndarray:
+        """(n,) ``min(ub_j, min_k bound(j, k) / 2)`` over the ``near`` frames nearest to j in
+        the first ``q`` coordinates and the ``steps`` frames either side in capture order:
+        half the bound to any other frame is at least :meth:`gap` (the least of those
+        bounds), so this is an upper bound on it too, nearer to it than ``ub`` (the nearest
+        frame by the bound is mostly among those nearest in the first coordinates)."""
+        n = self.n
+        _, nb = tree.query(self.g[:, :q], k=min(near + 1, n))
+        nb = np.asarray(nb, dtype=np.int64).reshape(n, -1)
+        j = np.arange(n)
+        side = np.concatenate([j[:, None] + d for d in range(-steps, steps + 1) if d], axis=1)
+        cand = np.concatenate([nb, np.clip(side, 0, n - 1)], axis=1)
+        out = ub.copy()
+        for lo in range(0, n, 4096):
+            c = cand[lo: lo + 4096]
+            jj = np.repeat(j[lo: lo + c.shape[0]], c.shape[1])
+            kk = c.reshape(-1)
+            ok = (kk != jj) & (kk < n)
+            d2 = np.full(jj.size, np.inf)
+            d2[ok] = self._pair_d2(jj[ok], kk[ok])
+            half = 0.5 * np.sqrt(np.maximum(d2.reshape(c.shape).min(axis=1), 0.0))
+            np.minimum(out[lo: lo + c.shape[0]], half, out=out[lo: lo + c.shape[0]])
+        return out
 
     # pairs a slab of the first coordinate may hold before the k-d tree is asked instead
     SLAB_PAIRS = 20000
@@ -729,11 +865,29 @@ class ViewMatcher:
         :meth:`view_at`."""
         return self._projections(image)
 
+    def take(self, parts, rows) -> tuple:
+        """``(g, cs, e, cat)`` at the rows ``rows`` of the parts of one image
+        (:meth:`prepare`, an :class:`ImageRows`) or of many (:meth:`prepare_many`)."""
+        if isinstance(parts, tuple):
+            g, cs, e, cat = parts
+            return g[rows], [c[rows] for c in cs], e[rows], cat[rows]
+        return parts.take(rows)
+
+    def _gq(self, parts) -> np.ndarray:
+        """The first ``q`` global coefficients (:meth:`_index`) of every row of ``parts``."""
+        if isinstance(parts, tuple):
+            return parts[0][:, : self._index()[1]]
+        return parts.gq
+
+    @staticmethod
+    def _n_rows(parts) -> int:
+        return parts[0].shape[0] if isinstance(parts, tuple) else parts.rows
+
     def view_at(self, parts, row: int) -> ViewProjections:
         """The projections of one rotation (``row`` of :meth:`prepare`'s parts, or of the
         stacked parts of many images) as a :class:`ViewProjections`."""
-        g, cs, e, _ = parts
-        return ViewProjections(g[row].copy(), [c[row].copy() for c in cs], e[row].copy())
+        g, cs, e, _ = self.take(parts, np.array([int(row)]))
+        return ViewProjections(g[0].copy(), [c[0].copy() for c in cs], e[0].copy())
 
     def recognition_many(self, images, near=None, prepared=None) -> list:
         """:meth:`recognition` of every image of ``images`` (B, H, W), the projections and
@@ -749,6 +903,8 @@ class ViewMatcher:
     def _slice(self, parts, b: int, B: int):
         """The projections of image ``b`` of the stacked parts of ``B`` images
         (:meth:`prepare_many`: rotation s of image b in row ``s B + b``)."""
+        if isinstance(parts, StackedProjections):
+            return parts.image(b)
         g, cs, e, cat = parts
         sl = slice(b, None, B)
         return g[sl], [c[sl] for c in cs], e[sl], cat[sl]
@@ -758,30 +914,114 @@ class ViewMatcher:
         rotation, then the frames in the aspect-block order."""
         return int(np.lexsort((self._col[fr], srot, d2))[0])
 
-    def _recognition(self, y: np.ndarray, parts, lists=None) -> ViewMatch | None:
+    @staticmethod
+    def _pairs(lists) -> tuple[np.ndarray, np.ndarray]:
+        """The k-d tree's balls as pairs ``(ball, member)``."""
+        sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=len(lists))
+        if not sizes.any():
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return (np.repeat(np.arange(len(lists)), sizes),
+                np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)]))
+
+    def _near_best(self, parts, rows: np.ndarray, owner: np.ndarray) -> tuple:
+        """For every owner (an image) of the rows ``rows`` of ``parts`` (its rotations): the
+        pair (row, frame) of least bound among the frames within ``tau`` of its rows
+        (:meth:`recognition`'s search; ties: :meth:`_first`), for the owners where that pair
+        can be recognized, ``distance <= gap <= ubt`` of its frame (:meth:`_index`).
+
+        The frames within their own ``ubt`` of a row come from one ball in ``_ub_tree``; an
+        owner without such a pair can have no recognized match (its best pair lies outside its
+        frame's gap) and is left out; for the others the least of those bounds, ``r``, bounds
+        the best pair's, which then lies in the ball of radius ``r`` of its rows in the first
+        ``q`` coordinates.  Returns ``(owner, row, frame, squared bound)`` of those best
+        pairs, by owner."""
+        tree, q, tau, _ = self._index()
+        ub = self._ubt
+        none = (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros(0),)
+        if rows.size == 0:
+            return none
+        gq = self._gq(parts)[rows]
+        keep2 = tau * tau * (1.0 + 1e-9) + 1e-12
+        i, fr = self._pairs(self._ub_tree.query_ball_point(
+            np.concatenate([gq, np.zeros((rows.size, 1))], axis=1),
+            r=self._ub_top * (1.0 + 1e-6) + 1e-12))
+        if i.size == 0:
+            return none
+        i, fr, d2 = self._within(parts, rows, i, fr, np.minimum(
+            (ub[fr] * (1.0 + 1e-6) + 1e-12) ** 2, keep2))
+        if i.size == 0:
+            return none
+        # the least such bound of every owner: the radius of its search
+        own = owner[i]
+        rad = np.full(int(owner.max()) + 1, np.inf)
+        np.minimum.at(rad, own, np.sqrt(np.maximum(d2, 0.0)))
+        sel = np.flatnonzero(np.isfinite(rad)[owner])                  # rows of those owners
+        i, fr = self._pairs(tree.query_ball_point(
+            gq[sel], r=rad[owner[sel]] * (1.0 + 1e-9) + 1e-12))
+        if i.size == 0:
+            return none
+        i = sel[i]
+        i, fr, d2 = self._within(parts, rows, i, fr, np.minimum(
+            rad[owner[i]] ** 2 * (1.0 + 1e-6) + 1e-12, keep2))
+        if i.size == 0:
+            return none
+        bi, rot = owner[i], rows[i] // (self._n_rows(parts) // self.shape[1])
+        order = np.lexsort((self._col[fr], rot, d2, bi))
+        first = order[np.r_[True, bi[order][1:] != bi[order][:-1]]]    # the best of each
+        return bi[first], rows[i[first]], fr[first], d2[first]
+
+    def _within(self, parts, rows, i, fr, lim2) -> tuple:
+        """The pairs (row ``rows[i[k]]``, frame ``fr[k]``) whose squared bound is within
+        ``lim2`` (one per pair), with their bounds: the cheaper bound of the first ``q``
+        global coefficients (:meth:`_bounds_at`) first, the whole bound of the pairs that
+        pass it."""
+        q = self._index()[1]
+        lo = self._bounds_at(parts, rows[i], fr, q=q)
+        ok = lo <= lim2 * (1.0 + 1e-9)
+        i, fr, lim2 = i[ok], fr[ok], lim2[ok]
+        d2 = self._bounds_at(parts, rows[i], fr)
+        ok = d2 <= lim2
+        return i[ok], fr[ok], d2[ok]
+
+    def _ball(self, parts, row: int) -> np.ndarray:
+        """The frames within ``tau`` of the row ``row`` of ``parts`` (the k-d tree's ball in
+        the first ``q`` coordinates, then their bounds): where the nearest frame at that
+        rotation lies when a match there is recognized (:meth:`_finish`)."""
+        return self._balls(parts, np.array([int(row)]))[0]
+
+    def _balls(self, parts, rows: np.ndarray) -> list:
+        """:meth:`_ball` of every row of ``rows``, one search and one set of bounds; the
+        projections of the rows beside them (their rotations -1, +1, which :meth:`_finish`
+        reads) computed with them."""
+        tree, q, tau, _ = self._index()
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if not isinstance(parts, tuple):
+            w = self.shape[1]
+            B = self._n_rows(parts) // w
+            s, b = rows // B, rows % B
+            self.take(parts, np.concatenate([((s + d) % w) * B + b for d in (-1, 0, 1)]))
+        i, fr = self._pairs(tree.query_ball_point(self._gq(parts)[rows],
+                                                  r=tau * (1.0 + 1e-9) + 1e-12))
+        if i.size == 0:
+            return [fr] * rows.size
+        d2 = self._bounds_at(parts, rows[i], fr)
+        ok = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
+        i, fr = i[ok], fr[ok]
+        return np.split(fr, np.searchsorted(i, np.arange(1, rows.size)))
+
+    def _recognition(self, y: np.ndarray, parts) -> ViewMatch | None:
         tree, q, tau, _ = self._index()
         if tree is None or not np.isfinite(tau):
             vm = self.match(y)
             return vm if vm.recognized else None
-        g = parts[0]
         w = self.shape[1]
-        if lists is None:
-            lists = tree.query_ball_point(g[:, :q], r=tau * (1.0 + 1e-9) + 1e-12)
-        sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=w)
-        if not sizes.any():
+        _, rows, fr, d2 = self._near_best(parts, np.arange(w), np.zeros(w, dtype=np.int64))
+        if rows.size == 0:
             return None
-        srot = np.repeat(np.arange(w), sizes)
-        fr = np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)])
-        d2 = self._bounds_at(parts, srot, fr)
-        keep = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
-        if not keep.any():
-            return None
-        srot, fr, d2 = srot[keep], fr[keep], d2[keep]
-        best = self._first(d2, srot, fr)
-        s = int(srot[best])
-        if np.sqrt(max(float(d2[best]), 0.0)) > self._gap_near(int(fr[best])) * (1.0 + 1e-9):
+        s = int(rows[0])
+        if np.sqrt(max(float(d2[0]), 0.0)) > self._gap_near(int(fr[0])) * (1.0 + 1e-9):
             return None                 # the match is this pair, and it is not within the gap
-        return self._finish(y, parts, s, fr[srot == s])
+        return self._finish(y, parts, s, self._ball(parts, s))
 
     def _recognition_near(self, Y, parts, yy: np.ndarray, near: list) -> list:
         """:meth:`recognition` with ``near`` of the images ``Y`` (B, H, W) whose stacked
@@ -796,12 +1036,13 @@ class ViewMatcher:
                 vm = self.match(Y[b])
                 out[b] = vm if vm.recognized else None
             return out
-        g = parts[0]
+        gq = self._gq(parts)
         cols = np.arange(w)
         # 1. the training image itself: a bound within 1e-6 ||y|| at any rotation
         rid = 1e-6 * np.sqrt(yy)
-        i, fr = self._screen(g[:, :q], np.tile(rid * (1.0 + 1e-6) + 1e-12, w))
+        i, fr = self._screen(gq, np.tile(rid * (1.0 + 1e-6) + 1e-12, w))
         done = np.zeros(B, dtype=bool)
+        ident = []
         if i.size:
             d2 = self._bounds_at(parts, i, fr)
             img, rot = i % B, i // B
@@ -813,7 +1054,12 @@ class ViewMatcher:
                 done[b] = True
                 if np.sqrt(max(float(d2[k]), 0.0)) <= self._gap_near(int(fr[k])) * (1.0 + 1e-9):
                     at = sel[rot[sel] == rot[k]]
-                    out[b] = self._finish(Y[b], self._slice(parts, b, B), int(rot[k]), fr[at])
+                    ident.append((int(b), int(rot[k]), fr[at]))
+        if ident and not isinstance(parts, tuple):       # the rows _finish reads, at once
+            self.take(parts, np.array([((s + d) % w) * B + b for b, s, _ in ident
+                                       for d in (-1, 0, 1)], dtype=np.int64))
+        for b, s, cand in ident:
+            out[b] = self._finish(Y[b], self._slice(parts, b, B), s, cand)
         # 2. the rotations within 2 columns of the compass's shift, to tau
         rows, owner = [], []
         for b in np.flatnonzero(~done):
@@ -826,42 +1072,38 @@ class ViewMatcher:
         if not rows:
             return out
         rows, owner = np.concatenate(rows), np.concatenate(owner)
-        lists = tree.query_ball_point(g[rows, :q], r=tau * (1.0 + 1e-9) + 1e-12)
-        sizes = np.fromiter((len(v) for v in lists), dtype=np.int64, count=rows.size)
-        if not sizes.any():
-            return out
-        i = np.repeat(rows, sizes)
-        fr = np.concatenate([np.asarray(v, dtype=np.int64) for v in lists if len(v)])
-        d2 = self._bounds_at(parts, i, fr)
-        keep = d2 <= tau * tau * (1.0 + 1e-9) + 1e-12
-        i, fr, d2 = i[keep], fr[keep], d2[keep]
-        if i.size == 0:
-            return out
-        bi, rot = i % B, i // B
-        order = np.lexsort((self._col[fr], rot, d2, bi))
-        first = order[np.r_[True, bi[order][1:] != bi[order][:-1]]]    # the best of each image
-        for k in first:
-            b = int(bi[k])
-            dn = float(np.sqrt(max(float(d2[k]), 0.0)))
-            if dn > self._gap_near(int(fr[k])) * (1.0 + 1e-9):
-                continue                # the best near pair, and it is not within the gap
-            # 3. no pair at the other rotations as near (it would be the match, away from the
-            # compass): frames within the match's own distance there
-            s = int(rot[k])
-            other = np.setdiff1d(cols, rows[owner == b] // B)
-            j2, f2 = self._screen(g[other * B + b, :q], dn * (1.0 + 1e-6) + 1e-12)
-            if j2.size:
-                s2 = other[j2]
-                e2 = self._bounds_at(parts, s2 * B + b, f2)
-                ok = e2 <= d2[k]
-                if ok.any():
-                    allr = np.r_[s2[ok], s]
-                    alld = np.r_[e2[ok], d2[k]]
-                    allf = np.r_[f2[ok], fr[k]]
+        best = []
+        for b, r, f, d2k in zip(*self._near_best(parts, rows, owner), strict=True):
+            dn = float(np.sqrt(max(float(d2k), 0.0)))
+            if dn <= self._gap_near(int(f)) * (1.0 + 1e-9):
+                best.append((int(b), int(r) // B, int(r), int(f), float(d2k), dn))
+            # else the best near pair, and it is not within the gap
+        # 3. no pair at the other rotations as near (it would be the match, away from the
+        # compass): frames within the match's own distance there, for all those images at
+        # once (a pair at the rim of the screen is no nearer than the match either way)
+        fin = []
+        if best:
+            other = [np.setdiff1d(cols, rows[owner == b] // B) for b, *_ in best]
+            pts = np.concatenate([o * B + c[0] for o, c in zip(other, best, strict=True)])
+            who = np.repeat(np.arange(len(best)), [o.size for o in other])
+            dns = np.array([c[5] for c in best])
+            j2, f2 = self._screen(gq[pts], dns[who] * (1.0 + 1e-6) + 1e-12)
+            e2 = self._bounds_at(parts, pts[j2], f2) if j2.size else np.zeros(0)
+            k2 = who[j2]
+            ok = e2 <= np.array([c[4] for c in best])[k2]
+            for k, (b, s, r, f, d2k, _) in enumerate(best):
+                sel = ok & (k2 == k)
+                if sel.any():
+                    allr = np.r_[pts[j2[sel]] // B, s]
+                    alld = np.r_[e2[sel], d2k]
+                    allf = np.r_[f2[sel], f]
                     if self._first(alld, allr, allf) != allr.size - 1:
                         continue
-            at = (bi == b) & (rot == s)
-            out[b] = self._finish(Y[b], self._slice(parts, b, B), s, fr[at])
+                fin.append((b, s, r))
+        if fin:
+            balls = self._balls(parts, np.array([r for _, _, r in fin]))
+            for (b, s, _), cand in zip(fin, balls, strict=True):
+                out[b] = self._finish(Y[b], self._slice(parts, b, B), s, cand)
         return out
 
     def _finish(self, y: np.ndarray, parts, s: int, cand: np.ndarray) -> ViewMatch | None:
@@ -872,27 +1114,33 @@ class ViewMatcher:
         w = self.shape[1]
         cols = np.unique(self._col[np.asarray(cand, dtype=np.int64)])
         rows = np.array(sorted({(s - 1) % w, s, (s + 1) % w}))
-        D2 = self._squared(parts, rows=np.array([s]), cols=cols)
+        near = self.take(parts, rows)          # the rotations s - 1, s, s + 1: all it reads
+        si = int(np.flatnonzero(rows == s)[0])
+        D2 = self._squared(near, rows=np.array([si]), cols=cols)
         j = int(self._order[cols[int(np.argmin(D2[0]))]])
-        dist, off, identical = self._at(y, parts, s, j)
+        dist, off, identical = self._at(y, near, s, j, rows)
 
         def row() -> np.ndarray:
             out = np.empty(self.n)
-            d2 = self._squared(parts, rows=rows)[int(np.flatnonzero(rows == s)[0])]
+            d2 = self._squared(near)[si]
             out[self._order] = np.sqrt(np.maximum(d2, 0.0))
             return out
         vm = ViewMatch(s, j, dist, self._gap_near(j), row, off, identical)
         return vm if vm.recognized else None
 
-    def _at(self, y: np.ndarray, parts, s: int, j: int) -> tuple[float, float, bool]:
+    def _at(self, y: np.ndarray, parts, s: int, j: int, rows=None
+            ) -> tuple[float, float, bool]:
         """The match of frame ``j`` at rotation ``s``: its distance (the bound, from the
         differences of the projections rather than the expanded products, which leave the
         bound of the training view itself at the rounding of ``||g||^2``), whether the view
         is the training image itself (``distance <= 1e-6 ||y||``) and, if not, the
         sub-column offset: the vertex of the parabola through the squared bounds at
-        ``s - 1``, ``s``, ``s + 1``."""
+        ``s - 1``, ``s``, ``s + 1``.  ``rows`` (increasing): the rotations ``parts`` holds,
+        if not all of them."""
         w = self.shape[1]
         rot = np.array([(s - 1) % w, s, (s + 1) % w])
+        if rows is not None:
+            rot = np.searchsorted(rows, rot)
         a, b, c = (float(max(v, 0.0)) for v in self._bounds_at(parts, rot, np.full(3, j)))
         dist = float(np.sqrt(b))
         identical = dist <= 1e-6 * float(np.sqrt(np.einsum("ij,ij->", y, y)))
@@ -902,13 +1150,23 @@ class ViewMatcher:
             off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
         return dist, off, identical
 
-    def _bounds_at(self, parts, srot: np.ndarray, fr: np.ndarray) -> np.ndarray:
+    def _bounds_at(self, parts, srot: np.ndarray, fr: np.ndarray, q: int | None = None
+                   ) -> np.ndarray:
         """The squared bounds (:meth:`distances`) of the pairs (projection row ``srot[i]``,
         frame ``fr[i]``), computed for those pairs only: the members of all aspects of one
         dimension at once (their coefficients gathered from the stacked coefficients of
-        :meth:`_parts`)."""
-        g, _, e, cat = parts
-        d2 = np.sum((g[srot] - self.g[fr]) ** 2, axis=1)
+        :meth:`_parts`).  ``q``: the global coefficients' part from the first ``q`` of them
+        only, a smaller lower bound (the aspects' parts are the same)."""
+        if isinstance(parts, tuple):
+            g, _, e, cat = parts
+        else:
+            srot, inv = np.unique(srot, return_inverse=True)
+            g, _, e, cat = parts.take(srot)
+            srot = inv.reshape(-1)
+        if q is None:
+            d2 = np.sum((g[srot] - self.g[fr]) ** 2, axis=1)
+        else:
+            d2 = np.sum((g[srot, :q] - self.g[fr, :q]) ** 2, axis=1)
         a = self.aspect[fr]
         mem = np.flatnonzero(a >= 0)
         if mem.size:
@@ -949,24 +1207,42 @@ class ViewMatcher:
         """:meth:`projections` of every image of ``images`` (B, H, W): one FFT and one
         product per column frequency for all of them."""
         parts, yy = self.prepare_many(images)
-        return [self._slice(parts, b, yy.size)[:3] for b in range(yy.size)]
+        w = self.shape[1]
+        return [self.take(parts, np.arange(w) * yy.size + b)[:3] for b in range(yy.size)]
 
     def prepare_many(self, images):
         """:meth:`prepare` of every image of ``images`` (B, H, W) as one set of parts whose
         rows are the B W rotations of all images (rotation s of image b in row ``s B + b``),
         and the images' squared norms (B,): one FFT and one product per column frequency
-        for all of them."""
+        for all of them, a row's projections computed when it is read
+        (:class:`StackedProjections`)."""
         Y = np.asarray(images, dtype=np.float64)
         if Y.ndim != 3 or Y.shape[1:] != self.shape:
             raise HierlocError(f"ViewMatcher: expected images (B, {self.shape[0]}, "
                                f"{self.shape[1]}), got {Y.shape}")
-        w = self.shape[1]
         if self._spec_t is None:
             self._spec_t = np.ascontiguousarray(self._spec.transpose(0, 2, 1))   # (F, H, K)
-        S = np.ascontiguousarray(np.conj(np.fft.rfft(Y, axis=-1)).transpose(2, 0, 1))
-        C = np.fft.irfft(np.matmul(S, self._spec_t), n=w, axis=0)           # (W, B, K)
+        R = np.fft.rfft(Y, axis=-1).transpose(2, 0, 1)                      # (F, B, H)
+        S = np.conjugate(R, out=np.empty(R.shape, dtype=np.complex128))
+        F, B, K = S.shape[0], S.shape[1], self._spec_t.shape[2]
+        prod = np.empty((B, F, K), dtype=np.complex128)                     # image by image
+        np.matmul(S, self._spec_t, out=prod.transpose(1, 0, 2))
         yy = np.einsum("bij,bij->b", Y, Y)
-        return self._parts(C.reshape(-1, C.shape[-1]), np.tile(yy, w)[:, None]), yy
+        return StackedProjections(self, prod, yy, int(min(self.P, 8))), yy
+
+    def _twiddles(self) -> np.ndarray:
+        """(W, F) the inverse real DFT's factors ``c_f exp(2 pi i f s / W)`` at every
+        rotation s (:class:`StackedProjections`), the angle from ``f s mod W``."""
+        if self._tw is None:
+            w = self.shape[1]
+            f = np.arange(w // 2 + 1)
+            c = np.full(f.size, 2.0 / w)
+            c[0] = 1.0 / w
+            if w % 2 == 0:
+                c[-1] = 1.0 / w
+            k = (np.arange(w)[:, None] * f[None, :]) % w
+            self._tw = c * np.exp(2j * np.pi * k / w)
+        return self._tw
 
     def _parts(self, C: np.ndarray, yy):
         P, A = self.P, self.A
@@ -992,9 +1268,11 @@ class ViewMatcher:
         :meth:`projections`' ``parts``, frames in the order ``_order`` (aspect blocks), in
         ``dtype``; rounding may leave them a little below zero.  ``cols`` (increasing): only
         those columns of the order."""
-        g, cs, e, _ = parts
-        if rows is not None:
-            g, cs, e = g[rows], [c[rows] for c in cs], e[rows]
+        if rows is None and isinstance(parts, tuple):
+            g, cs, e, _ = parts
+        else:
+            g, cs, e, _ = self.take(parts, np.arange(self._n_rows(parts)) if rows is None
+                                    else rows)
         one = np.ones((g.shape[0], 1))
         gt, bt = self._products[np.dtype(dtype)]
         b = self._block
@@ -1048,6 +1326,28 @@ class ViewMatcher:
         d2 = np.sum((gm - g) ** 2, axis=1)
         b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (rho - r) ** 2 * ok
         return np.sqrt(np.maximum(np.maximum(d2, b2), 0.0))
+
+    def member_match_many(self, g: np.ndarray, cs: list, e: np.ndarray, a) -> np.ndarray:
+        """(F,) the member (local index) of least :meth:`member_distances` in the aspect
+        ``a[i]`` of each of F aligned views whose projections are ``g`` (F, P), ``cs`` (list
+        of A (F, p_a)) and ``e`` (F, A) (:meth:`take`'s rows): the views of one aspect
+        against its members at once, element by element :meth:`member_distances`'
+        arithmetic."""
+        a = np.asarray(a, dtype=np.int64).reshape(-1)
+        out = np.empty(a.size, dtype=np.int64)
+        for asp in np.unique(a):
+            i = np.flatnonzero(a == asp)
+            pos = self.members[asp]
+            if self._member_g[asp] is None:
+                self._member_g[asp] = (np.ascontiguousarray(self.g[pos]), self.rho[pos],
+                                       self._rho_ok[pos])
+            gm, rho, ok = self._member_g[asp]
+            r = np.sqrt(np.maximum(e[i, asp], 0.0))[:, None]                  # (f, 1)
+            d2 = np.sum((gm[None] - g[i][:, None]) ** 2, axis=2)             # (f, n_a)
+            b2 = np.sum((self.c[asp][None] - cs[asp][i][:, None]) ** 2, axis=2) + \
+                (rho - r) ** 2 * ok
+            out[i] = np.argmin(np.sqrt(np.maximum(np.maximum(d2, b2), 0.0)), axis=1)
+        return out
 
     def gap(self, j: int) -> float:
         """Half the lower-bound distance from training frame ``j`` to its nearest other

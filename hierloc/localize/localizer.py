@@ -64,7 +64,7 @@ from tqdm import tqdm
 
 from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.compass import heading_from_shift, refine_shifts, wrap_shift
-from hierloc.localize.align import deepest_minima
+from hierloc.localize.align import ViewProjections, deepest_minima
 from hierloc.localize.estimate import Estimate, Recognized, check_method, odometry_increments
 from hierloc.localize.model import MapModel
 from hierloc.localize.params import LocalizeParams
@@ -324,7 +324,7 @@ class Localizer:
             if plain is not None:
                 self.projector.last_aligned = x
                 return self._hierarchy_estimate(plain[0], plain[1], plain[2], compass[2],
-                                                x=x, clean=True)
+                                                x=x, clean=True, known=plain[3])
             if m.is_clean_anywhere(x):
                 # a clean view at the compass's rotation: the plain projection and its full
                 # reconstruction error, no robust projection (HierarchyParams.clean_plain)
@@ -351,29 +351,52 @@ class Localizer:
 
     def _hierarchy_estimate(self, a: int, c: np.ndarray | None, err: np.ndarray,
                             heading: float, frame: Recognized | None = None,
-                            x: np.ndarray | None = None, clean: bool = False) -> Estimate:
+                            x: np.ndarray | None = None, clean: bool = False,
+                            known: tuple | None = None) -> Estimate:
         """``hierarchy``'s estimate: aspect ``a``, the member nearest to the aligned view ``x``
         (:meth:`MapModel.match_member <hierloc.localize.model.MapModel.match_member>`: by the
         lower-bound image distance for a ``clean`` view, else by the coefficients ``c``), the
         confidence from the errors ``err`` (A,).
         With a recognized view ``frame``: that training frame, at the layout position of
-        :attr:`Recognized.member`."""
+        :attr:`Recognized.member`.  ``known``: ``(member, confidence)`` when computed already
+        (many frames at once, :meth:`_clean_plain_many`)."""
         m = self.model
-        if frame is None:
-            loc = m.match_member(a, c, x, clean, self.rng, self.params.projection)
+        if known is not None:
+            loc, conf = known
             matched = int(m.map.aspects[a].members[loc])
         else:
-            loc = int(m.local[frame.member])
-            matched = int(m.map.frames[frame.frame])
-        if m.lik is not None:
-            ll = m.lik.log_likelihood(err)
-            p = np.exp(ll - ll.max())
-            conf = float(p[a] / p.sum())
-        else:
-            s = np.sort(err)
-            conf = 1.0 - s[0] / s[1] if s.size > 1 and s[1] > 0 else 1.0
+            if frame is None:
+                loc = m.match_member(a, c, x, clean, self.rng, self.params.projection)
+                matched = int(m.map.aspects[a].members[loc])
+            else:
+                loc = int(m.local[frame.member])
+                matched = int(m.map.frames[frame.frame])
+            conf = self._confidences(a, err)
         return Estimate(a, None, matched, heading, m.layout[a][loc].copy(), False,
                         float(np.clip(conf, 0.0, 1.0)))
+
+    def _confidences(self, a, err: np.ndarray):
+        """``hierarchy``'s confidence in aspect ``a`` from the errors ``err`` (A,) (or of many
+        frames, ``a`` (F,), ``err`` (F, A)): the calibrated likelihood's posterior share
+        ``p_a / sum_b p_b`` with ``p = exp(ll - max ll)``, or without calibration
+        ``1 - e_(1) / e_(2)`` of the two least errors (1 if the second is 0 or missing)."""
+        m = self.model
+        one = np.ndim(err) == 1
+        err = np.atleast_2d(err)
+        a = np.atleast_1d(a)
+        i = np.arange(err.shape[0])
+        if m.lik is not None:
+            ll = m.lik.log_likelihood(err)
+            p = np.exp(ll - ll.max(axis=1, keepdims=True))
+            conf = p[i, a] / p.sum(axis=1)
+        elif err.shape[1] > 1:
+            s = np.sort(err, axis=1)
+            conf = np.ones(err.shape[0])
+            ok = s[:, 1] > 0
+            conf[ok] = 1.0 - s[ok, 0] / s[ok, 1]
+        else:
+            conf = np.ones(err.shape[0])
+        return float(conf[0]) if one else conf
 
     # ------------------------------------------------------------------ a dataset
     def run(self, dataset, limit: int | None = None, progress: bool = False,
@@ -452,8 +475,11 @@ class Localizer:
             pe = None
             if prep is None and m.plain_level is not None:
                 pe = m.plain_errors_many(np.stack([c[0].reshape(-1) for c in compasses]))
-            rows = None if prep is None else self._compass_rows(Q, compasses)
-            plain = self._clean_plain_many(compasses, prep, rows, pe)
+            rows = views = None
+            if prep is not None:
+                rows = self._compass_rows(Q, compasses)
+                views = m.views.take(prep[0], rows)            # the compass views'
+            plain = self._clean_plain_many(compasses, views, pe)
             for b, (img, vm) in enumerate(zip(q, recs, strict=True)):
                 with m.frame():
                     # what the batch knows of the frame: its projections at every
@@ -461,8 +487,8 @@ class Localizer:
                     # compass view, or its compass view's plain errors
                     if prep is not None:
                         m.remember_frame(img, prep[0], b, len(q))
-                        m.remember_view(compasses[b][0].reshape(-1),
-                                        view=m.views.view_at(prep[0], int(rows[b])))
+                        m.remember_view(compasses[b][0].reshape(-1), view=ViewProjections(
+                            views[0][b], [c[b] for c in views[1]], views[2][b]))
                     elif pe is not None:
                         m.remember_view(compasses[b][0].reshape(-1), errors=pe[b])
                     out.append(self._step_known(img, vm, compasses[b], plain.get(b)))
@@ -485,40 +511,44 @@ class Localizer:
                     break
         return s * B + np.arange(B)
 
-    def _clean_plain_many(self, compasses: list, prep, rows, pe) -> dict:
+    def _clean_plain_many(self, compasses: list, views, pe) -> dict:
         """``hierarchy``'s clean branch (``HierarchyParams.clean_plain``) for every frame of a
         block whose compass view is clean (:meth:`MapModel.is_clean_anywhere
         <hierloc.localize.model.MapModel.is_clean_anywhere>`), all at once: the plain
         projections into every aspect, their thresholds and common-inlier errors
-        (:func:`~hierloc.subspace.robust_fast.plain_errors_many`) and the aspect of least full
-        error ``||x - m_a||^2 - ||c_a||^2`` (orthonormal bases), from the coefficients and
-        residual norms the recognition's FFT products hold at the compass views' ``rows``
-        (``prep``, :meth:`~hierloc.localize.align.ViewMatcher.prepare_many`) or from the
-        compass views' plain errors ``pe``.  Returns ``{frame in block: (aspect,
-        coefficients there, errors (A,))}``, what :meth:`_hierarchy` computes for such a
-        frame (to the rounding of the products taken in another order)."""
+        (:func:`~hierloc.subspace.robust_fast.plain_errors_many`), the aspect of least full
+        error ``||x - m_a||^2 - ||c_a||^2`` (orthonormal bases) and the confidence there
+        (:meth:`_confidences`), from the coefficients and residual norms of the compass views
+        (``views``, ``(g, cs, e, cat)`` of :meth:`~hierloc.localize.align.ViewMatcher.take`
+        at their rows of the recognition's FFT products) or from the compass views' plain
+        errors ``pe``; with ``views`` the member of least lower-bound distance too
+        (:meth:`~hierloc.localize.align.ViewMatcher.member_match_many`).  Returns ``{frame in
+        block: (aspect, coefficients there, errors (A,), (member, confidence) or None)}``,
+        what :meth:`_hierarchy` computes for such a frame (to the rounding of the products
+        taken in another order)."""
         m = self.model
         if self.method != "hierarchy" or not self.params.hierarchy.clean_plain or \
-                m.plain_level is None or (prep is None and pe is None):
+                m.plain_level is None or (views is None and pe is None):
             return {}
         X = np.stack([c[0].reshape(-1) for c in compasses])
-        if prep is not None:
-            _, _, e, cat = prep[0]
-            full = e[rows]                                                  # (B, A)
-        else:
-            full = pe * m.D
+        full = views[2] if views is not None else pe * m.D                 # (B, A)
         sel = np.flatnonzero(full.min(axis=1) / m.D <= m.clean_level)
         if sel.size == 0:
             return {}
         coeffs = None
-        if prep is not None:
+        if views is not None:
             off = m.views._off
             coeffs = np.zeros((sel.size, m.A, m.stack.pmax))
             for a in range(m.A):
-                coeffs[:, a, : m.dims[a]] = cat[rows[sel], off[a]: off[a + 1]]
+                coeffs[:, a, : m.dims[a]] = views[3][sel, off[a]: off[a + 1]]
         c, _, err = plain_errors_many(X[sel], m.stack, self.params.projection, coeffs)
         a = np.argmin(full[sel], axis=1)
-        return {int(b): (int(a[i]), c[i, a[i], : m.dims[a[i]]], err[i])
+        known = [None] * sel.size
+        if views is not None:
+            loc = m.views.member_match_many(views[0][sel], [v[sel] for v in views[1]],
+                                            views[2][sel], a)
+            known = list(zip(loc.tolist(), self._confidences(a, err).tolist(), strict=True))
+        return {int(b): (int(a[i]), c[i, a[i], : m.dims[a[i]]], err[i], known[i])
                 for i, b in enumerate(sel)}
 
     def _step_known(self, img: np.ndarray, vm, compass=None, plain=None) -> Estimate:
