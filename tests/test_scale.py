@@ -208,8 +208,10 @@ def test_batch_run_gives_the_estimates_of_step_by_step(office_map_and_run, metho
         finally:
             Localizer.BATCH = 256
         assert len(a) == len(b) == n
+        # the same aspect and frame; heading, confidence and position to the rounding of
+        # the batch's single-precision products over many frames' rows at once
         for x, y in zip(a, b, strict=True):
             assert (x.aspect, x.matched_frame) == (y.aspect, y.matched_frame)
-            assert x.heading == pytest.approx(y.heading, abs=1e-9)
-            assert x.confidence == pytest.approx(y.confidence, abs=1e-9)
-            np.testing.assert_allclose(x.position, y.position, atol=1e-9)
+            assert x.heading == pytest.approx(y.heading, abs=1e-5)
+            assert x.confidence == pytest.approx(y.confidence, abs=1e-5)
+            np.testing.assert_allclose(x.position, y.position, atol=1e-5)
