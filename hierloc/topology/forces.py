@@ -577,6 +577,8 @@ class ForceModel:
         pa, pb = _LAWS[params.force_law][1]
         self.ka, self.pb = params.rep_weight * params.kappa ** pa, pb
 
+    ROWS = 64         # rows of the pairwise terms computed at once (a few hundred kB)
+
     def _repulsion(self, pos):
         p = self.params
         if p.rep_weight == 0 or self.n < 2:
@@ -584,22 +586,42 @@ class ForceModel:
         if self.mask is None:
             return repulsive_forces(
                 pos, kappa=p.kappa, law=p.force_law, weight=p.rep_weight, exclude=self.exclude,
-                cutoff=None if p.rep_cutoff is None else p.rep_cutoff * p.kappa, block=p.block,
-                want_stiffness=True)
-        x, y = pos[:, 0], pos[:, 1]
-        dx = x[None, :] - x[:, None]
-        dy = y[None, :] - y[:, None]
-        d2 = dx * dx + dy * dy
-        np.maximum(d2, _EPS * _EPS, out=d2)
-        if self.pb == 1:
-            coef = self.mask * (self.ka / d2)
-            energy = -0.25 * self.ka * float(np.sum(self.mask * np.log(d2)))
-        else:
-            dd = np.sqrt(d2)
-            coef = self.mask * (self.ka / dd)
-            energy = -0.5 * self.ka * float(np.sum(self.mask * dd))
-        f = np.stack([-(dx * coef).sum(axis=1), -(dy * coef).sum(axis=1)], axis=1)
-        return f, energy, coef.sum(axis=1)
+                cutoff=None if p.rep_cutoff is None else p.rep_cutoff * p.kappa,
+                block=min(p.block, self.ROWS), want_stiffness=True)
+        # the n x n terms ROWS rows at a time in four reused buffers (they stay in the
+        # cache; the same values as on the whole matrix, the energy summed by blocks)
+        n, x, y = self.n, pos[:, 0], pos[:, 1]
+        f = np.empty((n, 2))
+        stiff = np.empty(n)
+        energy = 0.0
+        rows = min(n, self.ROWS)
+        dx, dy, d2, t = (np.empty((rows, n)) for _ in range(4))
+        for s in range(0, n, rows):
+            k = min(n, s + rows) - s
+            X, Y, D2, T = dx[:k], dy[:k], d2[:k], t[:k]
+            np.subtract(x[None, :], x[s:s + k, None], out=X)
+            np.subtract(y[None, :], y[s:s + k, None], out=Y)
+            np.multiply(X, X, out=D2)
+            np.multiply(Y, Y, out=T)
+            np.add(D2, T, out=D2)
+            np.maximum(D2, _EPS * _EPS, out=D2)
+            mask = self.mask[s:s + k]
+            if self.pb == 1:                  # coefficient ka / d^2, energy -ka ln d
+                np.divide(self.ka, D2, out=T)
+                np.log(D2, out=D2)
+            else:                             # coefficient ka / d, energy -ka d
+                np.sqrt(D2, out=D2)
+                np.divide(self.ka, D2, out=T)
+            np.multiply(mask, T, out=T)
+            stiff[s:s + k] = T.sum(axis=1)
+            np.multiply(mask, D2, out=D2)
+            energy += float(np.sum(D2))
+            np.multiply(X, T, out=X)
+            np.multiply(Y, T, out=Y)
+            f[s:s + k, 0] = -X.sum(axis=1)
+            f[s:s + k, 1] = -Y.sum(axis=1)
+        energy *= -0.25 * self.ka if self.pb == 1 else -0.5 * self.ka
+        return f, energy, stiff
 
     def __call__(self, pos):
         p = self.params
