@@ -731,7 +731,8 @@ class _LocalGram:
     def __getitem__(self, key):
         S, J = (np.asarray(k).reshape(-1) for k in key)
         self.ensure(np.concatenate([S, J]))
-        return self.K[np.ix_(self.slot[S], self.slot[J])]
+        # rows, then columns (the same entries as K[np.ix_(...)], about twice as fast)
+        return self.K.take(self.slot[S], axis=0).take(self.slot[J], axis=1)
 
     def rows(self, S: np.ndarray) -> np.ndarray:
         """The centred image rows of frames ``S`` (all held)."""
