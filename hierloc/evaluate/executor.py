@@ -101,7 +101,13 @@ class LocalExecutor(Executor):
 class DaskExecutor(Executor):
     """A ``distributed.Client``: ``address`` of a running scheduler (``tcp://host:8786``) or
     ``"local"`` to start a ``LocalCluster`` (``workers`` worker processes; ``processes=False``
-    runs the workers as threads of this process, the light choice for tests)."""
+    runs the workers as threads of this process, the light choice for tests).
+
+    The ``LocalCluster``'s workers are started without the ``MALLOC_TRIM_THRESHOLD_=65536``
+    that Dask's nanny sets by default (``distributed.nanny.pre-spawn-environ``): with it glibc
+    hands every freed block over 64 kB back to the system, so each of the compass's and the
+    layouts' large numpy temporaries is mapped and faulted in again, and the reversed compass
+    pass runs about 2-3 times slower than in a plain process."""
 
     name = "dask"
 
@@ -119,9 +125,14 @@ class DaskExecutor(Executor):
         self._cluster = None
         try:
             if self.address == "local":
-                self._cluster = LocalCluster(n_workers=max(1, int(workers)),
-                                             threads_per_worker=1, processes=processes,
-                                             dashboard_address=None)
+                import dask
+
+                env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}))
+                env.pop("MALLOC_TRIM_THRESHOLD_", None)
+                with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+                    self._cluster = LocalCluster(n_workers=max(1, int(workers)),
+                                                 threads_per_worker=1, processes=processes,
+                                                 dashboard_address=None)
                 self.client = Client(self._cluster, timeout=timeout)
             else:
                 self.client = Client(self.address, timeout=timeout)
