@@ -92,7 +92,8 @@ def _as_image(image, name: str = "image") -> np.ndarray:
     return _check_values(arr, name)
 
 
-def _as_images(images, name: str = "images") -> np.ndarray:
+def _stack(images, name: str) -> np.ndarray:
+    """``images`` as an array of shape (n, H, W) with n >= 1, else one clear error."""
     arr = np.asarray(images)
     if arr.ndim != 3:
         raise HierlocError(
@@ -100,7 +101,11 @@ def _as_images(images, name: str = "images") -> np.ndarray:
         )
     if arr.shape[0] == 0:
         raise HierlocError(f"{name}: expected at least one panorama, got an empty stack")
-    return _check_values(arr, name)
+    return arr
+
+
+def _as_images(images, name: str = "images") -> np.ndarray:
+    return _check_values(_stack(images, name), name)
 
 
 class Float64Rows:
@@ -129,13 +134,7 @@ _FINITE_CHUNK = 1024       # panoramas checked for NaN / inf at once
 def _as_image_rows(images, name: str = "images") -> Float64Rows:
     """:func:`_as_images`'s checks without its float64 copy: the stack as
     :class:`Float64Rows` (finiteness checked in chunks of :data:`_FINITE_CHUNK` panoramas)."""
-    arr = np.asarray(images)
-    if arr.ndim != 3:
-        raise HierlocError(
-            f"{name}: expected a stack of panoramas (n, H, W), got shape {arr.shape}"
-        )
-    if arr.shape[0] == 0:
-        raise HierlocError(f"{name}: expected at least one panorama, got an empty stack")
+    arr = _stack(images, name)
     _check_values(arr[:1], name)
     if arr.dtype.kind == "f":
         for a in range(0, arr.shape[0], _FINITE_CHUNK):

@@ -117,6 +117,12 @@ class QueryAligner:
             mins = np.concatenate([mins, np.asarray(extra, dtype=np.int64) % w])
         return np.unique(mins)
 
+    def _plain_residual(self, Y: np.ndarray) -> np.ndarray:
+        """``Y - U U^T Y`` of the centred rows ``Y`` (N, S) on the subsampled eigenimages."""
+        if self.dim == 0:
+            return Y
+        return Y - (Y @ self._U) @ self._U.T
+
     def robust_scores(self, image: np.ndarray, shifts: np.ndarray,
                       theta: float | None = None) -> tuple[np.ndarray, float]:
         """Truncated-quadratic scores of the rotations ``shifts`` of ``image`` and the common
@@ -126,11 +132,7 @@ class QueryAligner:
         X = image.astype(np.float32, copy=False)[self._rows][:, cols].transpose(1, 0, 2)
         X = X.reshape(len(shifts), -1)                                      # (C, S)
         Y = X - self._mean
-        if self.dim == 0:
-            R = Y
-        else:
-            c = Y @ self._U                                                 # (C, k)
-            R = Y - c @ self._U.T
+        R = self._plain_residual(Y)
         aR = np.abs(R)
         if theta is None:
             kq = int(round(self.q * (R.shape[1] - 1)))
@@ -230,11 +232,7 @@ class QueryAligner:
         Y = X.reshape(sh.size, -1)
         Y -= self._mean                                                     # (N, S)
         k = self.dim
-        if k == 0:
-            R = Y
-        else:
-            c = Y @ self._U                                                 # (N, k)
-            R = Y - c @ self._U.T
+        R = self._plain_residual(Y)
         aR = np.abs(R)
         if thetas is None:
             kq = int(round(self.q * (R.shape[1] - 1)))
