@@ -249,3 +249,20 @@ def test_rotation_evidence_is_the_predicted_belief_times_the_fit(planted):
         assert score(SimpleNamespace(inlier_errors=e), None) == pytest.approx(want, rel=1e-9,
                                                                               abs=1e-9)
     assert score(SimpleNamespace(inlier_errors=np.full(p.size, np.inf)), None) == -np.inf
+
+
+def test_aligner_residuals_kept_for_the_last_image_only(office_map_and_run):
+    """QueryAligner.residuals keeps the last image's FFT residuals: the same image (or an
+    equal copy) gets them back, an image changed in place or another image gets its own."""
+    hmap, run = office_map_and_run
+    al = Localizer(hmap, "hierarchy").model.aligner
+    q = run.images[np.flatnonzero(run.split == "test")[3]].astype(np.float32)
+    want = al.scorer.residuals(q)
+    np.testing.assert_array_equal(al.residuals(q), want)
+    got = al.residuals(q.copy())
+    np.testing.assert_array_equal(got, want)
+    got[:] = 0.0                                       # the caller's copy, not the kept one
+    np.testing.assert_array_equal(al.residuals(q), want)
+    q[5, 7] += 0.5                                     # changed in place
+    np.testing.assert_array_equal(al.residuals(q), al.scorer.residuals(q))
+    assert not np.array_equal(al.residuals(q), want)

@@ -103,11 +103,22 @@ class QueryAligner:
         self._tri = np.triu_indices(k)
         self._outer_tri = np.ascontiguousarray(self._outer[:, self._tri[0] * k + self._tri[1]])
         self._ridge = 1e-8
+        self._last = None        # (image, its residuals) of the last residuals() call
 
     # ------------------------------------------------------------------ pieces
     def residuals(self, image: np.ndarray) -> np.ndarray:
-        """Plain eq. A.1 residual of every shift, (W,)."""
-        return self.scorer.residuals(image)
+        """Plain eq. A.1 residual of every shift, (W,).  The last image's are kept: a
+        localizer step aligns one view twice (for the recognition of the map's own views and
+        for its method, with the prediction), and the FFT residuals do not depend on the
+        prediction."""
+        img = np.asarray(image)
+        last = self._last
+        if last is not None and last[0].shape == img.shape and last[0].dtype == img.dtype \
+                and np.array_equal(last[0], img):
+            return last[1].copy()
+        r = self.scorer.residuals(img)
+        self._last = (img.copy(), r.copy())
+        return r
 
     def candidates(self, r: np.ndarray, extra=()) -> np.ndarray:
         """The deepest circular local minima of ``r`` (at most ``n_candidates``) + ``extra``."""
