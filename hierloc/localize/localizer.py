@@ -66,7 +66,7 @@ from hierloc._util import HierlocError, as_generator, one_blas_thread
 from hierloc.compass import heading_from_shift, refine_shifts, wrap_shift
 from hierloc.localize.align import ViewProjections, deepest_minima
 from hierloc.localize.estimate import Estimate, Recognized, check_method, odometry_increments
-from hierloc.localize.model import MapModel
+from hierloc.localize.model import MapModel, whole_column_turn
 from hierloc.localize.params import LocalizeParams
 from hierloc.localize.projector import QueryProjector, result_errors
 from hierloc.localize.tracker import Tracker
@@ -497,18 +497,12 @@ class Localizer:
     def _compass_rows(self, Q: np.ndarray, compasses: list) -> np.ndarray:
         """(B,) the row of every frame's compass view ``roll(Q[b], s)`` among the rotations
         of the block's stacked projections (:meth:`~hierloc.localize.align.ViewMatcher.
-        prepare_many`: row ``s B + b``); ``s`` is the whole column next to the compass's
-        shift (the parabola's offset is at most half a column), checked on the images."""
-        B, w = len(Q), self.shape[1]
-        s = np.zeros(B, dtype=np.int64)
-        for b, (al, sh, _) in enumerate(compasses):
-            near = int(np.floor(sh))
-            for k in (near, near + 1, *range(w)):
-                # roll(img, k): its first column is img's column -k
-                if np.array_equal(al[:, 0], Q[b][:, -k % w]) and \
-                        np.array_equal(al, np.roll(Q[b], k, axis=1)):
-                    s[b] = k % w
-                    break
+        prepare_many`: row ``s B + b``), ``s`` found on the images as
+        :meth:`MapModel.view_of <hierloc.localize.model.MapModel.view_of>` finds it
+        (:func:`~hierloc.localize.model.whole_column_turn`)."""
+        B = len(Q)
+        s = np.array([whole_column_turn(al, img) or 0
+                      for img, (al, _, _) in zip(Q, compasses, strict=True)], dtype=np.int64)
         return s * B + np.arange(B)
 
     def _clean_plain_many(self, compasses: list, views, pe) -> dict:

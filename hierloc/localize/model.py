@@ -34,6 +34,19 @@ def _memo_key(x):
     return (x.__array_interface__["data"][0], x.shape, x.strides, x.dtype.str)
 
 
+def whole_column_turn(x: np.ndarray, img: np.ndarray) -> int | None:
+    """The whole-column rotation ``s`` (0 <= s < W) with ``x == np.roll(img, s, axis=1)``
+    (both (H, W)), the first in column order when several fit, or None: the columns of
+    ``img`` equal to the first column of ``x`` are the candidates (``roll(img, s)`` starts
+    with ``img``'s column ``-s``)."""
+    w = img.shape[1]
+    for c in np.flatnonzero((img == x[:, :1]).all(axis=0)):
+        s = int(-c) % w
+        if np.array_equal(x, np.roll(img, s, axis=1)):
+            return s
+    return None
+
+
 def global_templates(model, k: int) -> np.ndarray:
     """(min(k, n), H, W) training views for the global MatchCompass of ``global-robust`` and
     ``hierarchy`` (:attr:`~hierloc.localize.projector.QueryProjector.global_matcher`): the
@@ -349,15 +362,12 @@ class MapModel:
         X = x.reshape(self.shape)
         if X.dtype != img.dtype:
             return None
-        w = self.shape[1]
-        # X = roll(img, s): its first column is img's column -s
-        for c in np.flatnonzero((img == X[:, :1]).all(axis=0)):
-            s = int(-c) % w
-            if np.array_equal(X, np.roll(img, s, axis=1)):
-                view = self.views.view_at(parts, s * B + b)
-                self._remember(x, view=view)
-                return view
-        return None
+        s = whole_column_turn(X, img)
+        if s is None:
+            return None
+        view = self.views.view_at(parts, s * B + b)
+        self._remember(x, view=view)
+        return view
 
     def _seen(self, x):
         """Inside :meth:`frame`: ``[x, plain errors or None, ViewProjections or None]`` known
