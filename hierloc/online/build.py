@@ -173,8 +173,6 @@ def extend_map(hmap: HierarchicalMap, dataset, params: OnlineParams | None = Non
     params = _params_for(hmap) if params is None else params
     _check_dataset(dataset, hmap.image_shape)
     hmap.check_dataset(dataset)
-    if len(dataset) < 2 and learning is not None and learning.mode != "plain":
-        raise HierlocError(f"{dataset.root}: robust learning needs at least 2 frames")
     dataset, learned, _ = _robust_input(dataset, learning, seed)
     rng = as_generator(seed)
     mapper = OnlineMapper(hmap.image_shape, params, rng, init_map=hmap,
