@@ -404,34 +404,62 @@ def repulsive_forces(pos, kappa=1.0, law="unit", weight=1.0, exclude=None, cutof
         energy = float(weight * np.sum(en))
         return (forces, energy, stiff) if want_stiffness else (forces, energy)
 
-    x, y = pos[:, 0], pos[:, 1]
-    rows = np.arange(n)
-    for start in range(0, n, int(block)):
-        stop = min(n, start + int(block))
-        dx = x[None, :] - x[start:stop, None]          # nu(v, w) for v in block, all w
-        dy = y[None, :] - y[start:stop, None]
-        d2 = dx * dx + dy * dy
-        r = rows[start:stop]
-        ex_r = ex_c = None
-        if codes is not None:
-            c = codes[(codes >= start * n) & (codes < stop * n)]
-            ex_r, ex_c = c // n - start, c % n
-        np.maximum(d2, _EPS * _EPS, out=d2)
-        coef, en, kk = pair_terms(d2)
-        coef[r - start, r] = 0.0                        # no self-interaction
-        en[r - start, r] = 0.0
-        if ex_r is not None:                            # nor between loop pairs
-            coef[ex_r, ex_c] = 0.0
-            en[ex_r, ex_c] = 0.0
-        energy += 0.5 * float(en.sum())                 # every pair is seen twice
-        forces[start:stop, 0] = -(dx * coef).sum(axis=1)
-        forces[start:stop, 1] = -(dy * coef).sum(axis=1)
-        if want_stiffness:
-            stiff[start:stop] = kk.sum(axis=1)          # kk is coef (zeroed alike)
+    forces, total, stiff = _dense_repulsion(pos, ka, pb, int(block), codes=codes)
+    energy = weight * (-0.25 if pb == 1 else -0.5) * ka * total
     forces *= weight
-    energy *= weight
     stiff *= weight
     return (forces, energy, stiff) if want_stiffness else (forces, energy)
+
+
+def _dense_repulsion(pos, ka: float, pb: int, rows: int, mask=None, codes=None):
+    """The repulsion between every ordered node pair, ``rows`` rows of the n x n terms at a
+    time in four reused buffers (they stay in the cache): returns the forces (n, 2) with the
+    coefficient ``ka / d**(pb + 1)`` on ``nu``, the per-node stiffness (the sum of those
+    coefficients) and the sum over the pairs of ``ln d**2`` (``pb = 1``) or ``d`` (``pb =
+    0``), from which the energy follows.  Pairs that do not interact: a dense 0 / 1 ``mask``
+    (n, n), or else the node itself and the ``codes`` ``i n + j`` of
+    :func:`_exclusion_codes`."""
+    n = len(pos)
+    x, y = pos[:, 0], pos[:, 1]
+    forces = np.empty((n, 2))
+    stiff = np.empty(n)
+    total = 0.0
+    rows = max(1, min(n, int(rows)))
+    dx, dy, d2, t = (np.empty((rows, n)) for _ in range(4))
+    for s in range(0, n, rows):
+        k = min(n, s + rows) - s
+        X, Y, D2, T = dx[:k], dy[:k], d2[:k], t[:k]
+        np.subtract(x[None, :], x[s:s + k, None], out=X)       # nu(v, w), v in the block
+        np.subtract(y[None, :], y[s:s + k, None], out=Y)
+        np.multiply(X, X, out=D2)
+        np.multiply(Y, Y, out=T)
+        np.add(D2, T, out=D2)
+        np.maximum(D2, _EPS * _EPS, out=D2)
+        if pb == 1:                         # coefficient ka / d^2, energy term ln d^2
+            np.divide(ka, D2, out=T)
+            np.log(D2, out=D2)
+        else:                               # coefficient ka / d, energy term d
+            np.sqrt(D2, out=D2)
+            np.divide(ka, D2, out=T)
+        if mask is not None:
+            m = mask[s:s + k]
+            np.multiply(m, T, out=T)
+            np.multiply(m, D2, out=D2)
+        else:
+            own = np.arange(k)
+            T[own, s + own] = 0.0           # no self-interaction
+            D2[own, s + own] = 0.0
+            if codes is not None:           # nor between the excluded pairs
+                c = codes[(codes >= s * n) & (codes < (s + k) * n)]
+                T[c // n - s, c % n] = 0.0
+                D2[c // n - s, c % n] = 0.0
+        stiff[s:s + k] = T.sum(axis=1)
+        total += float(np.sum(D2))
+        np.multiply(X, T, out=X)
+        np.multiply(Y, T, out=Y)
+        forces[s:s + k, 0] = -X.sum(axis=1)
+        forces[s:s + k, 1] = -Y.sum(axis=1)
+    return forces, total, stiff
 
 
 def repulsion_exclusions(n, edges, loop_pairs, shield=True):
@@ -588,40 +616,8 @@ class ForceModel:
                 pos, kappa=p.kappa, law=p.force_law, weight=p.rep_weight, exclude=self.exclude,
                 cutoff=None if p.rep_cutoff is None else p.rep_cutoff * p.kappa,
                 block=min(p.block, self.ROWS), want_stiffness=True)
-        # the n x n terms ROWS rows at a time in four reused buffers (they stay in the
-        # cache; the same values as on the whole matrix, the energy summed by blocks)
-        n, x, y = self.n, pos[:, 0], pos[:, 1]
-        f = np.empty((n, 2))
-        stiff = np.empty(n)
-        energy = 0.0
-        rows = min(n, self.ROWS)
-        dx, dy, d2, t = (np.empty((rows, n)) for _ in range(4))
-        for s in range(0, n, rows):
-            k = min(n, s + rows) - s
-            X, Y, D2, T = dx[:k], dy[:k], d2[:k], t[:k]
-            np.subtract(x[None, :], x[s:s + k, None], out=X)
-            np.subtract(y[None, :], y[s:s + k, None], out=Y)
-            np.multiply(X, X, out=D2)
-            np.multiply(Y, Y, out=T)
-            np.add(D2, T, out=D2)
-            np.maximum(D2, _EPS * _EPS, out=D2)
-            mask = self.mask[s:s + k]
-            if self.pb == 1:                  # coefficient ka / d^2, energy -ka ln d
-                np.divide(self.ka, D2, out=T)
-                np.log(D2, out=D2)
-            else:                             # coefficient ka / d, energy -ka d
-                np.sqrt(D2, out=D2)
-                np.divide(self.ka, D2, out=T)
-            np.multiply(mask, T, out=T)
-            stiff[s:s + k] = T.sum(axis=1)
-            np.multiply(mask, D2, out=D2)
-            energy += float(np.sum(D2))
-            np.multiply(X, T, out=X)
-            np.multiply(Y, T, out=Y)
-            f[s:s + k, 0] = -X.sum(axis=1)
-            f[s:s + k, 1] = -Y.sum(axis=1)
-        energy *= -0.25 * self.ka if self.pb == 1 else -0.5 * self.ka
-        return f, energy, stiff
+        f, total, stiff = _dense_repulsion(pos, self.ka, self.pb, self.ROWS, mask=self.mask)
+        return f, (-0.25 if self.pb == 1 else -0.5) * self.ka * total, stiff
 
     def __call__(self, pos):
         p = self.params
