@@ -1318,7 +1318,6 @@ class ViewMatcher:
         members of aspect ``a``, at this one rotation.  ``view``: the view's projections if
         known (:meth:`view_at` of its rotation; the same numbers from the FFT products),
         else they are computed from ``x``."""
-        pos = self.members[a]
         if view is not None:
             g, c = view.g, view.c[a]
             r = float(np.sqrt(max(float(view.e[a]), 0.0)))
@@ -1328,13 +1327,19 @@ class ViewMatcher:
             y = x - self._M[a]
             c = self._U[a].T @ y
             r = float(np.sqrt(max(float(y @ y) - float(c @ c), 0.0)))
-        if self._member_g[a] is None:
-            self._member_g[a] = (np.ascontiguousarray(self.g[pos]), self.rho[pos],
-                                 self._rho_ok[pos])
-        gm, rho, ok = self._member_g[a]
+        gm, rho, ok = self._member_arrays(a)
         d2 = np.sum((gm - g) ** 2, axis=1)
         b2 = np.sum((self.c[a] - c) ** 2, axis=1) + (rho - r) ** 2 * ok
         return np.sqrt(np.maximum(np.maximum(d2, b2), 0.0))
+
+    def _member_arrays(self, a: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Aspect ``a``'s members' global coefficients, residual norms and whether those
+        are known, side by side (gathered once per aspect)."""
+        if self._member_g[a] is None:
+            pos = self.members[a]
+            self._member_g[a] = (np.ascontiguousarray(self.g[pos]), self.rho[pos],
+                                 self._rho_ok[pos])
+        return self._member_g[a]
 
     def member_match_many(self, g: np.ndarray, cs: list, e: np.ndarray, a) -> np.ndarray:
         """(F,) the member (local index) of least :meth:`member_distances` in the aspect
@@ -1346,11 +1351,7 @@ class ViewMatcher:
         out = np.empty(a.size, dtype=np.int64)
         for asp in np.unique(a):
             i = np.flatnonzero(a == asp)
-            pos = self.members[asp]
-            if self._member_g[asp] is None:
-                self._member_g[asp] = (np.ascontiguousarray(self.g[pos]), self.rho[pos],
-                                       self._rho_ok[pos])
-            gm, rho, ok = self._member_g[asp]
+            gm, rho, ok = self._member_arrays(asp)
             r = np.sqrt(np.maximum(e[i, asp], 0.0))[:, None]                  # (f, 1)
             d2 = np.sum((gm[None] - g[i][:, None]) ** 2, axis=2)             # (f, n_a)
             b2 = np.sum((self.c[asp][None] - cs[asp][i][:, None]) ** 2, axis=2) + \
