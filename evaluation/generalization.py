@@ -27,6 +27,12 @@ few unordered panoramas per room without odometry) the run is simulated into
 * **aspects** (Štivec et al., Sect. 2.1-2.2): number of aspects, share of transitional
   frames, share of the frame pairs within 0.25 m and more than 30 frames apart that share an
   aspect (``evaluation/aspects_quality.py``'s ``revisit_share``);
+* **layouts** (Štivec et al., Sect. 2.3; ``hierloc evaluate layout``'s figures): the
+  similarity-aligned relative residual of the top level and of the bottom level (median
+  aspect, weighted by members), aspects in one piece, layouts converged, merges' precision
+  against true revisits and recall of the cross-pass pairs within 0.25 m
+  (:func:`measure_layouts`; a stored result without them gains them from its saved
+  ``model.hmap`` and ``data`` when resumed, :func:`add_layouts`);
 * **localization** (Štivec et al., Sect. 3.2): correct aspect rate of ``hierarchy`` and
   ``filter`` on the test run at 0 / 30 / 60 % occlusion (one grey level per rectangle,
   :func:`hierloc.localize.score`), and the position error ratio: median position error at 0 %
@@ -519,6 +525,8 @@ def measure_dense(task: Task, hmap, train, test, params: dict, out: Path,
         "cross_pass_share_nontransitional": share_nt,
         "mean_dim": float(np.mean([a.dim for a in hmap.aspects]))}
 
+    res["layouts"] = measure_layouts(hmap, out / "data")
+
     # localization on the (selected) test run
     sel = np.arange(0, len(test), proto.test_every)
     if proto.test_limit is not None:
@@ -582,6 +590,40 @@ def measure_dense(task: Task, hmap, train, test, params: dict, out: Path,
                      "n_aspects": int(online.n_aspects),
                      "median_ms_per_frame": oa.per_frame(trace)["median_ms"]}
     return res
+
+
+LAYOUT_KEYS = ("top_residual", "bottom_residual_median", "bottom_residual_weighted",
+               "aspects", "one_piece_rate", "aspects_split_places", "converged_rate",
+               "merge_precision", "merge_recall", "cross_pass_pairs")
+
+
+def measure_layouts(hmap, data: Path) -> dict:
+    """The layouts' quality against the true positions of the training frames in the dataset
+    folder ``data`` (Štivec et al. Sect. 2.3; the figures of ``hierloc evaluate layout``,
+    :func:`hierloc.evaluate.layout.run_layout_quality`): similarity-aligned relative residuals
+    of the top level and of the bottom level (median aspect, weighted by members), aspects in
+    one piece, layouts converged, merges' precision and recall."""
+    from hierloc.evaluate.layout import run_layout_quality
+
+    q = run_layout_quality(hmap, data)[0]["summary"]
+    return {k: q.get(k) for k in LAYOUT_KEYS}
+
+
+def add_layouts(res: dict, out: Path) -> bool:
+    """Give a stored dense result without a ``layouts`` section one, measured on the map and
+    the dataset it saved (``model.hmap``, ``data``); True when it was added.  The layout
+    figures read only those files, so an earlier run's results gain them without being
+    recomputed (``layouts_commit`` records the commit that measured them)."""
+    from hierloc.hmap import HierarchicalMap
+
+    if res.get("capture") != "dense" or "layouts" in res or res.get("error"):
+        return False
+    if not (out / "model.hmap").exists() or not (out / "data").exists():
+        return False
+    res["layouts"] = measure_layouts(HierarchicalMap.load(out / "model.hmap"), out / "data")
+    res["layouts_commit"] = git_commit()
+    write_json_atomic(out / "result.json", _plain(res))
+    return True
 
 
 def run_world(task: Task) -> dict:
@@ -733,6 +775,22 @@ def _figures() -> tuple[Figure, ...]:
     for method in ("hierarchy", "filter"):
         out.append(F(f"localization.{method}.ratio", f"{method}, position error ratio at 0%",
                      "dense", ("localization", method, "position_error_ratio"), ("<=", 1.2)))
+    out += [
+        F("layouts.top", "layout residual, top level", "dense", ("layouts", "top_residual"),
+          ("<=", 0.15)),
+        F("layouts.bottom_median", "layout residual, bottom level, median aspect", "dense",
+          ("layouts", "bottom_residual_median"), ("<=", 0.15)),
+        F("layouts.bottom_weighted", "layout residual, bottom level, weighted by members",
+          "dense", ("layouts", "bottom_residual_weighted"), ("<=", 0.20)),
+        F("layouts.one_piece", "aspects in one piece", "dense", ("layouts", "one_piece_rate"),
+          (">=", 0.90), unit="%"),
+        F("layouts.converged", "layouts converged", "dense", ("layouts", "converged_rate"),
+          (">=", 0.95), unit="%"),
+        F("layouts.merge_precision", "merges' precision (true revisits <= 0.5 m)", "dense",
+          ("layouts", "merge_precision"), (">=", 0.95), unit="%"),
+        F("layouts.merge_recall", "merges' recall of cross-pass pairs <= 0.25 m", "dense",
+          ("layouts", "merge_recall"), (">=", 0.5), unit="%"),
+    ]
     out += [
         F("kidnapping.recovered", "teleports recovered within 10 frames", "dense",
           ("kidnapping", "recovered_share"), (">=", 1.0), unit="%"),
@@ -923,6 +981,7 @@ def _load_result(task: Task) -> dict | None:
     if res.get("settings") != task.settings():
         raise HierlocError(f"{path}: computed with other settings ({res.get('settings')}, "
                            f"this run: {task.settings()}); use another --out")
+    add_layouts(res, path.parent)
     return res
 
 

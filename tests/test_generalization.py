@@ -238,6 +238,23 @@ def test_tiny_world_end_to_end(gen, tmp_path):
     assert figs["aspects.n"]["all"]["mean"] == res["aspects"]["n_aspects"]
     assert set(res["timing_s"]) >= {"simulate", "build", "localize", "kidnap", "online",
                                     "reidentify", "total"}
+    lay = res["layouts"]
+    assert 0.0 <= lay["top_residual"] < 1.5 and 0.0 <= lay["bottom_residual_median"] < 1.5
+    assert 0.0 <= lay["one_piece_rate"] <= 1.0 and lay["aspects"] == res["aspects"][
+        "n_aspects"]
+    assert figs["layouts.bottom_median"]["all"]["mean"] == lay["bottom_residual_median"]
+    # a stored result without layouts (an earlier protocol) gains them from its saved map
+    # and data when resumed, the same values, nothing recomputed
+    path = tmp_path / "worlds" / "rooms" / "dense" / "result.json"
+    old = json.loads(path.read_text())
+    del old["layouts"]
+    path.write_text(json.dumps(old))
+    rep2 = gen.run(tmp_path, world_names=["rooms"], captures=["dense"], protocol=proto,
+                   progress=False)
+    assert rep2["n_resumed"] == 1
+    again = json.loads(path.read_text())
+    assert again["layouts"] == lay and "layouts_commit" in again
+    assert rep2["aggregate"]["figures"]["layouts.top"]["all"]["mean"] == lay["top_residual"]
 
 
 def test_tiny_tour_of_a_family_world(gen, tmp_path):
