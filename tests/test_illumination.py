@@ -140,3 +140,26 @@ def test_build_and_localize_options(rooms_run, tmp_path, capsys):
     assert main(["localize", str(tmp_path / "m.hmap"), ds, "--illumination", "auto",
                  "-o", str(tmp_path / "o2.csv")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_the_localizer_keeps_the_view_it_saw(rooms_train):
+    """``Localizer.view``: the last view after the lighting correction (what a homing robot
+    compares with its goal); the query itself when nothing corrects it."""
+    from hierloc.localize import Localizer
+
+    hm, train = rooms_train
+    x = np.asarray(train.images[17], np.float32)
+    plain = Localizer(hm, "global", rng=0)
+    assert plain.view is None
+    plain.step(x)
+    np.testing.assert_array_equal(plain.view, x)
+    phi = 2 * np.pi * np.arange(x.shape[1]) / x.shape[1]
+    dim = (x * (0.6 * (1 - 0.2 * np.cos(phi)))[None, :]).astype(np.float32)
+    loc = Localizer(hm, "global", rng=0, illumination="filtered")
+    loc.step(dim)
+    ref = corrector_for(hm, "filtered").correct(dim, np.random.default_rng([0, 2803]))
+    np.testing.assert_array_equal(loc.view, ref)
+    # the correction brings the darkened view back near the map's light
+    assert np.abs(loc.view - x).mean() < 0.5 * np.abs(dim - x).mean()
+    loc.reset()
+    assert loc.view is None

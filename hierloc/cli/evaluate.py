@@ -201,11 +201,9 @@ def _summary_timing(rep):
 def cmd_homing(args) -> int:
     from hierloc.evaluate.homing import HomingParams, run_homing, write_homing_figures
     from hierloc.evaluate.report import homing_sections
-    from hierloc.sim import world_names
+    from hierloc.sim import parse_world_name
 
-    if args.world not in world_names():
-        raise HierlocError(f"unknown world {args.world!r}; known worlds: "
-                           f"{', '.join(world_names())}")
+    parse_world_name(args.world)      # before anything is written
     out = _check_out(args.output)
     params = HomingParams(seed=args.seed, pairs=args.pairs, max_steps=args.max_steps,
                           learning=args.learning, illumination=args.illumination)
@@ -391,7 +389,8 @@ def register(sub) -> None:
         epilog=("examples:\n"
                 "  hierloc evaluate homing rooms -o rooms-homing\n"
                 "  hierloc evaluate homing office -o office-homing --pairs 3 --max-steps 20"))
-    c.add_argument("world", help="a simulated world: office, outdoor, campus or rooms")
+    c.add_argument("world", help="a simulated world: office, outdoor, campus, rooms or "
+                                 "FAMILY-N (indoor-3, outdoor-105, mixed-100, ...)")
     c.add_argument("-o", "--output", type=Path, required=True, metavar="FOLDER",
                    help="evaluation folder to write")
     c.add_argument("--seed", type=_int("--seed", 0), default=0,

@@ -413,9 +413,11 @@ class GoalView:
     """The goal panorama compared directly with the current one (module docstring, step 5).
 
     Both in the map's global eigenspace: the goal's training coefficients against the current
-    panorama rolled to the map's reference heading (the localizer's compass heading) and
-    projected plainly (``robust=False``) or robustly (:func:`hierloc.subspace.robust_fast.
-    robust_project`, the robust features on).  :meth:`metres` turns the distance into metres
+    panorama as the localizer saw it (:attr:`hierloc.localize.Localizer.view`, its lighting
+    corrected when the localizer corrects it) rolled to the map's reference heading (the
+    localizer's compass heading) and projected plainly (``robust=False``) or robustly
+    (:func:`hierloc.subspace.robust_fast.robust_project`, the robust features on).
+    :meth:`metres` turns the distance into metres
     with :func:`goal_slope`.
     """
 
@@ -602,7 +604,8 @@ def homing_task(task: dict) -> dict:
         # scoring only (ground truth): the matched frame's and the compass's errors
         loc_err.append(float(np.hypot(*(truth[mpos, :2] - pose[:2]))))
         head_err.append(None if offset is None else wrap_angle(est.heading - offset - pose[2]))
-        r_dir = view.metres(view.distance(img, est.heading)) if view is not None else None
+        # the goal is compared with the view as the localizer saw it (its light corrected)
+        r_dir = view.metres(view.distance(loc.view, est.heading)) if view is not None else None
         direct.append(r_dir)
         if approach is not None and (r_dir > p.approach.exit
                                      or approach.moves >= p.approach.steps):
@@ -696,12 +699,11 @@ def run_homing(world: str, params: HomingParams | None = None,
     every (condition, mode, pair); returns the report document."""
     from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
-    from hierloc.sim import get_world, simulate, world_names
+    from hierloc.sim import get_world, parse_world_name, simulate
     from hierloc.subspace.learning import LearningParams
 
     params = HomingParams() if params is None else params
-    if world not in world_names():
-        raise HierlocError(f"unknown world {world!r}; known worlds: {', '.join(world_names())}")
+    parse_world_name(world)     # a named world or FAMILY-N; one line naming both otherwise
     say = progress or (lambda s: None)
     w = get_world(world)
     if hmap is None:

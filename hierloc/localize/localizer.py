@@ -142,6 +142,9 @@ class Localizer:
             [0 if isinstance(self._seed, (type(None), np.random.Generator)) else int(self._seed),
              2803])
         self.warning = None
+        # the last view step() localized, after the lighting correction: what the methods saw
+        # (a homing robot compares it with its goal, hierloc.evaluate.homing.GoalView)
+        self.view: np.ndarray | None = None
         self.projector.rng = self.rng
         self.projector.last_aligned = None
         if self.method == "filter":
@@ -188,6 +191,7 @@ class Localizer:
         od = self.check_odometry(odometry)
         if self._light is not None:
             img = self._light.correct(img, self._light_rng)
+        self.view = img
         with self.model.frame():
             return self._step(img, od)
 
