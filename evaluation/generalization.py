@@ -777,22 +777,19 @@ def _figures() -> tuple[Figure, ...]:
     for method in ("hierarchy", "filter"):
         out.append(F(f"localization.{method}.ratio", f"{method}, position error ratio at 0%",
                      "dense", ("localization", method, "position_error_ratio"), ("<=", 1.2)))
-    out += [
-        F("layouts.top", "layout residual, top level", "dense", ("layouts", "top_residual"),
-          ("<=", 0.15)),
-        F("layouts.bottom_median", "layout residual, bottom level, median aspect", "dense",
-          ("layouts", "bottom_residual_median"), ("<=", 0.15)),
-        F("layouts.bottom_weighted", "layout residual, bottom level, weighted by members",
-          "dense", ("layouts", "bottom_residual_weighted"), ("<=", 0.20)),
-        F("layouts.one_piece", "aspects in one piece", "dense", ("layouts", "one_piece_rate"),
-          (">=", 0.90), unit="%"),
-        F("layouts.converged", "layouts converged", "dense", ("layouts", "converged_rate"),
-          (">=", 0.95), unit="%"),
-        F("layouts.merge_precision", "merges' precision (true revisits <= 0.5 m)", "dense",
-          ("layouts", "merge_precision"), (">=", 0.95), unit="%"),
-        F("layouts.merge_recall", "merges' recall of cross-pass pairs <= 0.25 m", "dense",
-          ("layouts", "merge_recall"), (">=", 0.5), unit="%"),
-    ]
+    for key, label, field, goal, unit in (
+            ("top", "layout residual, top level", "top_residual", ("<=", 0.15), ""),
+            ("bottom_median", "layout residual, bottom level, median aspect",
+             "bottom_residual_median", ("<=", 0.15), ""),
+            ("bottom_weighted", "layout residual, bottom level, weighted by members",
+             "bottom_residual_weighted", ("<=", 0.20), ""),
+            ("one_piece", "aspects in one piece", "one_piece_rate", (">=", 0.90), "%"),
+            ("converged", "layouts converged", "converged_rate", (">=", 0.95), "%"),
+            ("merge_precision", "merges' precision (true revisits <= 0.5 m)",
+             "merge_precision", (">=", 0.95), "%"),
+            ("merge_recall", "merges' recall of cross-pass pairs <= 0.25 m", "merge_recall",
+             (">=", 0.5), "%")):
+        out.append(F(f"layouts.{key}", label, "dense", ("layouts", field), goal, unit=unit))
     out += [
         F("kidnapping.recovered", "teleports recovered within 10 frames", "dense",
           ("kidnapping", "recovered_share"), (">=", 1.0), unit="%"),
