@@ -181,6 +181,25 @@ def test_a_closed_loop_run_reports_every_stop(hmap):
     assert run_homing("rooms", p, hmap=hmap)["runs"][0]["stops"] == run["stops"]
 
 
+def test_a_procedural_world_runs_closed_loop(tmp_path):
+    """``FAMILY-N`` worlds home like the named ones: a small map of a tune world's training
+    run, one clean run, its stops rendered in that world (inside it, never in a wall)."""
+    from hierloc.build import build_map
+    from hierloc.data import read_dataset
+    from hierloc.sim import get_world, simulate
+
+    run = simulate("indoor-3", seed=0, size=(16, 64), n_train=160, n_test=2)
+    run.select("train").write(tmp_path / "d")
+    m = build_map(read_dataset(tmp_path / "d", size=(16, 64)), seed=0, progress=False)
+    p = HomingParams(pairs=1, conditions=("clean",), modes=("plain",), max_steps=4,
+                     min_separation=1.0, max_separation=6.0)
+    rep = run_homing("indoor-3", p, hmap=m)
+    (r,) = rep["runs"]
+    assert rep["world"] == "indoor-3" and len(r["stops"]) == r["steps"] + 1 <= 5
+    stops = np.asarray(r["stops"])[:, :2]
+    assert np.all(get_world("indoor-3").clearance(stops) > 0)
+
+
 def test_the_final_approach_finds_a_goal_beside_the_robot(hmap):
     """0.4 m from the goal, off the training path: the plan sees the goal frame (or its
     neighbour), the approach by direct comparison goes the rest of the way."""

@@ -417,8 +417,7 @@ class GoalView:
     corrected when the localizer corrects it) rolled to the map's reference heading (the
     localizer's compass heading) and projected plainly (``robust=False``) or robustly
     (:func:`hierloc.subspace.robust_fast.robust_project`, the robust features on).
-    :meth:`metres` turns the distance into metres
-    with :func:`goal_slope`.
+    :meth:`metres` turns the distance into metres with :func:`goal_slope`.
     """
 
     def __init__(self, localizer, goal_pos: int, robust: bool, rng):
@@ -699,13 +698,12 @@ def run_homing(world: str, params: HomingParams | None = None,
     every (condition, mode, pair); returns the report document."""
     from hierloc.build import BuildParams, build_map
     from hierloc.data import read_dataset
-    from hierloc.sim import get_world, parse_world_name, simulate
+    from hierloc.sim import get_world, simulate
     from hierloc.subspace.learning import LearningParams
 
     params = HomingParams() if params is None else params
-    parse_world_name(world)     # a named world or FAMILY-N; one line naming both otherwise
     say = progress or (lambda s: None)
-    w = get_world(world)
+    w = get_world(world)        # a named world or FAMILY-N; one line naming both otherwise
     if hmap is None:
         say(f"homing: simulating the {world} training run and building its map ...")
         run = simulate(world, seed=params.seed, n_test=2)
