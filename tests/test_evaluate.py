@@ -63,6 +63,32 @@ def test_local_executor_keeps_task_order():
         assert ex.map(abs, []) == []
 
 
+def _slow_neg(x):
+    import time
+
+    time.sleep(0.01 * (x % 3))      # finishes out of order on two workers
+    return -x
+
+
+def test_executors_show_finished_tasks_and_keep_the_order(capsys):
+    """``map(..., desc=...)``: a bar of the tasks on stderr, results in task order
+    however the tasks finish; no bar without ``desc``."""
+    tasks = list(range(7))
+    want = [-t for t in tasks]
+    with LocalExecutor(1) as one, LocalExecutor(2) as two:
+        for ex in (one, two):
+            assert ex.map(_slow_neg, tasks) == want
+            assert capsys.readouterr().err == ""
+            assert ex.map(_slow_neg, tasks, desc="sweep") == want
+            err = capsys.readouterr().err
+            assert "sweep" in err and "/7 " in err        # the bar, with the task count
+    pytest.importorskip("distributed")
+    with make_executor(1, dask="local", processes=False) as ex:
+        capsys.readouterr()
+        assert ex.map(_slow_neg, tasks, desc="on dask") == want
+        assert "/7 " in capsys.readouterr().err
+
+
 def test_unreachable_dask_address_is_one_clear_error():
     with pytest.raises(HierlocError, match="cannot reach a Dask scheduler"):
         make_executor(dask="tcp://127.0.0.1:9", timeout=1)

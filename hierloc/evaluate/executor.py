@@ -14,14 +14,15 @@ abstraction:
 Results never depend on the executor: every task carries its own seed, derived by
 :func:`task_seed` from the user's seed and the task's coordinates (e.g. level, trial,
 method) with ``numpy.random.SeedSequence``, so the same task gets the same random stream
-wherever and in whatever order it runs.  ``map`` returns results in task order.
+wherever and in whatever order it runs.  ``map`` returns results in task order; with
+``desc`` it shows a progress bar of the finished tasks on standard error.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
@@ -47,12 +48,21 @@ def task_seed(seed: int, *keys: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(int(seed), spawn_key=tuple(int(k) for k in keys))
 
 
+def _task_bar(desc: str | None, total: int):
+    """A tqdm bar of finished tasks (disabled when ``desc`` is None)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="task", leave=False, disable=desc is None)
+
+
 class Executor:
     """Maps a picklable function over tasks; results in task order.  A context manager."""
 
     name = "executor"
 
-    def map(self, fn: Callable, tasks: Iterable) -> list:  # pragma: no cover - interface
+    def map(self, fn: Callable, tasks: Iterable,
+            desc: str | None = None) -> list:  # pragma: no cover - interface
+        """``[fn(t) for t in tasks]``, in task order; ``desc``: a progress bar's label."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -81,13 +91,21 @@ class LocalExecutor(Executor):
         self.workers = int(workers)
         self._pool = None
 
-    def map(self, fn, tasks):
+    def map(self, fn, tasks, desc=None):
         tasks = list(tasks)
-        if self.workers == 1 or len(tasks) <= 1:
-            return [fn(t) for t in tasks]
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers)
-        return list(self._pool.map(fn, tasks))
+        with _task_bar(desc, len(tasks)) as bar:
+            if self.workers == 1 or len(tasks) <= 1:
+                out = []
+                for t in tasks:
+                    out.append(fn(t))
+                    bar.update(1)
+                return out
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(max_workers=self.workers)
+            futures = [self._pool.submit(fn, t) for t in tasks]
+            for _ in as_completed(futures):
+                bar.update(1)
+            return [f.result() for f in futures]
 
     def close(self):
         if self._pool is not None:
@@ -143,11 +161,17 @@ class DaskExecutor(Executor):
             raise HierlocError(f"--dask: cannot reach a Dask scheduler at {self.address!r} "
                                f"({first})") from None
 
-    def map(self, fn, tasks):
+    def map(self, fn, tasks, desc=None):
         tasks = list(tasks)
         if not tasks:
             return []
         futures = self.client.map(fn, tasks, pure=False)
+        if desc is not None:
+            from distributed import as_completed as finished
+
+            with _task_bar(desc, len(futures)) as bar:
+                for _ in finished(futures):
+                    bar.update(1)
         return self.client.gather(futures)
 
     def close(self):

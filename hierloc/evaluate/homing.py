@@ -722,7 +722,7 @@ def run_homing(world: str, params: HomingParams | None = None,
     ex = executor if executor is not None else LocalExecutor(1)
     say(f"homing: {len(tasks)} runs ({len(params.conditions)} conditions x "
         f"{len(params.modes)} modes x {params.pairs} pairs) on {ex.describe()}")
-    runs = ex.map(homing_task, tasks)
+    runs = ex.map(homing_task, tasks, desc="homing" if progress else None)
     summary = {}
     for c in params.conditions:
         for m in params.modes:

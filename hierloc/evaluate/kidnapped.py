@@ -227,7 +227,7 @@ def run_kidnapped(model, dataset, params: KidnapParams | None = None,
         progress(f"kidnapped robot: {len(tasks)} runs ({params.trials} trials x "
                  f"{len(params.methods)} methods, {len(pos)} frames, {params.teleports} "
                  f"teleports each) on {ex.describe()}")
-    results = ex.map(kidnap_task, tasks)
+    results = ex.map(kidnap_task, tasks, desc="kidnapped robot" if progress else None)
     summary = {}
     for m in params.methods:
         rs = [r for r in results if r["method"] == m]

@@ -230,8 +230,8 @@ def run_sweep(model, dataset, params: SweepParams | None = None,
         progress(f"occlusion sweep: {len(tasks)} tasks ({len(params.levels)} levels x "
                  f"{params.trials} trials x {len(params.methods)} methods, {len(pos)} frames "
                  f"each) on {ex.describe()}")
-    results = ex.map(sweep_task, tasks)
-    profiles = ex.map(profile_task, ptasks)
+    results = ex.map(sweep_task, tasks, desc="occlusion sweep" if progress else None)
+    profiles = ex.map(profile_task, ptasks, desc="profiles" if progress else None)
     return _report(params, hmap, ds, pos, results, profiles, model, dataset)
 
 
