@@ -225,8 +225,11 @@ def test_tiny_world_end_to_end(gen, tmp_path):
     loc = res["localization"]
     assert loc["n_test"] == 30
     for method in ("hierarchy", "filter"):
-        for occ in ("occ0", "occ30", "occ60"):
-            assert 0.0 <= loc[method][occ]["correct_aspect_rate"] <= 1.0
+        rates = [loc[method][occ]["correct_aspect_rate"] for occ in ("occ0", "occ30", "occ60")]
+        # each a share of the 30 localized frames, and the clean views find their aspect
+        for r in rates:
+            assert r * 30 == pytest.approx(round(r * 30), abs=1e-9)
+        assert rates[0] >= 0.9
         assert loc[method]["position_error_ratio"] > 0
     assert res["kidnapping"]["n_teleports"] == 1
     assert set(res["reidentification"]) == set(gen.METHODS)
@@ -240,8 +243,10 @@ def test_tiny_world_end_to_end(gen, tmp_path):
                                     "reidentify", "total"}
     lay = res["layouts"]
     assert 0.0 <= lay["top_residual"] < 1.5 and 0.0 <= lay["bottom_residual_median"] < 1.5
-    assert 0.0 <= lay["one_piece_rate"] <= 1.0 and lay["aspects"] == res["aspects"][
-        "n_aspects"]
+    assert lay["aspects"] == res["aspects"]["n_aspects"]
+    # a share of the map's aspects
+    k = lay["one_piece_rate"] * lay["aspects"]
+    assert k == pytest.approx(round(k), abs=1e-9) and 1 <= round(k) <= lay["aspects"]
     assert figs["layouts.bottom_median"]["all"]["mean"] == lay["bottom_residual_median"]
     # a stored result without layouts (an earlier protocol) gains them from its saved map
     # and data when resumed, the same values, nothing recomputed
