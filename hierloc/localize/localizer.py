@@ -318,9 +318,9 @@ class Localizer:
 
     def _hierarchy(self, img: np.ndarray, compass=None, plain=None) -> Estimate:
         """``hierarchy``'s estimate of ``img`` (the module docstring) given the compass's
-        ``aligner.align(img)`` if known; ``plain``: ``(aspect, coefficients, errors)`` of the
-        clean branch for that compass's view, computed for many frames at once
-        (:meth:`_clean_plain_many`)."""
+        ``aligner.align(img)`` if known; ``plain``: ``(aspect, coefficients, errors, (member,
+        confidence) or None)`` of the clean branch for that compass's view, computed for many
+        frames at once (:meth:`_clean_plain_many`)."""
         m = self.model
         if self.params.hierarchy.clean_plain:
             compass = m.aligner.align(img) if compass is None else compass

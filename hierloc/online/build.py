@@ -195,10 +195,7 @@ def extend_map(hmap: HierarchicalMap, dataset, params: OnlineParams | None = Non
     out, final = to_map(mapper, str(hmap.info.get("dataset", dataset.name)), seed=seed)
     out.info["extended_with"] = list(hmap.info.get("extended_with", [])) + [str(dataset.name)]
     out.info["extended_learning"] = list(hmap.info.get("extended_learning", [])) + [learned]
-    for key in ("learning", "learning_replaced"):
-        if key in hmap.info:
-            out.info[key] = hmap.info[key]
-    for key in ("source", "split"):
+    for key in ("learning", "learning_replaced", "source", "split"):       # the base map's
         if key in hmap.info:
             out.info[key] = hmap.info[key]
     if same:
