@@ -41,6 +41,7 @@ ratio 3 and merge 0.5.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -102,6 +103,10 @@ def relayout(hmap, force, loop, space, top_vectors, max_gap=3):
         e, hd = bottom_graph(mem, motion, max_gap)
         m.bottom[a] = BottomLevel(hl.bottom[a].positions, e, hd, hl.bottom[a].merged,
                                   hl.loops[a])
+    if isinstance(m.params, dict):
+        # the springs a quality measure recomputes (topology.bottom_springs) are this
+        # setting's, not those of the build
+        m.params = dict(m.params, loop=dataclasses.asdict(loop))
     m.info = dict(m.info, layout_converged={
         "top": bool(top.converged), "bottom": [bool(hl.bottom[a].converged)
                                                for a in range(m.n_aspects)]})

@@ -24,13 +24,16 @@ from hierloc.topology import (
     loop_closing_forces,
     merge_pairs,
     pass_candidates,
+    bottom_springs,
     pass_labels_from_edges,
+    piece_ties,
     repulsion_exclusions,
     repulsive_forces,
     rotational_forces,
     top_level_graph,
     total_forces,
 )
+from hierloc.topology.hierarchy import loops_and_lengths
 
 SQUARE = np.array([0.0, np.pi / 2, np.pi, -np.pi / 2])
 
@@ -451,6 +454,70 @@ def test_pass_candidates_pair_the_passes_with_their_distance():
         pass_candidates(pos, e, ratio=0.0)
     with pytest.raises(HierlocError, match="NaN"):
         pass_candidates(np.full((4, 2), np.nan), path_edges(4))
+
+
+def _three_pieces():
+    """Passes A (y = 0, x 0-19), B (y = 5 + 0.05 x, x 0-19) and C (y = 12, x 10-19), with
+    appearance = position: A-B nearest at x = 0 (5 steps), B-C at x = 19 (6.05), A-C 12."""
+    x = np.arange(20, dtype=float)
+    pos = np.concatenate([np.stack([x, np.zeros(20)], 1), np.stack([x, 5 + 0.05 * x], 1),
+                          np.stack([x[10:], np.full(10, 12.0)], 1)])
+    e = np.concatenate([path_edges(20), path_edges(20) + 20, path_edges(10) + 40])
+    return pos, e
+
+
+def test_piece_ties_join_the_pieces_along_their_most_alike_images():
+    pos, e = _three_pieces()
+    assert len(pass_candidates(pos, e, ratio=3.0)[0]) == 0         # every pass > 3 apart
+    pairs, lengths = piece_ties(pos, e, np.zeros((0, 2), np.int64))
+    # the spanning tree A-B, B-C (not A-C), one most alike pair on each
+    assert [tuple(p) for p in pairs] == [(0, 20), (39, 49)]
+    np.testing.assert_allclose(lengths, [5.0, 6.05])
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    links = np.concatenate([e, pairs])
+    adj = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(50, 50))
+    assert connected_components(adj, directed=False)[0] == 1
+    more, more_len = piece_ties(pos, e, np.zeros((0, 2), np.int64), slack=1.25)
+    assert len(more) > len(pairs) and set(map(tuple, pairs)) <= set(map(tuple, more))
+    ab = more[:, 1] < 40
+    assert np.all(more_len[ab] <= 1.25 * 5.0 + 1e-9)
+    # pairs already joining the passes leave nothing to tie
+    joined = np.array([[0, 20], [20, 40]])
+    assert len(piece_ties(pos, e, joined)[0]) == 0
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    np.testing.assert_array_equal(
+        piece_ties(d, e, np.zeros((0, 2), np.int64), precomputed=True)[0], pairs)
+    with pytest.raises(HierlocError, match="slack"):
+        piece_ties(pos, e, np.zeros((0, 2), np.int64), slack=0.5)
+    with pytest.raises(HierlocError, match="tie_pieces"):
+        LoopParams(tie_pieces=0.5)
+
+
+def test_loop_params_tie_the_pieces_and_old_maps_keep_their_springs():
+    pos, e = _three_pieces()
+    order = np.arange(50)
+    tied, tl = loops_and_lengths(pos, e, order, LoopParams())
+    assert [tuple(p) for p in tied] == [(0, 20), (39, 49)]
+    np.testing.assert_allclose(tl, [5.0, 6.05])
+    assert len(loops_and_lengths(pos, e, order, LoopParams(tie_pieces=0))[0]) == 0
+    near = pos.copy()
+    near[20:40, 1] -= 3.0                 # B now 2-2.95 steps from A: found by the ratio test
+    found, _ = loops_and_lengths(near, e, order, LoopParams())
+    plain, _ = loops_and_lengths(near, e, order, LoopParams(tie_pieces=0))
+    assert len(plain) and set(map(tuple, plain)) < set(map(tuple, found))
+    # the springs of a built map come from the loop parameters it stored; one stored before
+    # tie_pieces existed gets none of the ties
+    from dataclasses import asdict
+    from types import SimpleNamespace
+
+    def fake(loop):
+        bl = SimpleNamespace(loop_pairs=np.zeros((0, 2), np.int64), edges=e)
+        return SimpleNamespace(params={"loop": loop}, bottom=[bl], frames=order,
+                               aspects=[SimpleNamespace(members=order)], global_coeffs=pos)
+    assert len(bottom_springs(fake(asdict(LoopParams())), 0)[0]) == 2
+    old = {k: v for k, v in asdict(LoopParams()).items() if k != "tie_pieces"}
+    assert len(bottom_springs(fake(old), 0)[0]) == 0
 
 
 def test_rest_length_loops_keep_passes_apart_and_zero_length_ones_merge():

@@ -15,6 +15,7 @@ from hierloc.topology.anneal import (
     pair_lengths,
     pass_candidates,
     pass_labels_from_edges,
+    piece_ties,
 )
 from hierloc.topology.forces import (
     AnnealParams,
@@ -63,6 +64,7 @@ __all__ = [
     "loop_candidates",
     "pass_candidates",
     "pass_labels_from_edges",
+    "piece_ties",
     "pair_lengths",
     "loop_rest_lengths",
     "top_level_graph",

@@ -569,6 +569,71 @@ def pass_candidates(appearance, edges, ratio=3.0, precomputed=False):
     return uniq.astype(np.int64), out
 
 
+def piece_ties(appearance, edges, pairs, slack=1.0, precomputed=False):
+    """Springs that tie the pieces of a layout graph that the loop candidates left apart.
+
+    appearance: (n, p) coefficient vectors or, with ``precomputed``, an (n, n) distance
+    matrix; edges: (m, 2) the consecutive edges; pairs: (k, 2) the loop pairs already found
+    (e.g. :func:`pass_candidates`).  The pieces are the connected components of
+    ``edges`` + ``pairs``; for every two pieces P, Q the distance of their most alike images,
+    ``r(P, Q) = min d(i, j) / c`` over i in P, j in Q (``c`` the median consecutive
+    distance, as in :func:`pass_candidates`), and the pieces are joined along the minimum
+    spanning tree of ``r``.  Along a tree edge (P, Q) every node of either piece is tied to
+    its nearest node of the other when their ratio is at most ``slack * r(P, Q)``
+    (``slack`` >= 1; the default 1 ties the most alike pair alone), with that ratio as rest
+    length.  Why: an aspect holds frames of one visual place, so its pieces are passes
+    that the threshold of :func:`pass_candidates` missed, and a layout's pieces are laid out
+    each on its own and centred on one another; in the tune worlds' aspects they were
+    laterally offset passes 0.3-1.4 m apart whose most alike pair was the truly nearest
+    one (in 33 of 34 pieces).  The rest length of a tie underestimates such an offset
+    (appearance changes less than in proportion far from a place), so more ties than the
+    most alike pair pull the passes too close along their whole length: on the tune
+    worlds the bottom residual weighted by members rose with ``slack``
+    (``evaluation/ablations/tie_pieces/``).
+
+    Returns (pairs (t, 2) int64 with i < j, sorted; lengths (t,)), empty when the graph is
+    in one piece.
+    """
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    dist = _distance_matrix(appearance, precomputed)
+    if not (np.isfinite(slack) and slack >= 1):
+        raise HierlocError(f"slack must be a finite number >= 1, got {slack!r}")
+    n = dist.shape[0]
+    _, cons, _, _ = check_graph(n, edges)
+    pr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    empty = np.zeros((0, 2), np.int64), np.zeros(0)
+    n_pc, lab = connected_components(_adjacency(n, np.concatenate([cons, pr])), directed=False)
+    if n_pc < 2:
+        return empty
+    ref = float(np.median(dist[cons[:, 0], cons[:, 1]])) if len(cons) else 0.0
+    if not ref > 0:
+        return empty
+    ratio = dist / ref
+    # the smallest ratio between every two pieces: per row the minimum over each piece's
+    # columns, then per piece the minimum over its rows
+    col = np.full((n, n_pc), np.inf)
+    np.minimum.at(col.T, lab, ratio.T)
+    best = np.full((n_pc, n_pc), np.inf)
+    np.minimum.at(best, lab, col)
+    np.fill_diagonal(best, np.inf)
+    # minimum_spanning_tree reads 0 as "no edge": shift every weight by one
+    tree = minimum_spanning_tree(np.where(np.isfinite(best), best + 1.0, 0.0)).tocoo()
+    out, lengths = [], []
+    for p, q in zip(tree.row.tolist(), tree.col.tolist(), strict=True):
+        lim = slack * best[p, q]
+        for a, b in ((p, q), (q, p)):
+            rows, cols = np.flatnonzero(lab == a), np.flatnonzero(lab == b)
+            sub = ratio[np.ix_(rows, cols)]
+            k = np.argmin(sub, axis=1)
+            d = sub[np.arange(len(rows)), k]
+            ok = d <= lim
+            out.append(np.stack([rows[ok], cols[k[ok]]], axis=1))
+            lengths.append(d[ok])
+    uniq, ln = shortest_per_pair(np.concatenate(out), np.concatenate(lengths))
+    return uniq.astype(np.int64), ln
+
+
 def pair_lengths(appearance, edges, pairs) -> np.ndarray:
     """The rest lengths :func:`pass_candidates` gives: for every node pair of ``pairs``
     (k, 2), the distance of its ``appearance`` rows over the median distance between the

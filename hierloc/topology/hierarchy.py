@@ -30,7 +30,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hierloc._util import HierlocError, as_generator
-from hierloc.topology.anneal import Layout, layout, loop_candidates, pass_candidates
+from hierloc.topology.anneal import (
+    Layout,
+    layout,
+    loop_candidates,
+    pass_candidates,
+    piece_ties,
+    shortest_per_pair,
+)
 from hierloc.topology.forces import ForceParams
 
 __all__ = [
@@ -63,6 +70,11 @@ class LoopParams:
     True): passes a few steps apart stay that far apart instead of being pulled onto each
     other; pairs that look closer than consecutive frames still come together and merge.
     False: every spring pulls its pair together (eq. 6 as printed).
+    tie_pieces: with ``"passes"``, tie the pieces of a layout that the candidates leave
+    apart (:func:`~hierloc.topology.anneal.piece_ties`: along the minimum spanning tree of
+    their most alike images, every pair within this factor of the tree edge's ratio; >= 1,
+    default 1.0: the most alike pair alone); 0 leaves them apart (each piece laid out on its
+    own and centred on the others).
     factor: below this fraction (0 < factor < 1) of the ``percentile``-th percentile of the
     consecutive distances; min_separation: more than this many frames apart in time;
     best_only: one (most similar) partner per node; enabled: False gives no loop pairs.
@@ -71,6 +83,7 @@ class LoopParams:
     method: str = "passes"
     ratio: float = 3.0
     rest_lengths: bool = True
+    tie_pieces: float = 1.0
     factor: float = 0.5
     percentile: float = 10.0
     min_separation: int = 3
@@ -88,6 +101,11 @@ class LoopParams:
         if not isinstance(self.rest_lengths, bool):
             raise HierlocError(f"LoopParams.rest_lengths must be True or False, got "
                                f"{self.rest_lengths!r}")
+        if isinstance(self.tie_pieces, bool) or not isinstance(
+                self.tie_pieces, (int, float)) or not (
+                self.tie_pieces == 0 or (np.isfinite(self.tie_pieces) and self.tie_pieces >= 1)):
+            raise HierlocError(f"LoopParams.tie_pieces must be 0 or a finite number >= 1, got "
+                               f"{self.tie_pieces!r}")
         if not (np.isfinite(self.factor) and 0 < self.factor < 1):
             raise HierlocError(f"LoopParams.factor must lie in (0, 1), got {self.factor!r}")
         if not (0 <= self.percentile <= 100):
@@ -301,7 +319,9 @@ def bottom_springs(hmap, aspect: int):
         return own, None
     names = set(LoopParams.__dataclass_fields__)
     try:
-        loop = LoopParams(**{k: v for k, v in stored.items() if k in names})
+        # a map stored without tie_pieces was built before the pieces were tied
+        loop = LoopParams(**{"tie_pieces": 0.0,
+                             **{k: v for k, v in stored.items() if k in names}})
     except (HierlocError, TypeError):
         return own, None
     pos_of = {int(f): k for k, f in enumerate(hmap.frames)}
@@ -329,6 +349,11 @@ def loops_and_lengths(app, edges, order, loop: LoopParams):
         return none
     if loop.method == "passes":
         pairs, lengths = pass_candidates(app, edges, ratio=loop.ratio)
+        if loop.tie_pieces:
+            tp, tl = piece_ties(app, edges, pairs, slack=loop.tie_pieces)
+            pairs, lengths = shortest_per_pair(np.concatenate([pairs, tp]),
+                                               np.concatenate([lengths, tl]))
+            pairs = pairs.astype(np.int64)
         return pairs, (lengths if loop.rest_lengths and len(pairs) else None)
     return loop_candidates(app, edges, factor=loop.factor, min_separation=loop.min_separation,
                            percentile=loop.percentile, order=order,
