@@ -217,17 +217,26 @@ def world_map(world: str, cache: Path, build) -> Path:
 
 
 def _cross_pass(hmap, data: Path) -> dict:
-    """Cross-pass pairs of the map's training frames that share an aspect."""
+    """Cross-pass pairs of the map's training frames that share an aspect, and the quality of
+    its bottom-level layouts (:func:`hierloc.evaluate.layout.layout_quality`: the residual
+    of the median aspect and weighted by members, the share of aspects in one piece)."""
     if str(_EVALUATION) not in sys.path:
         sys.path.insert(0, str(_EVALUATION))
     from aspects_quality import revisit_share
 
     from hierloc.data import read_dataset
+    from hierloc.evaluate.layout import layout_quality
 
     ds = read_dataset(data, size=None, split="train", load_images=False)
     pairs, share_all, share_nt = revisit_share(np.asarray(hmap.aspect_of_frame), ds.poses)
+    where = {int(r): k for k, r in enumerate(ds.index)}
+    truth = ds.poses[[where[int(f)] for f in hmap.frames], :2]
+    lay = layout_quality(hmap, truth)["summary"]
     return {"n_aspects": int(hmap.n_aspects), "pairs": pairs, "share_all": share_all,
-            "share_nontransitional": share_nt}
+            "share_nontransitional": share_nt,
+            "bottom_residual_median": lay["bottom_residual_median"],
+            "bottom_residual_weighted": lay["bottom_residual_weighted"],
+            "one_piece_rate": lay["one_piece_rate"]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,15 +478,24 @@ def format_table(option: str, rows, maps=(), kidnaps: int = 0, context=None,
     (both named in the title)."""
     out = []
     if maps:
-        out += [f"Maps ({option}): aspects, and the cross-pass pairs (training frames within "
+        out += [f"Maps ({option}): aspects, the cross-pass pairs (training frames within "
                 "0.25 m, more than 30 frames apart) that share an aspect, of the pairs of two "
-                "non-transitional frames / of all pairs", "",
-                "| world | value | aspects | cross-pass pairs sharing an aspect | of all pairs |",
-                "|---|---|---|---|---|"]
+                "non-transitional frames / of all pairs, and the bottom-level layouts "
+                "(`hierloc evaluate layout`: residual of the median aspect / weighted by "
+                "members, aspects in one piece)", "",
+                "| world | value | aspects | cross-pass pairs sharing an aspect | of all pairs "
+                "| bottom residual | one piece |",
+                "|---|---|---|---|---|---|---|"]
+
+        def res(m, k):
+            return "-" if m.get(k) is None else f"{m[k]:.3f}"
+
         for m in maps:
-            nt, al = (("-" if m[k] is None else f"{100 * m[k]:.1f}%")
-                      for k in ("share_nontransitional", "share_all"))
-            out.append(f"| {m['world']} | {m['value']} | {m['n_aspects']} | {nt} | {al} |")
+            nt, al, one = (("-" if m.get(k) is None else f"{100 * m[k]:.1f}%")
+                           for k in ("share_nontransitional", "share_all", "one_piece_rate"))
+            out.append(f"| {m['world']} | {m['value']} | {m['n_aspects']} | {nt} | {al} | "
+                       f"{res(m, 'bottom_residual_median')} / "
+                       f"{res(m, 'bottom_residual_weighted')} | {one} |")
         out.append("")
     head = ("| world | method | occlusion | value | correct aspect % (± s.e.) "
             "| paired difference to the default (points) | right place % "
