@@ -36,6 +36,30 @@ headings: 0.12 / 0.05 / 0.03 / 0.25 / 0.24 / 0.06 against 0.10 / 0.17 / 0.18 / 0
 office and campus (recall 0.02 and 0); ratio 4 is as good on the residuals and keeps more
 false loop pairs (their precision 0.94 on mixed-0, against 0.97 at 3); the default keeps
 ratio 3 and merge 0.5.
+
+With the pieces of an aspect tied (``LoopParams.tie_pieces``) and the top level's edges
+between the aspects' centroids (``layout_offsets``), on the tune worlds indoor-0, indoor-1,
+outdoor-0, outdoor-1, mixed-0, mixed-1 (seed-0 maps; ``--world indoor-0 DATA MAP ...``;
+per world in that order, then the mean; merges: the smallest precision / recall)::
+
+    setting          top level                       bottom, weighted by members     merges
+    default          .58 .09 .06 .02 .06 .27 (.180)  .21 .18 .12 .11 .16 .19 (.161)  1.00/.83
+    top: visits      .65 .15 .12 .14 .23 .22 (.254)  (the same)
+    top: unit edges  .56 .30 .38 .31 .28 .32 (.359)  (the same)
+    ratio 2          .60 .10 .03 .02 .06 .26 (.177)  .26 .21 .11 .10 .17 .20 (.175)  1.00/.84
+    ratio 4          .59 .10 .06 .02 .07 .26 (.183)  .20 .21 .12 .11 .14 .19 (.161)  1.00/.84
+    merge 0.25       .65 .09 .06 .02 .06 .26 (.190)  .20 .17 .12 .10 .13 .17 (.147)  1.00/.18
+    merge 1.0        .52 .08 .10 .03 .11 .25 (.181)  .35 .25 .19 .17 .21 .26 (.237)   .94/.93
+    rest 0, m 0.25   .60 .08 .04 .06 .06 .24 (.182)  .30 .29 .19 .21 .25 .27 (.251)   .98/.82
+    paper, m 0.25    .62 .16 .14 .17 .21 .20 (.252)  .65 .61 .29 .35 .46 .44 (.466)   .96/.00
+
+The top level's edges between the visits' centroids (the vector from where the robot was
+in one aspect to where it was in the next) pull two long aspects together when a visit only
+touches one end of an aspect; between the aspects' centroids, located in every visit by
+the bottom layouts, the mean top residual falls from 0.254 to 0.180 (indoor-0 stays at
+0.58: an aspect there holds two places 8-9 m apart and folds the graph). Ratio and merge
+stay at 3 and 0.5: ratio 4 is the same, merge 0.25 lowers the weighted residual by 0.014
+and merges almost nothing (recall 0.18 against the goal of 0.5).
 """
 
 from __future__ import annotations
@@ -60,30 +84,38 @@ from hierloc.topology import (
     bottom_graph,
     hierarchical_layout,
     layout,
+    top_level_graph,
 )
+from hierloc.topology.hierarchy import _top_layout
 
 DEFAULT = (ForceParams(), LoopParams())
 SETTINGS = {
-    "default (passes, rest lengths, merge 0.5)": DEFAULT + ("global", True),
+    "default (passes, rest lengths, merge 0.5)": DEFAULT + ("global", "aspects"),
     "paper test (sequence), aspect coefficients, merge 0.25": (
         ForceParams(merge=MergeParams(ratio=0.25)), LoopParams(method="sequence"), "aspect",
-        True),
-    "passes in the aspect coefficients": DEFAULT + ("aspect", True),
+        "aspects"),
+    "passes in the aspect coefficients": DEFAULT + ("aspect", "aspects"),
     "passes, zero rest length (eq. 6), merge 0.25": (
         ForceParams(merge=MergeParams(ratio=0.25)), LoopParams(rest_lengths=False), "global",
-        True),
+        "aspects"),
     "passes, zero rest length (eq. 6), merge 0.5": (
-        ForceParams(), LoopParams(rest_lengths=False), "global", True),
-    "ratio 2": (ForceParams(), LoopParams(ratio=2.0), "global", True),
-    "ratio 4": (ForceParams(), LoopParams(ratio=4.0), "global", True),
-    "merge 0.25": (ForceParams(merge=MergeParams(ratio=0.25)), LoopParams(), "global", True),
-    "merge 1.0": (ForceParams(merge=MergeParams(ratio=1.0)), LoopParams(), "global", True),
-    "top level: unit edges": DEFAULT + ("global", False),
+        ForceParams(), LoopParams(rest_lengths=False), "global", "aspects"),
+    "ratio 2": (ForceParams(), LoopParams(ratio=2.0), "global", "aspects"),
+    "ratio 4": (ForceParams(), LoopParams(ratio=4.0), "global", "aspects"),
+    "merge 0.25": (ForceParams(merge=MergeParams(ratio=0.25)), LoopParams(), "global", "aspects"),
+    "merge 1.0": (ForceParams(merge=MergeParams(ratio=1.0)), LoopParams(), "global", "aspects"),
+    "top level: edges between the visits' centroids": DEFAULT + ("global", "visits"),
+    "top level: unit edges": DEFAULT + ("global", "unit"),
 }
 
 
-def relayout(hmap, force, loop, space, top_vectors, max_gap=3):
-    """A copy of ``hmap`` laid out again with these settings."""
+def relayout(hmap, force, loop, space, top_mode="aspects", max_gap=3):
+    """A copy of ``hmap`` laid out again with these settings.
+
+    top_mode: ``"aspects"`` the top level as the build lays it out (edges along the vectors
+    between the aspects' centroids, :func:`hierloc.topology.layout_offsets`), ``"visits"``
+    the vectors between the visits' centroids (``top_level_graph`` without offsets),
+    ``"unit"`` unit edges along the transition headings."""
     import copy
 
     m = copy.deepcopy(hmap)
@@ -93,9 +125,14 @@ def relayout(hmap, force, loop, space, top_vectors, max_gap=3):
     hl = hierarchical_layout(m.aspect_of_frame, motion, app, force, 0, loop=loop,
                              max_gap=max_gap)
     top = hl.top
-    if not top_vectors:
+    if top_mode == "visits":
+        top = _top_layout(top_level_graph(m.aspect_of_frame, motion), force,
+                          np.random.default_rng(0))
+    elif top_mode == "unit":
         top = layout(len(hl.graph.nodes), hl.graph.edge_index, hl.graph.headings, None, force,
                      0)
+    elif top_mode != "aspects":
+        raise ValueError(f"top_mode must be 'aspects', 'visits' or 'unit', got {top_mode!r}")
     m.top_positions = np.zeros((m.n_aspects, 2))
     m.top_positions[hl.graph.nodes] = top.positions
     for a in range(m.n_aspects):
@@ -118,6 +155,8 @@ def main(argv=None) -> int:
     ap.add_argument("--world", nargs=3, action="append", required=True,
                     metavar=("NAME", "DATA", "MODEL"), help="a world: name, dataset, map")
     ap.add_argument("--json", default=None, help="write every row to this JSON file")
+    ap.add_argument("--settings", default=None,
+                    help="only the settings whose label contains this text (e.g. 'top level')")
     args = ap.parse_args(argv)
     rows = []
 
@@ -129,9 +168,11 @@ def main(argv=None) -> int:
         ds = read_dataset(data, load_images=False)
         where = {int(r): k for k, r in enumerate(ds.index)}
         truth = ds.poses[[where[int(fr)] for fr in hmap.frames], :2]
-        for label, (force, loop, space, top_vectors) in SETTINGS.items():
+        for label, (force, loop, space, top_mode) in SETTINGS.items():
+            if args.settings and args.settings not in label:
+                continue
             t0 = time.perf_counter()
-            m = relayout(hmap, force, loop, space, top_vectors)
+            m = relayout(hmap, force, loop, space, top_mode)
             q = layout_quality(m, truth)
             s = q["summary"]
             lp = sum(a["loop_pairs"] for a in q["aspects"])

@@ -16,11 +16,13 @@ from hierloc.topology import (
     LoopParams,
     MergeParams,
     attractive_forces,
+    bottom_graph,
     bottom_springs,
     flat_layout,
     hierarchical_layout,
     initial_layout,
     layout,
+    layout_offsets,
     loop_candidates,
     loop_closing_forces,
     merge_pairs,
@@ -575,3 +577,41 @@ def test_top_level_vectors_join_the_visits_centroids():
     assert np.linalg.norm(v) == pytest.approx(np.hypot(3.5, 2.5) + 1 / np.hypot(3.5, 2.5),
                                               rel=0.02)
     assert np.arctan2(v[1], v[0]) == pytest.approx(np.arctan2(2.5, 3.5), abs=0.05)
+
+
+def _out_and_back():
+    """East x = 0..29 (frames 0-29), one step north, west x = 28..17 (frames 31-42) at
+    y = 1; aspect 0 where x < 20, else 1: the way back touches only aspect 0's east end."""
+    xy = np.concatenate([np.stack([np.arange(30.0), np.zeros(30)], 1), [[29.0, 1.0]],
+                         np.stack([np.arange(28.0, 16.0, -1), np.ones(12)], 1)])
+    hd = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
+    lab = (xy[:, 0] >= 20).astype(np.int64)
+    return xy, hd, lab
+
+
+def test_top_level_vectors_join_the_aspects_centroids_with_the_layouts_offsets():
+    xy, hd, lab = _out_and_back()
+    cen = np.array([xy[lab == a].mean(0) for a in (0, 1)])
+    plain = top_level_graph(lab, hd)
+    # visit centroids: the way back's visit of aspect 0 (x 17-19) is 8 steps east of the
+    # aspect's centroid, so the mean vector falls short of the centroids' distance
+    assert plain.vectors[0, 0] < cen[1, 0] - cen[0, 0] - 3
+    members = {a: np.flatnonzero(lab == a) for a in (0, 1)}
+    edges = {a: bottom_graph(members[a], hd)[0] for a in (0, 1)}
+    # a bottom layout at twice the scale, shifted: the offsets are in unit steps, centred
+    layouts = {a: 2.0 * xy[members[a]] + 5.0 for a in (0, 1)}
+    off = layout_offsets(lab, members, layouts, edges)
+    np.testing.assert_allclose(off, xy - cen[lab], atol=1e-9)
+    g = top_level_graph(lab, hd, off)
+    np.testing.assert_allclose(g.vectors, [cen[1] - cen[0]], atol=1e-9)
+    np.testing.assert_array_equal(g.edges, plain.edges)
+    np.testing.assert_allclose(g.headings, plain.headings)          # headings unchanged
+    with pytest.raises(HierlocError, match="offsets"):
+        top_level_graph(lab, hd, off[:-1])
+    # the hierarchical layout (the passes tied by appearance = position) places the nodes
+    # the centroids' distance apart
+    lay = hierarchical_layout(lab, hd, xy, ForceParams(), rng=0)
+    d = np.linalg.norm(lay.top.positions[1] - lay.top.positions[0])
+    true = np.linalg.norm(cen[1] - cen[0])
+    assert abs(d - true) < 0.05 * true                     # repulsion lengthens it a little
+    assert abs(np.linalg.norm(plain.vectors[0]) - true) > 0.2 * true

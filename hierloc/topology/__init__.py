@@ -38,6 +38,7 @@ from hierloc.topology.hierarchy import (
     bottom_springs,
     flat_layout,
     hierarchical_layout,
+    layout_offsets,
     same_place,
     top_level_graph,
 )
@@ -68,6 +69,7 @@ __all__ = [
     "pair_lengths",
     "loop_rest_lengths",
     "top_level_graph",
+    "layout_offsets",
     "bottom_graph",
     "bottom_springs",
     "same_place",

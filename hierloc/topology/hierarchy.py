@@ -45,6 +45,7 @@ __all__ = [
     "TopGraph",
     "HierLayout",
     "top_level_graph",
+    "layout_offsets",
     "bottom_graph",
     "hierarchical_layout",
     "flat_layout",
@@ -181,7 +182,7 @@ def _check_sequence(aspect_of_frame, motion_headings):
     return lab, hd
 
 
-def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
+def top_level_graph(aspect_of_frame, motion_headings, offsets=None) -> TopGraph:
     """Graph of aspects visited consecutively in time, with transition headings.
 
     aspect_of_frame (n,): aspect id per frame, -1 for transitional frames (skipped);
@@ -194,8 +195,20 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     along the motion headings; the length of an edge between two aspects is then the
     distance between where the robot saw them, which a unit edge cannot express (a
     40-frame corridor and a 5-frame doorway would otherwise be one kappa long alike).
+    offsets: None or (n, 2) every frame's position relative to its aspect's centroid, in
+    unit steps (:func:`layout_offsets`, from the bottom-level layouts): each visit's
+    centroid is then moved by minus its frames' mean offset, so that the vector runs from
+    the centroid of aspect a to that of aspect b, the points the top-level layout places
+    (a visit that only touches the end of a long aspect would otherwise pull the two
+    aspects' nodes together).
     """
     lab, hd = _check_sequence(aspect_of_frame, motion_headings)
+    off = np.zeros((lab.shape[0], 2))
+    if offsets is not None:
+        off = np.asarray(offsets, dtype=np.float64)
+        if off.shape != (lab.shape[0], 2) or not np.all(np.isfinite(off)):
+            raise HierlocError(f"offsets must be a finite ({lab.shape[0]}, 2) array, one row "
+                               f"per frame, got shape {off.shape}")
     nodes = np.unique(lab[lab >= 0])
     if len(nodes) == 0:
         raise HierlocError("aspect_of_frame has no frame in an aspect (all are -1)")
@@ -224,7 +237,7 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     edges = np.stack([lo[first], hi[first]], axis=1)
     # centroids of the visits (runs of one aspect among the labelled frames), unit steps
     run = np.concatenate([[0], np.cumsum(a != b)])      # run id of every labelled frame
-    px, py = cs[idx], sn[idx]
+    px, py = cs[idx] - off[idx, 0], sn[idx] - off[idx, 1]
     n_run = int(run[-1]) + 1
     size = np.bincount(run, minlength=n_run)
     cx = np.bincount(run, px, n_run) / size
@@ -235,6 +248,28 @@ def top_level_graph(aspect_of_frame, motion_headings) -> TopGraph:
     return TopGraph(nodes=nodes, edges=edges, edge_index=np.searchsorted(nodes, edges),
                     headings=np.arctan2(sy, sx), n_transitions=count.astype(np.int64),
                     vectors=np.stack([vx, vy], axis=1))
+
+
+def layout_offsets(aspect_of_frame, members, layouts, edges) -> np.ndarray:
+    """(n, 2) every frame's position in its aspect's bottom-level layout relative to the
+    layout's centroid, in unit steps (the layout's median edge length); zero for
+    transitional frames and for aspects without an edge.
+
+    members: dict aspect -> (n_a,) its frames in member order; layouts: dict aspect ->
+    (n_a, 2) positions; edges: dict aspect -> (m, 2) its consecutive edges.  The bottom
+    layouts share the compass's reference (their steps turn to the headings), so these
+    offsets are in the frame of the motion headings (:func:`top_level_graph`)."""
+    lab = np.asarray(aspect_of_frame, dtype=np.int64).reshape(-1)
+    off = np.zeros((lab.shape[0], 2))
+    for a, mem in members.items():
+        pos = np.asarray(layouts[a], dtype=np.float64).reshape(-1, 2)
+        e = np.asarray(edges[a], dtype=np.int64).reshape(-1, 2)
+        if len(e) == 0 or len(pos) != len(mem):
+            continue
+        scale = float(np.median(np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)))
+        if scale > 0:
+            off[np.asarray(mem, dtype=np.int64)] = (pos - pos.mean(axis=0)) / scale
+    return off
 
 
 def bottom_graph(members, motion_headings, max_gap=3):
@@ -363,7 +398,9 @@ def loops_and_lengths(app, edges, order, loop: LoopParams):
 def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
                         params: ForceParams | None = None, rng=None, workers=1, executor=None,
                         loop: LoopParams | None = None, max_gap=3) -> HierLayout:
-    """Top-level layout of aspects, then one bottom-level layout per aspect (in parallel).
+    """One bottom-level layout per aspect (in parallel), then the top-level layout of the
+    aspects, whose edge vectors run between the aspects' centroids as the bottom layouts
+    place them (:func:`layout_offsets`, :func:`top_level_graph`).
 
     aspect_of_frame (n,) int (-1 = transitional), motion_headings (n-1,) radians;
     appearance: None, an (n, p) array of per-frame coefficients, or a dict aspect -> (n_a, p)
@@ -380,20 +417,18 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     lab, hd = _check_sequence(aspect_of_frame, motion_headings)
     rng = as_generator(rng)
     root = int(rng.integers(0, 2**63 - 1))
-    graph = top_level_graph(lab, hd)
-    t0 = time.perf_counter()
-    top_rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
-    top = _top_layout(graph, params, top_rng)
-    t_top = time.perf_counter() - t0
+    nodes = np.unique(lab[lab >= 0])
+    if len(nodes) == 0:
+        raise HierlocError("aspect_of_frame has no frame in an aspect (all are -1)")
 
     t0 = time.perf_counter()
-    tasks, members, loops, lengths = [], {}, {}, {}
-    for aspect in graph.nodes.tolist():
+    tasks, members, loops, lengths, edges = [], {}, {}, {}, {}
+    for aspect in nodes.tolist():
         mem = np.flatnonzero(lab == aspect)
         e, h = bottom_graph(mem, hd, max_gap)
         lp, ll = loops_and_lengths(_appearance_rows(appearance, aspect, mem, len(lab)), e, mem,
                                    loop)
-        members[aspect], loops[aspect], lengths[aspect] = mem, lp, ll
+        members[aspect], loops[aspect], lengths[aspect], edges[aspect] = mem, lp, ll, e
         tasks.append((aspect, len(mem), e, h, lp, params, root, ll))
     t_loops = time.perf_counter() - t0
 
@@ -411,7 +446,16 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
         results = [_bottom_task(t) for t in tasks]
     t_bottom = time.perf_counter() - t0
     done = dict(results)
-    bottom = {a: done[a] for a in graph.nodes.tolist()}          # in the graph's order
+    bottom = {a: done[a] for a in nodes.tolist()}                # in the graph's order
+
+    # the top level after the bottom: its edges run between the aspects' centroids, which
+    # the bottom layouts locate within every visit (layout_offsets)
+    t0 = time.perf_counter()
+    graph = top_level_graph(lab, hd, layout_offsets(
+        lab, members, {a: b.positions for a, b in bottom.items()}, edges))
+    top_rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
+    top = _top_layout(graph, params, top_rng)
+    t_top = time.perf_counter() - t0
     timings = {"top": t_top, "loop_candidates": t_loops, "bottom_wall": t_bottom,
                "bottom_sum": float(sum(b.seconds for b in bottom.values())),
                "total": time.perf_counter() - t_all}

@@ -46,8 +46,7 @@ def main(argv=None) -> int:
         truth = ds.poses[[where[int(fr)] for fr in hmap.frames], :2]
         for v in VALUES:
             t0 = time.perf_counter()
-            m = relayout(hmap, ForceParams(), replace(LoopParams(), tie_pieces=v), "global",
-                         True)
+            m = relayout(hmap, ForceParams(), replace(LoopParams(), tie_pieces=v), "global")
             q = layout_quality(m, truth)
             s = q["summary"]
             lp = sum(a["loop_pairs"] for a in q["aspects"])
