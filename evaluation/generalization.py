@@ -71,10 +71,11 @@ measuring), on the tune worlds 0 with the full protocol (``--worlds tune --numbe
     about 105 min; 20 % for two processes sharing the memory bandwidth: about 125 min < 180
 
 so the protocol localizes every test frame (``test_every=1``).  Measured: the full report run
-took 67.3 min wall with ``--workers 2`` (131.8 CPU min summed over the 90 tasks;
-``evaluation/reports/report-worlds-full.md``).  On a machine loaded by other
-jobs the wall time grows with the load (2.3-2.8x the CPU time at a load of 5-7 while these
-were measured); ``--test-every 2`` halves the localization, the largest stage.  ``--quick``
+took 67.3 and 76.4 min wall with ``--workers 2`` on two occasions (131.8 and 133.4 CPU min
+summed over the 90 tasks; ``evaluation/reports/report-worlds-full.md``).  On a machine
+loaded by other jobs the wall time grows with the load (2.3-2.8x the CPU time at a load of
+5-7 while these were measured); ``--test-every 2`` halves the localization, the largest
+stage.  ``--quick``
 (6 dense tasks with 150 test frames, 6 sparse): about 25 CPU min, some 13 min with
 ``--workers 2`` on an idle machine.
 
