@@ -354,7 +354,7 @@ def bottom_springs(hmap, aspect: int):
         return own, None
     names = set(LoopParams.__dataclass_fields__)
     try:
-        # a map stored without tie_pieces was built before the pieces were tied
+        # stored loop parameters without tie_pieces: a map whose pieces were not tied
         loop = LoopParams(**{"tie_pieces": 0.0,
                              **{k: v for k, v in stored.items() if k in names}})
     except (HierlocError, TypeError):
