@@ -344,7 +344,11 @@ def apply_loop_check(hmap, report: LoopReport, seed=0):
     parameters the map was built with (its loop-closing springs as the build made them,
     :func:`hierloc.topology.bottom_springs`, less the rejected merges; the added ones with
     zero rest length: they claim one place).  A rejected merge is a rejected claim that two
-    frames are one place: its spring goes. Injected closures are never applied. Returns (new
+    frames are one place: its spring goes when the spring claims that (rest length below one
+    edge, :func:`hierloc.topology.same_place`); a spring of the same pair with a longer rest
+    length (a tie between passes a few steps apart or between the pieces of an aspect) claims
+    no place and stays, so that undoing a merge does not also untie what the build tied.
+    Injected closures are never applied. Returns (new
     map, record); the record is also appended to the new map's ``info["loop_checks"]``
     (:meth:`hierloc.hmap.HierarchicalMap.record_loop_check`).
     """
@@ -384,7 +388,8 @@ def apply_loop_check(hmap, report: LoopReport, seed=0):
         lp = np.sort(np.asarray(lp, np.int64).reshape(-1, 2), axis=1)
         ll = np.zeros(len(lp)) if ll is None else np.asarray(ll, np.float64)
         drop = undo.get(asp, set())
-        keep = np.array([(int(u), int(v)) not in drop for u, v in lp], dtype=bool)
+        keep = np.array([(int(u), int(v)) not in drop or d >= 1.0
+                         for (u, v), d in zip(lp, ll, strict=True)], dtype=bool)
         if len(lp):
             lp, ll = lp[keep], ll[keep]
         extra = np.sort(np.array(add.get(asp, []), np.int64).reshape(-1, 2), axis=1)

@@ -117,6 +117,35 @@ def test_apply_undoes_rejected_merges_and_adds_accepted_closures(rooms_map):
     np.testing.assert_array_equal(again.bottom[k].positions, nb.positions)
 
 
+def test_apply_keeps_the_springs_of_a_rejected_pair_that_claim_no_place(rooms_map):
+    from hierloc.topology import ForceParams, bottom_springs, layout
+
+    m = HierarchicalMap.load(rooms_map)
+    k, lp, ll = next((i, *bottom_springs(m, i)) for i in range(m.n_aspects)
+                     if bottom_springs(m, i)[1] is not None
+                     and np.any(bottom_springs(m, i)[1] >= 1.0))
+    j = int(np.flatnonzero(ll >= 1.0)[0])                # a pair held some steps apart
+    mem, bl = m.aspects[k].members, m.bottom[k]
+    u, v = (int(x) for x in lp[j])
+    closures = [{"a": int(mem[u]), "b": int(mem[v]), "source": "force-model",
+                 "accepted": False}]
+    new, rec = apply_loop_check(m, _report(closures), seed=3)
+    assert rec["aspects_relaid"] == [k] and rec["merges_undone"] == [[int(mem[u]), int(mem[v])]]
+    # the reference: the aspect laid out with every one of its springs, the same seed
+    rng = np.random.default_rng(np.random.SeedSequence(3, spawn_key=(2, k)))
+    ref = layout(mem.size, bl.edges, bl.headings, np.sort(lp, axis=1), ForceParams(), rng,
+                 loop_lengths=ll)
+    np.testing.assert_allclose(new.bottom[k].positions, ref.positions)
+    # a rejected pair whose spring claims one place loses it (as in the test above)
+    same = np.flatnonzero(ll < 1.0)
+    if len(same):
+        w0, w1 = (int(x) for x in lp[same[0]])
+        gone, _ = apply_loop_check(m, _report([{"a": int(mem[w0]), "b": int(mem[w1]),
+                                                "source": "force-model",
+                                                "accepted": False}]), seed=3)
+        assert not np.allclose(gone.bottom[k].positions, ref.positions)
+
+
 # --------------------------------------------------------------------------- command line
 
 
