@@ -10,8 +10,9 @@ again from a stored map with the build's layout seed (``seed`` of the task) give
 level a build with the current code would store.  First the stored top positions are
 reproduced with the edges between the visits' centroids (``top_level_graph`` without
 offsets), which checks the seed; then they are laid out with the edges between the
-aspects' centroids (:func:`hierloc.topology.layout_offsets`).  Used for
-``evaluation/reports/report-worlds-full.md``, whose maps were built before the change.
+aspects' centroids (:func:`hierloc.topology.layout_offsets`).  Used for the top level of
+``evaluation/reports/report-worlds-full.md`` (its maps' top levels used the visits'
+centroids).
 """
 
 from __future__ import annotations
