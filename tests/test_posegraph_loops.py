@@ -138,12 +138,12 @@ def test_apply_keeps_the_springs_of_a_rejected_pair_that_claim_no_place(rooms_ma
     np.testing.assert_allclose(new.bottom[k].positions, ref.positions)
     # a rejected pair whose spring claims one place loses it (as in the test above)
     same = np.flatnonzero(ll < 1.0)
-    if len(same):
-        w0, w1 = (int(x) for x in lp[same[0]])
-        gone, _ = apply_loop_check(m, _report([{"a": int(mem[w0]), "b": int(mem[w1]),
-                                                "source": "force-model",
-                                                "accepted": False}]), seed=3)
-        assert not np.allclose(gone.bottom[k].positions, ref.positions)
+    assert len(same)
+    w0, w1 = (int(x) for x in lp[same[0]])
+    gone, _ = apply_loop_check(m, _report([{"a": int(mem[w0]), "b": int(mem[w1]),
+                                            "source": "force-model", "accepted": False}]),
+                               seed=3)
+    assert not np.allclose(gone.bottom[k].positions, ref.positions)
 
 
 # --------------------------------------------------------------------------- command line

@@ -26,5 +26,7 @@ def test_the_stored_top_level_is_laid_out_again_from_the_map(rooms_map):
     np.testing.assert_allclose(again, hm.top_positions, atol=1e-9)
     other_seed, _ = mod.top_positions(hm, 1)
     assert not np.allclose(other_seed, hm.top_positions, atol=1e-6)
+    # the edges between the visits' centroids give another top level: the build used the
+    # aspects' centroids
     visits, _ = mod.top_positions(hm, 0, centroids=False)
-    assert visits.shape == hm.top_positions.shape and np.all(np.isfinite(visits))
+    assert not np.allclose(visits, hm.top_positions, atol=1e-6)
