@@ -28,28 +28,30 @@ from hierloc.build import BuildParams, motion_headings
 from hierloc.data import read_dataset
 from hierloc.evaluate.layout import layout_quality
 from hierloc.hmap import HierarchicalMap
-from hierloc.topology import bottom_graph, layout_offsets, top_level_graph
+from hierloc.topology import bottom_graph, top_level_graph, top_level_layout
 from hierloc.topology.hierarchy import _top_layout
 
 
 def top_positions(hmap, seed: int, centroids: bool = True):
     """(n_aspects, 2) top positions of ``hmap`` laid out with the build's layout seed (the
-    third of ``default_rng(seed).spawn(4)``, as :func:`hierloc.build.build_map` draws it),
-    and whether the layout converged."""
-    r_layout = np.random.default_rng(seed).spawn(4)[2]
-    root = int(r_layout.integers(0, 2**63 - 1))
-    rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
+    third of ``default_rng(seed).spawn(4)``, as :func:`hierloc.build.build_map` draws it,
+    whose first draw :func:`hierloc.topology.hierarchical_layout` takes as its root), and
+    whether the layout converged; ``centroids=False``: the edges between the visits'
+    centroids instead."""
+    root = int(np.random.default_rng(seed).spawn(4)[2].integers(0, 2**63 - 1))
     lab = np.asarray(hmap.aspect_of_frame)
     motion = motion_headings(hmap.headings, hmap.odometry)
     params = BuildParams()
-    off = None
     if centroids:
         members = {a: np.flatnonzero(lab == a) for a in range(hmap.n_aspects)}
         edges = {a: bottom_graph(members[a], motion, params.max_gap)[0] for a in members}
-        off = layout_offsets(lab, members, {a: hmap.bottom[a].positions for a in members},
-                             edges)
-    graph = top_level_graph(lab, motion, off)
-    top = _top_layout(graph, params.force, rng)
+        graph, top = top_level_layout(lab, motion, members,
+                                      {a: hmap.bottom[a].positions for a in members}, edges,
+                                      params.force, root)
+    else:
+        graph = top_level_graph(lab, motion)
+        top = _top_layout(graph, params.force,
+                          np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,))))
     pos = np.zeros((hmap.n_aspects, 2))
     pos[graph.nodes] = top.positions
     return pos, bool(top.converged)

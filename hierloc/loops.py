@@ -345,17 +345,23 @@ def apply_loop_check(hmap, report: LoopReport, seed=0):
     :func:`hierloc.topology.bottom_springs`, less the rejected merges; the added ones with
     zero rest length: they claim one place).  A rejected merge is a rejected claim that two
     frames are one place: its spring goes when the spring claims that (rest length below one
-    edge, :func:`hierloc.topology.same_place`); a spring of the same pair with a longer rest
-    length (a tie between passes a few steps apart or between the pieces of an aspect) claims
-    no place and stays, so that undoing a merge does not also untie what the build tied.
-    Injected closures are never applied. Returns (new
-    map, record); the record is also appended to the new map's ``info["loop_checks"]``
+    edge, :func:`hierloc.topology.claims_one_place`); a spring of the same pair with a longer
+    rest length (a tie between passes a few steps apart or between the pieces of an aspect)
+    claims no place and stays, so that undoing a merge does not also untie what the build
+    tied.  Injected closures are never applied. Returns (new map, record); the record is
+    also appended to the new map's ``info["loop_checks"]``
     (:meth:`hierloc.hmap.HierarchicalMap.record_loop_check`).
     """
     import copy
 
     from hierloc.hmap import BottomLevel
-    from hierloc.topology import ForceParams, bottom_springs, layout, same_place
+    from hierloc.topology import (
+        ForceParams,
+        bottom_springs,
+        claims_one_place,
+        layout,
+        same_place,
+    )
 
     new = copy.deepcopy(hmap)
     stored = hmap.params if isinstance(hmap.params, dict) else {}
@@ -388,8 +394,8 @@ def apply_loop_check(hmap, report: LoopReport, seed=0):
         lp = np.sort(np.asarray(lp, np.int64).reshape(-1, 2), axis=1)
         ll = np.zeros(len(lp)) if ll is None else np.asarray(ll, np.float64)
         drop = undo.get(asp, set())
-        keep = np.array([(int(u), int(v)) not in drop or d >= 1.0
-                         for (u, v), d in zip(lp, ll, strict=True)], dtype=bool)
+        rejected = np.array([(int(u), int(v)) in drop for u, v in lp], dtype=bool)
+        keep = ~(rejected & claims_one_place(ll))
         if len(lp):
             lp, ll = lp[keep], ll[keep]
         extra = np.sort(np.array(add.get(asp, []), np.int64).reshape(-1, 2), axis=1)

@@ -36,11 +36,13 @@ from hierloc.topology.hierarchy import (
     TopGraph,
     bottom_graph,
     bottom_springs,
+    claims_one_place,
     flat_layout,
     hierarchical_layout,
     layout_offsets,
     same_place,
     top_level_graph,
+    top_level_layout,
 )
 
 __all__ = [
@@ -70,9 +72,11 @@ __all__ = [
     "loop_rest_lengths",
     "top_level_graph",
     "layout_offsets",
+    "top_level_layout",
     "bottom_graph",
     "bottom_springs",
     "same_place",
+    "claims_one_place",
     "hierarchical_layout",
     "flat_layout",
 ]

@@ -32,6 +32,7 @@ import numpy as np
 from hierloc._util import HierlocError, as_generator
 from hierloc.topology.anneal import (
     Layout,
+    _distance_matrix,
     layout,
     loop_candidates,
     pass_candidates,
@@ -46,11 +47,13 @@ __all__ = [
     "HierLayout",
     "top_level_graph",
     "layout_offsets",
+    "top_level_layout",
     "bottom_graph",
     "hierarchical_layout",
     "flat_layout",
     "loops_and_lengths",
     "same_place",
+    "claims_one_place",
     "bottom_springs",
 ]
 
@@ -304,6 +307,20 @@ def _top_layout(graph: TopGraph, params: ForceParams, rng) -> Layout:
                   edge_lengths=length)
 
 
+def top_level_layout(aspect_of_frame, motion_headings, members, positions, edges,
+                     params: ForceParams, root: int):
+    """The top level laid out after the bottom level, as :func:`hierarchical_layout` does:
+    the graph's edges run between the aspects' centroids, which the bottom layouts
+    ``positions`` (dict aspect -> (n_a, 2), member order; ``members`` and ``edges`` the
+    same dicts of member frames and consecutive edges) locate within every visit
+    (:func:`layout_offsets`), annealed with the top level's seed drawn from ``root``.
+    Returns (TopGraph, Layout)."""
+    graph = top_level_graph(aspect_of_frame, motion_headings,
+                            layout_offsets(aspect_of_frame, members, positions, edges))
+    rng = np.random.default_rng(np.random.SeedSequence(int(root), spawn_key=(0,)))
+    return graph, _top_layout(graph, params, rng)
+
+
 def _bottom_task(task):
     """Lay out one aspect (module level so a process pool can pickle it)."""
     aspect, n, edges, heads, loops, params, root, lengths = task
@@ -339,7 +356,14 @@ def same_place(pairs, lengths) -> np.ndarray:
     pr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if lengths is None or len(pr) == 0:
         return pr
-    return pr[np.asarray(lengths, dtype=np.float64).reshape(-1) < 1.0]
+    return pr[claims_one_place(lengths)]
+
+
+def claims_one_place(lengths) -> np.ndarray:
+    """(k,) bool: which loop-closing springs of rest ``lengths`` (k,) (in mean edge lengths)
+    claim that their two nodes are one place: a rest length below one edge
+    (:func:`same_place`)."""
+    return np.asarray(lengths, dtype=np.float64).reshape(-1) < 1.0
 
 
 def bottom_springs(hmap, aspect: int):
@@ -383,12 +407,14 @@ def loops_and_lengths(app, edges, order, loop: LoopParams):
     if app is None or not loop.enabled or len(edges) == 0 or len(order) < 3:
         return none
     if loop.method == "passes":
-        pairs, lengths = pass_candidates(app, edges, ratio=loop.ratio)
+        # the appearance distances once, for the candidates and the ties
+        dist = _distance_matrix(app, False)
+        pairs, lengths = pass_candidates(dist, edges, ratio=loop.ratio, precomputed=True)
         if loop.tie_pieces:
-            tp, tl = piece_ties(app, edges, pairs, slack=loop.tie_pieces)
-            pairs, lengths = shortest_per_pair(np.concatenate([pairs, tp]),
-                                               np.concatenate([lengths, tl]))
-            pairs = pairs.astype(np.int64)
+            tp, tl = piece_ties(dist, edges, pairs, slack=loop.tie_pieces, precomputed=True)
+            if len(tp):
+                pairs, lengths = shortest_per_pair(np.concatenate([pairs, tp]),
+                                                   np.concatenate([lengths, tl]))
         return pairs, (lengths if loop.rest_lengths and len(pairs) else None)
     return loop_candidates(app, edges, factor=loop.factor, min_separation=loop.min_separation,
                            percentile=loop.percentile, order=order,
@@ -417,9 +443,7 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     lab, hd = _check_sequence(aspect_of_frame, motion_headings)
     rng = as_generator(rng)
     root = int(rng.integers(0, 2**63 - 1))
-    nodes = np.unique(lab[lab >= 0])
-    if len(nodes) == 0:
-        raise HierlocError("aspect_of_frame has no frame in an aspect (all are -1)")
+    nodes = np.unique(lab[lab >= 0])          # none: top_level_graph below says so
 
     t0 = time.perf_counter()
     tasks, members, loops, lengths, edges = [], {}, {}, {}, {}
@@ -448,13 +472,9 @@ def hierarchical_layout(aspect_of_frame, motion_headings, appearance=None,
     done = dict(results)
     bottom = {a: done[a] for a in nodes.tolist()}                # in the graph's order
 
-    # the top level after the bottom: its edges run between the aspects' centroids, which
-    # the bottom layouts locate within every visit (layout_offsets)
     t0 = time.perf_counter()
-    graph = top_level_graph(lab, hd, layout_offsets(
-        lab, members, {a: b.positions for a, b in bottom.items()}, edges))
-    top_rng = np.random.default_rng(np.random.SeedSequence(root, spawn_key=(0,)))
-    top = _top_layout(graph, params, top_rng)
+    graph, top = top_level_layout(lab, hd, members, {a: b.positions for a, b in bottom.items()},
+                                  edges, params, root)
     t_top = time.perf_counter() - t0
     timings = {"top": t_top, "loop_candidates": t_loops, "bottom_wall": t_bottom,
                "bottom_sum": float(sum(b.seconds for b in bottom.values())),
