@@ -75,7 +75,7 @@ import numpy as np
 
 from hierloc.build import motion_headings
 from hierloc.data import read_dataset
-from hierloc.evaluate.layout import layout_quality
+from hierloc.evaluate.layout import layout_quality, training_truth
 from hierloc.hmap import BottomLevel, HierarchicalMap
 from hierloc.topology import (
     ForceParams,
@@ -104,6 +104,10 @@ SETTINGS = {
     "ratio 4": (ForceParams(), LoopParams(ratio=4.0), "global", "aspects"),
     "merge 0.25": (ForceParams(merge=MergeParams(ratio=0.25)), LoopParams(), "global", "aspects"),
     "merge 1.0": (ForceParams(merge=MergeParams(ratio=1.0)), LoopParams(), "global", "aspects"),
+    "tie pieces 0 (left apart)": (ForceParams(), LoopParams(tie_pieces=0.0), "global",
+                                  "aspects"),
+    **{f"tie pieces {v:g}": (ForceParams(), LoopParams(tie_pieces=v), "global", "aspects")
+       for v in (1.25, 1.5, 2.0)},
     "top level: edges between the visits' centroids": DEFAULT + ("global", "visits"),
     "top level: unit edges": DEFAULT + ("global", "unit"),
 }
@@ -166,8 +170,7 @@ def main(argv=None) -> int:
     for name, data, model in args.world:
         hmap = HierarchicalMap.load(model)
         ds = read_dataset(data, load_images=False)
-        where = {int(r): k for k, r in enumerate(ds.index)}
-        truth = ds.poses[[where[int(fr)] for fr in hmap.frames], :2]
+        truth = training_truth(hmap, ds)
         for label, (force, loop, space, top_mode) in SETTINGS.items():
             if args.settings and args.settings not in label:
                 continue

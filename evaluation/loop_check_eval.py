@@ -34,16 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from hierloc.data import read_dataset
-from hierloc.evaluate.layout import layout_quality, pass_labels
+from hierloc.evaluate.layout import layout_quality, pass_labels, training_truth
 from hierloc.hmap import BottomLevel, HierarchicalMap
 from hierloc.loops import apply_loop_check, check_map_loops, read_closures
 from hierloc.posegraph import aliasing_closures
 from hierloc.topology import ForceParams, bottom_springs, layout, same_place
-
-
-def _truth(hmap, ds):
-    where = {int(r): k for k, r in enumerate(ds.index)}
-    return ds.poses[[where[int(f)] for f in hmap.frames], :2]
 
 
 def true_revisits(hmap, truth, limit, near_m=0.3):
@@ -133,7 +128,7 @@ def _q(hmap, truth):
 def evaluate(name, data, model, inject, file_true, false_merges):
     hmap = HierarchicalMap.load(model)
     ds = read_dataset(data, load_images=False)
-    truth = _truth(hmap, ds)
+    truth = training_truth(hmap, ds)
     out = {"world": name}
     rep = check_map_loops(hmap, ds, inject_false=inject)
     out["inject"] = _gt(rep.document)

@@ -26,7 +26,7 @@ import numpy as np
 
 from hierloc.build import BuildParams, motion_headings
 from hierloc.data import read_dataset
-from hierloc.evaluate.layout import layout_quality
+from hierloc.evaluate.layout import layout_quality, training_truth
 from hierloc.hmap import HierarchicalMap
 from hierloc.topology import bottom_graph, top_level_graph, top_level_layout
 from hierloc.topology.hierarchy import _top_layout
@@ -71,9 +71,8 @@ def main(argv=None) -> int:
         seed = int(json.loads((task / "result.json").read_text())["settings"]["seed"])
         old, _ = top_positions(hmap, seed, centroids=False)
         reproduced = bool(np.allclose(old, hmap.top_positions, atol=1e-9))
-        ds = read_dataset(task / "data", load_images=False, split="train")
-        where = {int(x): k for k, x in enumerate(ds.index)}
-        truth = ds.poses[[where[int(f)] for f in hmap.frames], :2]
+        truth = training_truth(hmap, read_dataset(task / "data", load_images=False,
+                                                  split="train"))
         stored = layout_quality(hmap, truth)["summary"]["top_residual"]
         hmap.top_positions, converged = top_positions(hmap, seed)
         now = layout_quality(hmap, truth)["summary"]["top_residual"]

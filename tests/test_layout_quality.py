@@ -188,7 +188,7 @@ def test_evaluate_layout_command(rooms_run, rooms_map, tmp_path, capsys):
 
 
 def test_truth_is_required(rooms_map, tmp_path):
-    from hierloc.evaluate.layout import _truth_of
+    from hierloc.evaluate.layout import training_truth
 
     m = HierarchicalMap.load(rooms_map)
 
@@ -197,4 +197,4 @@ def test_truth_is_required(rooms_map, tmp_path):
         root = tmp_path
 
     with pytest.raises(HierlocError, match="needs ground truth"):
-        _truth_of(m, NoTruth())
+        training_truth(m, NoTruth())

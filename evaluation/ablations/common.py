@@ -225,13 +225,11 @@ def _cross_pass(hmap, data: Path) -> dict:
     from aspects_quality import revisit_share
 
     from hierloc.data import read_dataset
-    from hierloc.evaluate.layout import layout_quality
+    from hierloc.evaluate.layout import layout_quality, training_truth
 
     ds = read_dataset(data, size=None, split="train", load_images=False)
     pairs, share_all, share_nt = revisit_share(np.asarray(hmap.aspect_of_frame), ds.poses)
-    where = {int(r): k for k, r in enumerate(ds.index)}
-    truth = ds.poses[[where[int(f)] for f in hmap.frames], :2]
-    lay = layout_quality(hmap, truth)["summary"]
+    lay = layout_quality(hmap, training_truth(hmap, ds))["summary"]
     return {"n_aspects": int(hmap.n_aspects), "pairs": pairs, "share_all": share_all,
             "share_nontransitional": share_nt,
             "bottom_residual_median": lay["bottom_residual_median"],

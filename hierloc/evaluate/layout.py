@@ -43,9 +43,9 @@ from hierloc.evaluate.common import jsonable
 from hierloc.evaluate.executor import Executor, LocalExecutor
 
 __all__ = ["LayoutParams", "run_layout", "plot_layout_timing", "write_layout_figure",
-           "TRUE_REVISIT_M", "CROSS_PASS_M", "relative_residual", "align_onto", "count_pieces",
-           "pass_labels", "layout_quality", "run_layout_quality", "plot_layouts",
-           "quality_sections", "write_quality_figures"]
+           "TRUE_REVISIT_M", "CROSS_PASS_M", "relative_residual", "training_truth",
+           "align_onto", "count_pieces", "pass_labels", "layout_quality", "run_layout_quality",
+           "plot_layouts", "quality_sections", "write_quality_figures"]
 
 
 @dataclass(frozen=True)
@@ -539,8 +539,10 @@ def plot_layouts(hmap, truth_xy, quality: dict, max_panels: int = 48):
     return fig
 
 
-def _truth_of(hmap, dataset) -> np.ndarray:
-    """(n, 2) true positions of the map's training frames from ``dataset`` (a Dataset)."""
+def training_truth(hmap, dataset) -> np.ndarray:
+    """(n, 2) true positions of the map's training frames from ``dataset`` (a Dataset), row
+    k the frame ``hmap.frames[k]``; one :class:`HierlocError` when the dataset has no ground
+    truth, lacks a frame of the map or has non-finite positions."""
     if dataset.poses is None:
         raise HierlocError(f"{dataset.root}: layout quality needs ground truth (x, y columns "
                            "in frames.csv); this dataset has none")
@@ -565,7 +567,7 @@ def run_layout_quality(model, dataset, max_gap: int | None = None):
 
     hmap = model if not isinstance(model, (str, Path)) else HierarchicalMap.load(model)
     ds = read_dataset(dataset, load_images=False)
-    truth = _truth_of(hmap, ds)
+    truth = training_truth(hmap, ds)
     q = layout_quality(hmap, truth, max_gap)
     rep = {"kind": "layout-quality",
            "reproduces": "Štivec et al. Sect. 2.3, Fig. 10-14: layouts that resemble the path",

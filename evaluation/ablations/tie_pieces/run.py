@@ -7,7 +7,8 @@ pairs within 1.25 / 1.5 / 2 times its ratio.
 Every value builds its own map; the maps' table gives the bottom-level layouts' residual and
 pieces (``hierloc evaluate layout``), the localization table the filter, whose particles
 move on those layouts, at 30 and 60% occlusion.  The layout table of README.md was measured
-by ``relayout.py`` beside this file (every map laid out again from its own aspects).
+by ``evaluation/layout_ablation.py --settings "tie pieces"`` (every map laid out again from
+its own aspects).
 """
 
 import sys
